@@ -1,0 +1,57 @@
+"""Exception types of formlearn_sym.
+
+Every error a user can cause carries the place it came from (a TOML path such as
+``agents[2].delta[1]``) and the rule it broke, so the message can be acted on
+without reading a traceback.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "FormlearnError",
+    "ScenarioError",
+    "KnowledgeError",
+    "DivergenceError",
+]
+
+
+class FormlearnError(Exception):
+    """Base class of every error raised on purpose by formlearn_sym."""
+
+
+class ScenarioError(FormlearnError, ValueError):
+    """A scenario (TOML file or Python object) breaks a rule.
+
+    Parameters
+    ----------
+    path : str
+        Dotted TOML path of the offending field, e.g. ``"gains.K1"``.
+    rule : str
+        What the field must satisfy, in words.
+    """
+
+    def __init__(self, path: str, rule: str):
+        self.path = path
+        self.rule = rule
+        super().__init__(f"{path}: {rule}" if path else rule)
+
+
+class KnowledgeError(FormlearnError, ValueError):
+    """A stored knowledge file (learned weights) does not fit the scenario."""
+
+
+class DivergenceError(FormlearnError, RuntimeError):
+    """A simulation left its envelope or the integrator failed.
+
+    Parameters
+    ----------
+    message : str
+        Human-readable diagnosis (time, agent, state).
+    diagnosis : dict
+        The same as data: ``time``, ``agent``, ``state``, ``value``, ``reason`` and,
+        where the integrator failed, ``solver_stats``.
+    """
+
+    def __init__(self, message: str, diagnosis: dict):
+        self.diagnosis = diagnosis
+        super().__init__(message)

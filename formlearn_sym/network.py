@@ -1,0 +1,318 @@
+"""Assembly of the whole closed-loop network from the per-agent blocks.
+
+State layout (documented, stable; :class:`StateLayout` gives the slices):
+
+    x = [ vec Ŵ_1 … vec Ŵ_N  |  agent_1 … agent_N  |  χ0 ]
+          N·N_n·3 weights       48 each              6
+
+    agent_i = [ η_i (3), ν_i (3), χ̂_0^i (6), vec Â_0^i (36, column-major) ]
+
+The weights come **first** on purpose: CasADi's ``csparse`` factorizes in the given
+order, and the Newton matrix of a BDF step is an arrowhead (weights couple only to
+their own agent's ν). Weights first, the LU has 78 k nonzeros; weights last, 59 M.
+The default solver (Adams with functional iteration) needs no Newton matrix at all,
+but the BDF path and any user's direct solver keep the good order.
+
+The experience network (27) has no weight states; W̄ is its parameter ``p``.
+
+Blocks are composed, not expanded: one generic controller kernel and one observer
+kernel mapped over the agents (``Function.map``), one small plant Function per agent
+(their Δ differ), so the generated C stays small and compiles in seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .lower.adaptation import adaptation_function
+from .lower.controller import controller_core_function
+from .lower.plant import plant_function, unknown_dynamics_function
+from .lower.rbf import rbf_function
+from .scenario import Scenario
+from .upper.graph import Digraph
+from .upper.observer import MESSAGE_SIZE, leader_message, observer_function
+
+__all__ = ["AGENT_BLOCK", "AGENT_FIELDS", "StateLayout", "Network", "build_network", "MODES",
+           "kernel_functions", "nn_output_function"]
+
+#: Per-agent physical/observer states, in order, with their sizes.
+AGENT_FIELDS = (("eta", 3), ("nu", 3), ("chi_hat", 6), ("A_hat", 36))
+AGENT_BLOCK = sum(n for _, n in AGENT_FIELDS)
+#: Network modes: adaptive learning (16)(17), constant weights (27), or the true F (oracle).
+MODES = ("learning", "experience", "oracle")
+
+_COMPONENT_NAMES = {
+    "eta": ("x", "y", "psi"),
+    "nu": ("u", "v", "r"),
+    "chi_hat": ("x0", "y0", "psi0", "u0", "v0", "r0"),
+}
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Where each quantity sits in the network state vector.
+
+    Attributes
+    ----------
+    n_agents : int
+    n_neurons : int
+    with_weights : bool
+        True for the learning network (weights are states), False otherwise.
+    """
+
+    n_agents: int
+    n_neurons: int
+    with_weights: bool = True
+
+    @property
+    def n_weights(self) -> int:
+        """Weight states (0 without weights)."""
+        return self.n_agents * self.n_neurons * 3 if self.with_weights else 0
+
+    @property
+    def size(self) -> int:
+        """Total number of states."""
+        return self.n_weights + self.n_agents * AGENT_BLOCK + 6
+
+    def weights(self, i: int) -> slice:
+        """vec Ŵ_i (column-major N_n×3) of agent i (1-based)."""
+        if not self.with_weights:
+            raise ValueError("this network has no weight states")
+        n = self.n_neurons * 3
+        return slice((i - 1) * n, i * n)
+
+    def agent(self, i: int) -> slice:
+        """The 48 agent states of agent i (1-based)."""
+        s = self.n_weights + (i - 1) * AGENT_BLOCK
+        return slice(s, s + AGENT_BLOCK)
+
+    def field(self, i: int, name: str) -> slice:
+        """``eta``, ``nu``, ``chi_hat`` or ``A_hat`` of agent i."""
+        off = self.agent(i).start
+        for fname, n in AGENT_FIELDS:
+            if fname == name:
+                return slice(off, off + n)
+            off += n
+        raise KeyError(name)
+
+    @property
+    def leader(self) -> slice:
+        """χ0."""
+        return slice(self.size - 6, self.size)
+
+    def describe(self, k: int) -> tuple[int | None, str]:
+        """(agent id or None for the leader, readable state name) of state index k."""
+        if k >= self.leader.start:
+            return None, f"leader chi0[{k - self.leader.start}]"
+        if k < self.n_weights:
+            nn3 = self.n_neurons * 3
+            i, r = divmod(k, nn3)
+            col, j = divmod(r, self.n_neurons)
+            return i + 1, f"W[{j},{col}] (neuron {j}, output {col + 1})"
+        i, r = divmod(k - self.n_weights, AGENT_BLOCK)
+        off = 0
+        for fname, n in AGENT_FIELDS:
+            if r < off + n:
+                c = r - off
+                comp = _COMPONENT_NAMES.get(fname)
+                label = f"{fname}[{c}]" + (f" ({comp[c]})" if comp else "")
+                return i + 1, label
+            off += n
+        raise IndexError(k)
+
+
+@dataclass
+class Network:
+    """The assembled closed loop of one mode, as CasADi Functions.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    mode : str
+        One of :data:`MODES`.
+    layout : StateLayout
+    rhs : casadi.Function
+        ``network_rhs(x, p) -> (x_dot)``: the ODE right-hand side.
+    outputs : casadi.Function
+        ``network_outputs(x, p) -> (tau, z1, z2, WS, F, eta_ref)``, each 3×N (one column per agent).
+    n_params : int
+        Length of p (N·N_n·3 in experience mode, else 0).
+    """
+
+    scenario: Scenario
+    mode: str
+    layout: StateLayout
+    rhs: ca.Function
+    outputs: ca.Function
+    n_params: int
+
+    def initial_state(self, weights: np.ndarray | None = None) -> np.ndarray:
+        """x(0): agents' η(0), ν(0), zero observers, leader χ0(0), weights (default zero)."""
+        sc, lay = self.scenario, self.layout
+        x = np.zeros(lay.size)
+        for a in sc.agents:
+            x[lay.field(a.id, "eta")] = a.eta0
+            x[lay.field(a.id, "nu")] = a.nu0
+        x[lay.leader] = sc.leader.chi0
+        if weights is not None and lay.with_weights:
+            x[: lay.n_weights] = pack_weights(weights)
+        return x
+
+    def params(self, weights: np.ndarray | None = None) -> np.ndarray:
+        """p: W̄ of all agents packed (experience mode), else empty."""
+        if self.mode != "experience":
+            return np.zeros(0)
+        if weights is None:
+            raise ValueError("experience mode needs weights (N, N_n, 3)")
+        return pack_weights(weights)
+
+
+def pack_weights(weights: np.ndarray) -> np.ndarray:
+    """(N, N_n, 3) weights to the state/parameter layout (column-major per agent)."""
+    w = np.asarray(weights, float)
+    return np.concatenate([w[i].ravel(order="F") for i in range(w.shape[0])])
+
+
+def unpack_weights(vec: np.ndarray, n_agents: int, n_neurons: int) -> np.ndarray:
+    """Inverse of :func:`pack_weights`; works on (n,) or (n, samples) arrays."""
+    v = np.asarray(vec)
+    if v.ndim == 1:
+        return v.reshape(n_agents, 3, n_neurons).transpose(0, 2, 1)
+    return v.reshape(n_agents, 3, n_neurons, v.shape[1]).transpose(0, 2, 1, 3)
+
+
+__all__ += ["pack_weights", "unpack_weights"]
+
+
+def _repeat(mats: list[np.ndarray]) -> ca.DM:
+    return ca.DM(np.hstack([np.asarray(m, float) for m in mats]))
+
+
+def nn_output_function(n_neurons: int) -> ca.Function:
+    """``nn_output(W[N_n×3], S[N_n]) -> (WS[3])``: ŴᵀS (MX, so C code is a loop)."""
+    W = ca.MX.sym("W", n_neurons, 3)
+    S = ca.MX.sym("S", n_neurons)
+    return ca.Function("nn_output", [W, S], [ca.mtimes(W.T, S)], ["W", "S"], ["WS"])
+
+
+def kernel_functions(scenario: Scenario, alpha_dot: str = "formula") -> dict[str, ca.Function]:
+    """The per-agent SX kernels the network is composed of, by name.
+
+    ``observer`` (3)(4), ``rbf`` S(ν) (15), ``controller_core`` (9)(10)(13)(16),
+    ``plant_<id>`` (1) and ``F_<id>`` (14). These are what :mod:`formlearn_sym.compile`
+    turns into C; everything between them (sums over neighbours, ŴᵀS, the adaptation
+    law 17) stays as MX matrix operations.
+    """
+    g = scenario.gains
+    out = {
+        "observer": observer_function(g.beta1, g.beta2),
+        "rbf": rbf_function(scenario.lattice),
+        "controller_core": controller_core_function(alpha_dot=alpha_dot),
+    }
+    for a in scenario.agents:
+        out[f"plant_{a.id}"] = plant_function(a)
+        out[f"F_{a.id}"] = unknown_dynamics_function(a)
+    return out
+
+
+def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "formula",
+                  kernels: dict[str, ca.Function] | None = None) -> Network:
+    """Compose the per-agent blocks into the network ODE of ``mode``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    mode : {"learning", "experience", "oracle"}
+        ``learning``: (3)(4)(16)(17) with weights as states. ``experience``: (3)(4)(27)
+        with W̄ as parameter. ``oracle``: (16) with the true F_i in place of ŴᵀS (a
+        diagnostic: it isolates the backstepping from the learning).
+    alpha_dot : {"formula", "ad"}
+        How the controller computes α̇ (eq. 13 or AD); identical to round-off.
+    kernels : dict, optional
+        The kernels of :func:`kernel_functions`, possibly compiled
+        (:func:`formlearn_sym.compile.compile_functions`); default: built here, run in
+        CasADi's virtual machine.
+
+    Returns
+    -------
+    Network
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    sc = scenario
+    N, nn = sc.n_agents, sc.lattice.size
+    kern = kernels if kernels is not None else kernel_functions(sc, alpha_dot)
+    graph = Digraph(N, sc.edges)
+    lay = StateLayout(N, nn, with_weights=(mode == "learning"))
+    g = sc.gains
+
+    x = ca.MX.sym("x", lay.size)
+    n_params = N * nn * 3 if mode == "experience" else 0
+    p = ca.MX.sym("p", n_params)
+
+    agent_states = ca.reshape(x[lay.n_weights: lay.leader.start], AGENT_BLOCK, N)
+    eta = agent_states[0:3, :]
+    nu = agent_states[3:6, :]
+    chi_hat = agent_states[6:12, :]
+    A_vec = agent_states[12:48, :]
+    A_hat = ca.reshape(A_vec, 6, 6 * N)  # [Â_1 | … | Â_N]
+    chi0 = x[lay.leader]
+    A0 = np.asarray(sc.leader.A0, float)
+
+    # upper layer: messages are formed from estimates only (Remark 5). The observer's
+    # chi_hat_dot does not depend on the neighbours' derivative block, so a first pass
+    # forms the messages and a second pass, with them summed, gives chi_hat_ddot.
+    obs = kern["observer"].map(N)
+    adj = ca.sparsify(ca.DM(graph.adjacency[1:, :]))
+    deg = ca.DM(graph.adjacency[1:, :].sum(axis=1)).T  # 1×N
+    m0 = leader_message(A0, chi0)
+    base_msgs = ca.vertcat(chi_hat, A_vec, ca.MX.zeros(6, N))
+    nbr_partial = ca.mtimes(ca.horzcat(m0, base_msgs), adj.T)
+    chi_hat_dot, A_hat_dot, _, msgs = obs(chi_hat, A_hat, nbr_partial, deg)
+    nbr_full = ca.mtimes(ca.horzcat(m0, msgs), adj.T)
+    _, _, chi_hat_ddot, _ = obs(chi_hat, A_hat, nbr_full, deg)
+
+    # lower layer: one generic kernel per block for all agents
+    if mode == "learning":
+        W = ca.reshape(x[: lay.n_weights], nn, 3 * N)
+    elif mode == "experience":
+        W = ca.reshape(p, nn, 3 * N)
+    else:
+        W = None
+    S = kern["rbf"].map(N)(nu)
+    Fs = ca.horzcat(*[kern[f"F_{a.id}"](eta[:, k], nu[:, k]) for k, a in enumerate(sc.agents)])
+    WS = Fs if W is None else nn_output_function(nn).map(N)(W, S)
+    offsets = ca.DM(np.array([a.offset for a in sc.agents], float).T)
+    Ms = _repeat([a.hydro.mass_matrix() for a in sc.agents])
+    K1s = _repeat([g.K1] * N)
+    K2s = _repeat([g.K2] * N)
+    ref, ref_dot, ref_ddot = chi_hat[0:3, :], chi_hat_dot[0:3, :], chi_hat_ddot[0:3, :]
+    tau, z1, z2, _, _ = kern["controller_core"].map(N)(
+        eta, nu, ref, ref_dot, ref_ddot, offsets, WS, Ms, K1s, K2s)
+
+    eta_dots, nu_dots = [], []
+    for k, a in enumerate(sc.agents):
+        ed, nd = kern[f"plant_{a.id}"](eta[:, k], nu[:, k], tau[:, k])
+        eta_dots.append(ed)
+        nu_dots.append(nd)
+
+    agent_dot = ca.vertcat(ca.horzcat(*eta_dots), ca.horzcat(*nu_dots), chi_hat_dot,
+                           ca.reshape(A_hat_dot, 36, N))
+    parts = []
+    if mode == "learning":
+        # eq. (17) for all agents at once: Ŵ̇_i = −Γ (S_i z2_iᵀ + σ Ŵ_i)
+        adapt = adaptation_function(nn).map(N)
+        W_dot = adapt(S, z2, W, ca.DM([g.Gamma] * N).T, ca.DM([g.sigma] * N).T)
+        parts.append(ca.vec(W_dot))
+    parts += [ca.vec(agent_dot), ca.mtimes(ca.DM(A0), chi0)]
+    xdot = ca.vertcat(*parts)
+
+    rhs = ca.Function("network_rhs", [x, p], [xdot], ["x", "p"], ["x_dot"])
+    outputs = ca.Function(
+        "network_outputs", [x, p], [tau, z1, z2, WS, Fs, ref],
+        ["x", "p"], ["tau", "z1", "z2", "WS", "F", "eta_ref"],
+    )
+    return Network(sc, mode, lay, rhs, outputs, n_params)

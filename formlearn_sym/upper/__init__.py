@@ -1,0 +1,24 @@
+"""Upper layer of the scheme: the leader, the digraph and the distributed adaptive observer."""
+
+from .graph import Digraph
+from .leader import leader_function, leader_state
+from .observer import (
+    MESSAGE_SIZE,
+    leader_message,
+    observer_function,
+    observer_matrix_rhs,
+    observer_state_rhs,
+    observer_state_second_derivative,
+)
+
+__all__ = [
+    "Digraph",
+    "leader_function",
+    "leader_state",
+    "MESSAGE_SIZE",
+    "leader_message",
+    "observer_function",
+    "observer_state_rhs",
+    "observer_matrix_rhs",
+    "observer_state_second_derivative",
+]
