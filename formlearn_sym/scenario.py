@@ -261,8 +261,12 @@ class SolverSettings:
         The run is integrated in chunks of this length (progress, divergence checks).
     max_num_steps : int
         CVODES step limit per chunk.
+    min_step : float
+        Smallest step CVODES may take; a diverging run hits it at once instead of
+        grinding through ``max_num_steps`` ever smaller steps (default 1e-9 s).
     compile : bool
-        Compile the right-hand side to C (cached on disk); else CasADi's VM.
+        Compile the kernels to C (cached on disk) instead of CasADi's virtual machine
+        (default off: measured slower end to end on ``scaled``, see docs/speed.md).
     """
 
     method: str = "adams"
@@ -271,7 +275,8 @@ class SolverSettings:
     output_dt: float = 0.1
     chunk_s: float = 20.0
     max_num_steps: int = 100000
-    compile: bool = True
+    min_step: float = 1e-9
+    compile: bool = False
 
 
 @dataclass(frozen=True)
@@ -281,13 +286,16 @@ class Envelope:
     Attributes
     ----------
     nu_factor : float
-        |ν_k| may not exceed ``nu_factor`` × the lattice half-width of axis k
-        (beyond it the RBF network cannot represent F).
+        |ν_k − centre_k| may not exceed ``nu_factor`` × the lattice half-width of axis k
+        (far beyond it the RBF network cannot represent F). The default, 1000, lets
+        through the violent but recovering start of ``scaled`` (|r| reaches 33 rad/s
+        at t = 0.2 s against a half-width of 0.1) and stops ``paper`` long before it
+        overflows.
     max_abs : float
         Any state with |x| above this counts as diverged.
     """
 
-    nu_factor: float = 10.0
+    nu_factor: float = 1000.0
     max_abs: float = 1e6
 
 
@@ -646,6 +654,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
         output_dt=so.number("output_dt", ds.output_dt),
         chunk_s=so.number("chunk_s", ds.chunk_s),
         max_num_steps=so.integer("max_num_steps", ds.max_num_steps, minimum=1),
+        min_step=so.number("min_step", ds.min_step, positive=True),
         compile=so.boolean("compile", ds.compile),
     )
     so.finish()

@@ -1,0 +1,454 @@
+"""Simulation of an assembled network with CASADI's CVODES integrator.
+
+The run is integrated in chunks (one ``casadi.integrator`` built once, reused for
+every chunk since the network is autonomous), each returning the state on an output
+grid. After every chunk the samples are reduced to the signals a user looks at
+(:class:`SimulationResult`) and checked against the divergence envelope, so a run
+that goes wrong stops cleanly and keeps everything computed before.
+
+Weights are not stored at every sample (7,680 numbers each): the result keeps their
+per-agent, per-output norms at every sample, their mean over every complete leader
+period, and their mean over the averaging window of eq. (24), all computed exactly
+for the piecewise-linear interpolant of the samples.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .io import atomic_savez
+from .network import AGENT_BLOCK, Network
+
+__all__ = ["SimulationResult", "simulate", "integrator_options", "SIGNALS"]
+
+#: Per-agent 3-vector signals of a result, shape (n_samples, N, 3) each.
+SIGNALS = ("eta", "nu", "tau", "z1", "z2", "WS", "F", "eta_ref")
+
+
+@dataclass
+class SimulationResult:
+    """Sampled signals of one simulated phase.
+
+    Attributes
+    ----------
+    mode : str
+        Network mode (``learning``, ``experience``, ``oracle``).
+    time : (n,) array
+    eta, nu, tau, z1, z2, WS, F, eta_ref : (n, N, 3) arrays
+        Pose, velocity, control input (16)/(27), tracking error (9), z2 (10), network
+        output ŴᵀS (or W̄ᵀS; F itself in oracle mode), true F (14), observer
+        reference η̂_0^i.
+    chi_hat : (n, N, 6) array
+        Observer estimates χ̂_0^i.
+    A_hat_error : (n, N) array
+        ‖Â_0^i − A0‖_F.
+    chi0 : (n, 6) array
+        Leader state.
+    weight_norms : (n, N, 3) array
+        ‖Ŵ_k,i‖ per agent and output (learning mode; zeros otherwise).
+    period_mean_weights : (P, N, N_n, 3) array
+        Mean of Ŵ over each complete leader period [pT, (p+1)T] (learning mode).
+    window_mean_weights : (N, N_n, 3) array or None
+        Mean of Ŵ over the averaging window of eq. (24), if one was requested.
+    window : (float, float) or None
+        [t_a, t_b] of that window.
+    final_state : (n_x,) array
+        State at the last sample (the point to continue from).
+    status : str
+        ``"ok"``, ``"diverged"`` (left the envelope / non-finite) or ``"failed"``
+        (CVODES error).
+    diagnosis : dict or None
+        Where and when it went wrong (``time``, ``agent``, ``state``, ``value``,
+        ``reason``, ``solver_stats``).
+    stats : dict
+        Solver statistics summed over chunks, ``create_s`` and ``wall_s``.
+    """
+
+    mode: str
+    period: float
+    offsets: np.ndarray
+    time: np.ndarray
+    eta: np.ndarray
+    nu: np.ndarray
+    tau: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray
+    WS: np.ndarray
+    F: np.ndarray
+    eta_ref: np.ndarray
+    chi_hat: np.ndarray
+    A_hat_error: np.ndarray
+    chi0: np.ndarray
+    weight_norms: np.ndarray
+    period_mean_weights: np.ndarray
+    window_mean_weights: np.ndarray | None
+    window: tuple[float, float] | None
+    final_state: np.ndarray
+    status: str = "ok"
+    diagnosis: dict | None = None
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """True if the run reached its end without diverging."""
+        return self.status == "ok"
+
+    @property
+    def n_agents(self) -> int:
+        return self.eta.shape[1]
+
+    def eta_desired(self) -> np.ndarray:
+        """True desired pose η_d,i = η_0 + d_i, shape (n, N, 3)."""
+        return self.chi0[:, None, 0:3] + self.offsets[None, :, :]
+
+    def tracking_error(self) -> np.ndarray:
+        """η_i − η_d,i against the *true* leader, shape (n, N, 3)."""
+        return self.eta - self.eta_desired()
+
+    def observer_error(self) -> np.ndarray:
+        """‖χ̂_0^i − χ0‖, shape (n, N)."""
+        return np.linalg.norm(self.chi_hat - self.chi0[:, None, :], axis=2)
+
+    def last_periods(self, periods: float) -> np.ndarray:
+        """Boolean mask of the samples in the last ``periods`` leader periods."""
+        t_end = self.time[-1]
+        return self.time >= t_end - periods * self.period - 1e-9
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """All array fields by name (what :meth:`save` writes)."""
+        out = {k: getattr(self, k) for k in
+               ("time", *SIGNALS, "chi_hat", "A_hat_error", "chi0", "weight_norms",
+                "period_mean_weights", "final_state", "offsets")}
+        if self.window_mean_weights is not None:
+            out["window_mean_weights"] = self.window_mean_weights
+        return out
+
+    def save(self, path, prefix: str = "") -> None:
+        """Write the arrays to ``path`` (npz, atomically), names prefixed by ``prefix``."""
+        atomic_savez(path, {prefix + k: v for k, v in self.arrays().items()})
+
+
+def integrator_options(settings, max_num_steps: int | None = None) -> dict[str, Any]:
+    """CVODES options for :class:`~formlearn_sym.scenario.SolverSettings`.
+
+    ``adams``: Adams–Moulton with functional (fixed-point) iteration, no Jacobian at
+    all. ``bdf``: BDF with Newton and GMRES on AD Jacobian-vector products, so no
+    7,926² Jacobian is ever formed or factorized.
+    """
+    opts: dict[str, Any] = {
+        "abstol": settings.atol,
+        "reltol": settings.rtol,
+        "max_num_steps": int(max_num_steps or settings.max_num_steps),
+        "disable_internal_warnings": True,
+        # a diverging state makes the RHS return inf thousands of times: one line each
+        # would bury the diagnosis, which simulate() reports instead
+        "show_eval_warnings": False,
+        # diverging runs shrink the step without bound; fail fast instead of spending
+        # max_num_steps on it
+        "min_step_size": settings.min_step,
+    }
+    if settings.method == "adams":
+        opts.update({"linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"})
+    elif settings.method == "bdf":
+        opts.update({"linear_multistep_method": "bdf", "newton_scheme": "gmres",
+                     "max_krylov": 20})
+    else:
+        raise ValueError(f"solver.method must be 'adams' or 'bdf', got {settings.method!r}")
+    return opts
+
+
+class _Window:
+    """Exact ∫ of the piecewise-linear interpolant of sampled vectors over [a, b]."""
+
+    def __init__(self, a: float, b: float, size: int):
+        self.a, self.b = a, b
+        self.acc = np.zeros(size)
+
+    def add(self, t: np.ndarray, X: np.ndarray) -> None:
+        """t (m+1,), X (size, m+1): consecutive samples (first = previous chunk's last)."""
+        t0, t1 = t[:-1], t[1:]
+        lo = np.clip(t0, self.a, self.b)
+        hi = np.clip(t1, self.a, self.b)
+        length = hi - lo
+        if not np.any(length > 0):
+            return
+        theta = ((lo + hi) / 2 - t0) / (t1 - t0)
+        c = np.zeros(t.size)
+        c[:-1] += length * (1 - theta)
+        c[1:] += length * theta
+        self.acc += X @ c
+
+    def mean(self) -> np.ndarray:
+        return self.acc / (self.b - self.a)
+
+
+def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
+             weights: np.ndarray | None = None, window: tuple[float, float] | None = None,
+             progress: bool = False, rhs: ca.Function | None = None,
+             settings=None) -> SimulationResult:
+    """Integrate the network over [0, duration] with CVODES.
+
+    Parameters
+    ----------
+    network : Network
+        From :func:`~formlearn_sym.network.build_network`.
+    duration : float
+        Simulated seconds.
+    x0 : array, optional
+        Initial state (default :meth:`Network.initial_state`).
+    weights : (N, N_n, 3) array, optional
+        W̄ for the experience network (27); initial Ŵ for the learning network.
+    window : (t_a, t_b), optional
+        Averaging window of eq. (24); the mean of Ŵ over it is returned.
+    progress : bool
+        Show a progress bar (tqdm) over chunks.
+    rhs : casadi.Function, optional
+        A replacement right-hand side with the signature of ``network.rhs`` (e.g. a
+        compiled one).
+    settings : SolverSettings, optional
+        Default: the scenario's.
+
+    Returns
+    -------
+    SimulationResult
+        With ``status`` "ok", or "diverged"/"failed" and the samples up to that point.
+    """
+    sc = network.scenario
+    so = settings or sc.solver
+    lay = network.layout
+    N, nn = sc.n_agents, sc.lattice.size
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"duration must be positive and finite, got {duration}")
+    p = network.params(weights)
+    x_init = network.initial_state(weights if network.mode == "learning" else None) \
+        if x0 is None else np.asarray(x0, float).copy()
+
+    n_chunks = max(1, math.ceil(duration / so.chunk_s - 1e-9))
+    chunk = duration / n_chunks
+    n_out = max(1, round(chunk / so.output_dt))
+    grid = chunk * np.arange(1, n_out + 1) / n_out
+
+    t_create = time.perf_counter()
+    f = rhs if rhs is not None else network.rhs
+    xs = ca.MX.sym("x", lay.size)
+    ps = ca.MX.sym("p", network.n_params)
+    integ = ca.integrator("formation", "cvodes", {"x": xs, "p": ps, "ode": f(xs, ps)},
+                          0.0, grid, integrator_options(so))
+    outputs = network.outputs.map(n_out)
+    outputs1 = network.outputs
+    create_s = time.perf_counter() - t_create
+
+    T = sc.leader.period
+    n_periods = int(math.floor(duration / T + 1e-9)) if lay.with_weights else 0
+    period_bins = [_Window(k * T, (k + 1) * T, lay.n_weights) for k in range(n_periods)]
+    win = _Window(*window, lay.n_weights) if (window is not None and lay.with_weights) else None
+
+    half = (np.asarray(sc.lattice.upper) - np.asarray(sc.lattice.lower)) / 2
+    centre = (np.asarray(sc.lattice.upper) + np.asarray(sc.lattice.lower)) / 2
+    nu_limit = sc.envelope.nu_factor * half
+
+    store: dict[str, list] = {k: [] for k in ("time", *SIGNALS, "chi_hat", "A_hat_error",
+                                              "chi0", "weight_norms")}
+    A0 = np.asarray(sc.leader.A0, float)
+
+    def record(ts: np.ndarray, X: np.ndarray, outs) -> None:
+        m = ts.size
+        agents = X[lay.n_weights: lay.leader.start].reshape(N, AGENT_BLOCK, m)
+        store["time"].append(ts)
+        store["eta"].append(agents[:, 0:3, :].transpose(2, 0, 1))
+        store["nu"].append(agents[:, 3:6, :].transpose(2, 0, 1))
+        store["chi_hat"].append(agents[:, 6:12, :].transpose(2, 0, 1))
+        Ahat = agents[:, 12:48, :]  # vec column-major
+        dA = Ahat - A0.ravel(order="F")[None, :, None]
+        store["A_hat_error"].append(np.linalg.norm(dA, axis=1).T)
+        store["chi0"].append(X[lay.leader, :].T)
+        for name, val in zip(("tau", "z1", "z2", "WS", "F", "eta_ref"), outs):
+            # map concatenates the 3×N blocks of the samples horizontally
+            v = np.asarray(val).reshape(3, N, m, order="F")
+            store[name].append(v.transpose(2, 1, 0))
+        if lay.with_weights:
+            Wn = X[: lay.n_weights].reshape(N, 3, nn, m)
+            store["weight_norms"].append(np.linalg.norm(Wn, axis=2).transpose(2, 0, 1))
+        else:
+            store["weight_norms"].append(np.zeros((m, N, 3)))
+
+    def check(ts: np.ndarray, X: np.ndarray) -> dict | None:
+        bad = ~np.isfinite(X) | (np.abs(X) > sc.envelope.max_abs)
+        agents = X[lay.n_weights: lay.leader.start].reshape(N, AGENT_BLOCK, -1)
+        nu_dev = np.abs(agents[:, 3:6, :] - centre[None, :, None]) > nu_limit[None, :, None]
+        cols = np.where(bad.any(axis=0) | nu_dev.any(axis=(0, 1)))[0]
+        if cols.size == 0:
+            return None
+        c = cols[0]
+        if bad[:, c].any():
+            k = int(np.where(bad[:, c])[0][0])
+            reason = "non-finite state" if not np.isfinite(X[k, c]) else \
+                f"|state| > envelope.max_abs = {sc.envelope.max_abs:g}"
+        else:
+            i, comp = map(int, np.argwhere(nu_dev[:, :, c])[0])
+            k = lay.field(i + 1, "nu").start + comp
+            reason = (f"|nu[{comp}] - {centre[comp]:g}| > envelope.nu_factor x lattice half-width "
+                      f"= {nu_limit[comp]:g} (the RBF network cannot represent F out there)")
+        agent, label = lay.describe(k)
+        return {"time": float(ts[c]), "agent": agent, "state": label, "index": int(k),
+                "value": float(X[k, c]), "reason": reason}
+
+    # t = 0 sample
+    x = x_init
+    outs0 = outputs1(x, p)
+    record(np.array([0.0]), x[:, None], [np.asarray(o) for o in outs0])
+    diagnosis = check(np.array([0.0]), x[:, None])
+    status = "ok" if diagnosis is None else "diverged"
+    totals: dict[str, float] = {}
+    t_prev, w_prev = 0.0, x[: lay.n_weights]
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=round(duration, 6), unit="s", desc=f"{sc.name}:{network.mode}",
+                   leave=False, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]")
+    t_wall = time.perf_counter()
+    k = 0
+    while status == "ok" and k < n_chunks:
+        t_start = k * chunk
+        try:
+            res = integ(x0=x, p=p)
+        except RuntimeError as exc:
+            st = integ.stats()
+            diagnosis = _diagnose_failure(network, f, x, p, t_start, chunk, so, st, str(exc), check)
+            status = "failed" if diagnosis.get("state") is None else "diverged"
+            break
+        st = integ.stats()
+        for key in ("nsteps", "nfevals", "nlinsetups", "netfails", "nncfails", "nniters"):
+            totals[key] = totals.get(key, 0) + int(st.get(key, 0))
+        totals["rhs_wall_s"] = totals.get("rhs_wall_s", 0.0) + float(st.get("t_wall_daeF", 0.0))
+        X = np.asarray(res["xf"])
+        ts = t_start + grid
+        diag = check(ts, X)
+        if diag is not None:
+            cut = int(np.searchsorted(ts, diag["time"]))
+            X, ts = X[:, :cut], ts[:cut]
+            diagnosis, status = diag, "diverged"
+            diagnosis["solver_stats"] = dict(totals)
+        if ts.size:
+            omap = outputs if ts.size == n_out else network.outputs.map(ts.size)
+            outs = omap(X, np.tile(p[:, None], (1, ts.size)))
+            record(ts, X, [np.asarray(o) for o in outs])
+            if lay.with_weights:
+                tt = np.concatenate([[t_prev], ts])
+                WW = np.concatenate([w_prev[:, None], X[: lay.n_weights]], axis=1)
+                for b in period_bins:
+                    if b.b > t_prev and b.a < ts[-1]:
+                        b.add(tt, WW)
+                if win is not None:
+                    win.add(tt, WW)
+                w_prev = X[: lay.n_weights, -1]
+            t_prev = float(ts[-1])
+            x = X[:, -1]
+        if bar is not None:
+            bar.update(round(chunk, 6))
+        k += 1
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - t_wall
+
+    cat = {key: np.concatenate(v, axis=0) for key, v in store.items()}
+    done_periods = [b for b in period_bins if b.b <= t_prev + 1e-6]
+    pmw = np.array([_unpack(b.mean(), N, nn) for b in done_periods]) if done_periods \
+        else np.zeros((0, N, nn, 3))
+    wmw = None
+    if win is not None and status == "ok":
+        wmw = _unpack(win.mean(), N, nn)
+    totals.update({"create_s": create_s, "wall_s": wall, "n_chunks": k,
+                   "n_states": lay.size, "method": so.method, "rtol": so.rtol, "atol": so.atol})
+    return SimulationResult(
+        mode=network.mode,
+        period=T,
+        offsets=np.array([a.offset for a in sc.agents], float),
+        time=cat["time"],
+        eta=cat["eta"], nu=cat["nu"], tau=cat["tau"], z1=cat["z1"], z2=cat["z2"],
+        WS=cat["WS"], F=cat["F"], eta_ref=cat["eta_ref"],
+        chi_hat=cat["chi_hat"], A_hat_error=cat["A_hat_error"], chi0=cat["chi0"],
+        weight_norms=cat["weight_norms"],
+        period_mean_weights=pmw,
+        window_mean_weights=wmw,
+        window=tuple(window) if window is not None else None,
+        final_state=x,
+        status=status,
+        diagnosis=diagnosis,
+        stats=totals,
+    )
+
+
+def _unpack(vec: np.ndarray, N: int, nn: int) -> np.ndarray:
+    return vec.reshape(N, 3, nn).transpose(0, 2, 1)
+
+
+_CVODES_FLAGS = {
+    "CV_TOO_MUCH_WORK": "too many steps (solver.max_num_steps) in one chunk",
+    "CV_ERR_FAILURE": "error test failed repeatedly or the step shrank to solver.min_step",
+    "CV_CONV_FAILURE": "corrector convergence failed repeatedly",
+    "CV_RHSFUNC_FAIL": "the right-hand side failed (non-finite values)",
+    "CV_REPTD_RHSFUNC_ERR": "the right-hand side failed repeatedly (non-finite values)",
+    "CV_TOO_MUCH_ACC": "the requested accuracy is out of reach",
+}
+
+
+def _cvodes_flag(message: str) -> str:
+    import re
+
+    m = re.search(r'returned "(\w+)"', message)
+    if m is None:
+        return message.strip().splitlines()[-1][:300]
+    flag = m.group(1)
+    return f"{flag} ({_CVODES_FLAGS.get(flag, 'see the CVODES documentation')})"
+
+
+def _diagnose_failure(network, f, x, p, t_start, chunk, so, stats, message, check) -> dict:
+    """Locate a CVODES failure: re-integrate the chunk in small pieces to the last good state."""
+    lay = network.layout
+    info = {"time": float(t_start + stats.get("tcur", 0.0)) if math.isfinite(stats.get("tcur", math.nan))
+            else float(t_start), "agent": None, "state": None, "value": None,
+            "reason": f"CVODES failed: {_cvodes_flag(message)}",
+            "solver_stats": {k: stats[k] for k in ("nsteps", "nfevals", "netfails", "nncfails")
+                             if k in stats}}
+    # fine pieces: find the first piece whose end is bad or which fails
+    n = 50
+    xs = ca.MX.sym("x", lay.size)
+    ps = ca.MX.sym("p", network.n_params)
+    h = chunk / n
+    try:
+        fine = ca.integrator("diagnose", "cvodes", {"x": xs, "p": ps, "ode": f(xs, ps)}, 0.0,
+                             [h], integrator_options(so))
+    except RuntimeError:
+        return info
+    xk = x
+    for j in range(n):
+        try:
+            xn = np.asarray(fine(x0=xk, p=p)["xf"]).ravel()
+        except RuntimeError:
+            xn = None
+        if xn is None or not np.all(np.isfinite(xn)):
+            # the state that grows fastest over the last good piece is the culprit
+            rate = np.abs(np.asarray(f(xk, p)).ravel())
+            k = int(np.nanargmax(np.where(np.isfinite(rate), rate, np.inf)))
+            agent, label = lay.describe(k)
+            info.update({"time": float(t_start + j * h), "agent": agent, "state": label,
+                         "index": k, "value": float(xk[k]),
+                         "reason": info["reason"] + f"; last finite state at t = {t_start + j * h:.6g} s, "
+                         f"fastest-growing state {label} of agent {agent} (|dx/dt| = {rate[k]:.3g})"})
+            return info
+        d = check(np.array([t_start + (j + 1) * h]), xn[:, None])
+        if d is not None:
+            d["reason"] += "; " + info["reason"]
+            d["solver_stats"] = info["solver_stats"]
+            return d
+        xk = xn
+    return info
