@@ -27,7 +27,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .errors import ScenarioError
-from .expr import ExpressionError, check_expression
+from .expr import ExpressionError, check_expression, evaluate_expression
 
 __all__ = [
     "Hydrodynamics",
@@ -44,8 +44,13 @@ __all__ = [
     "load_scenario",
     "scenario_from_dict",
     "scenario_to_dict",
+    "validate",
     "ScenarioWarning",
+    "MAX_NEURONS",
 ]
+
+#: Largest lattice accepted: the learning state holds 3·N_n weights per agent.
+MAX_NEURONS = 100_000
 
 PRESETS: tuple[str, ...] = ("scaled", "paper")
 
@@ -345,14 +350,19 @@ class Scenario:
         data = scenario_to_dict(self)
         for key, value in updates.items():
             node = data
-            parts = key.split(".")
-            for p in parts[:-1]:
-                node = node[int(p)] if isinstance(node, list) else node.setdefault(p, {})
-            last = parts[-1]
-            if isinstance(node, list):
-                node[int(last)] = value
-            else:
-                node[last] = value
+            parts = str(key).split(".")
+            try:
+                for p in parts[:-1]:
+                    node = node[int(p)] if isinstance(node, list) else node.setdefault(p, {})
+                last = parts[-1]
+                if isinstance(node, list):
+                    node[int(last)] = value
+                elif isinstance(node, dict):
+                    node[last] = value
+                else:
+                    raise TypeError
+            except (ValueError, IndexError, TypeError, AttributeError):
+                raise ScenarioError(str(key), "no such field to update") from None
         return scenario_from_dict(data, source=f"{self.name} with updates")
 
     def structure_hash(self) -> str:
@@ -377,6 +387,7 @@ class _Reader:
         self.used: set[str] = set()
 
     def _p(self, key: str) -> str:
+        key = _key(key)
         return f"{self.path}.{key}" if self.path else key
 
     def has(self, key: str) -> bool:
@@ -394,13 +405,15 @@ class _Reader:
         val = self.raw(key, default)
         return _number(val, self._p(key), positive=positive, nonneg=nonneg)
 
-    def integer(self, key, default=..., minimum=None) -> int:
+    def integer(self, key, default=..., minimum=None, maximum=None) -> int:
         val = self.raw(key, default)
         path = self._p(key)
         if isinstance(val, bool) or not isinstance(val, int):
             raise ScenarioError(path, f"must be an integer, got {_tname(val)}")
         if minimum is not None and val < minimum:
             raise ScenarioError(path, f"must be >= {minimum}, got {val}")
+        if maximum is not None and val > maximum:
+            raise ScenarioError(path, f"must be <= {maximum}, got {val}")
         return int(val)
 
     def vector(self, key, n, default=...) -> tuple[float, ...]:
@@ -454,14 +467,27 @@ class _Reader:
                 raise ScenarioError(self._p(key), f"unknown key{hint}")
 
 
+def _key(key: Any) -> str:
+    """A key as written in a TOML path: bare if it can be, else a quoted string."""
+    text = str(key)
+    if text and all(c.isascii() and (c.isalnum() or c in "_-") for c in text):
+        return text
+    return json.dumps(text)
+
+
 def _tname(v: Any) -> str:
-    return {dict: "table", list: "array", str: "string", bool: "boolean"}.get(type(v), type(v).__name__)
+    names = {dict: "table", list: "array", tuple: "array", str: "string", bool: "boolean",
+             int: "integer", float: "float", type(None): "None"}
+    return names.get(type(v), type(v).__name__)
 
 
 def _number(val, path, positive=False, nonneg=False) -> float:
     if isinstance(val, bool) or not isinstance(val, (int, float)):
         raise ScenarioError(path, f"must be a number, got {_tname(val)}")
-    x = float(val)
+    try:
+        x = float(val)
+    except OverflowError:
+        raise ScenarioError(path, "must be finite, got an integer too large for a float") from None
     if not math.isfinite(x):
         raise ScenarioError(path, f"must be finite, got {x}")
     if positive and not x > 0:
@@ -521,8 +547,30 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
     ScenarioError
         Naming the TOML path and the rule of the first problem found.
     """
+    sc = _build(data)
+    _check_rules(sc)
+    return sc
+
+
+_NAME_FORBIDDEN = set('/\\:*?"<>|')
+
+
+def _check_name(name: str) -> str:
+    bad = sorted({c for c in name if c in _NAME_FORBIDDEN or not c.isprintable()})
+    if not name.strip() or name.strip(".") == "" or bad:
+        what = f" (contains {', '.join(map(repr, bad))})" if bad else ""
+        raise ScenarioError(
+            "name", f"must be a non-empty name usable as a folder name (it names runs/<name>){what}, "
+                    f"got {name!r}")
+    return name
+
+
+def _build(data: Any) -> Scenario:
+    """Per-field checks (keys, types, shapes, finiteness, graph entries); no cross-field rules."""
+    if not isinstance(data, Mapping):
+        raise ScenarioError("<root>", f"must be a table, got {_tname(data)}")
     root = _Reader(copy.deepcopy(dict(data)), "")
-    name = root.string("name", "custom")
+    name = _check_name(root.string("name", "custom"))
     description = root.string("description", "")
 
     # base vehicle, then agents that scale and/or override it
@@ -537,6 +585,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
         ar = _Reader(a, f"agents[{k}]")
         aid = ar.integer("id", k + 1, minimum=1)
         scale = ar.number("scale", 1.0, positive=True)
+        if base is None and ar.has("scale"):
+            raise ScenarioError(f"agents[{k}].scale", "scales the [vehicle] table, which is missing")
         hyd = ar.sub("hydro")
         if base is None and not hyd.table:
             raise ScenarioError(f"agents[{k}].hydro", "required when there is no [vehicle] table")
@@ -547,7 +597,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
         delta = []
         for c, s in enumerate(delta_raw):
             if isinstance(s, (int, float)) and not isinstance(s, bool):
-                s = repr(float(s))
+                s = repr(_number(s, f"agents[{k}].delta[{c}]"))
             try:
                 check_expression(s)
             except ExpressionError as exc:
@@ -653,7 +703,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
         atol=so.number("atol", ds.atol),
         output_dt=so.number("output_dt", ds.output_dt),
         chunk_s=so.number("chunk_s", ds.chunk_s),
-        max_num_steps=so.integer("max_num_steps", ds.max_num_steps, minimum=1),
+        max_num_steps=so.integer("max_num_steps", ds.max_num_steps, minimum=1, maximum=2**31 - 1),
         min_step=so.number("min_step", ds.min_step, positive=True),
         compile=so.boolean("compile", ds.compile),
     )
@@ -680,22 +730,112 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Scena
         envelope=envelope,
         description=description,
     )
-    validate(sc)
     return sc
 
 
 def _is_spd(M: np.ndarray) -> bool:
+    if not np.all(np.isfinite(M)):
+        return False
     if not np.allclose(M, M.T, rtol=0, atol=1e-12 * max(1.0, np.abs(M).max())):
         return False
-    return bool(np.linalg.eigvalsh(M).min() > 0)
+    try:
+        return bool(np.linalg.eigvalsh(M).min() > 0)
+    except np.linalg.LinAlgError:
+        return False
+
+
+def _eigs(M: np.ndarray, symmetric: bool) -> list:
+    if not np.all(np.isfinite(M)):
+        return ["non-finite entries"]
+    try:
+        lam = np.linalg.eigvalsh(M) if symmetric else np.linalg.eigvals(M).real
+    except np.linalg.LinAlgError:
+        return ["not computable"]
+    return np.round(lam, 6).tolist()
+
+
+def _plain(v: Any) -> Any:
+    """numpy arrays/scalars and tuples as the TOML-shaped Python values the loader reads."""
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _need(obj: Any, cls: type, path: str) -> Any:
+    if not isinstance(obj, cls):
+        raise ScenarioError(path, f"must be a {cls.__name__}, got {type(obj).__name__}")
+    return obj
+
+
+def _fields(obj: Any) -> dict:
+    return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+
+
+def _as_toml_dict(sc: "Scenario") -> dict:
+    """A Python-built scenario as the dict the loader checks (no assumption on field types)."""
+    agents_in = sc.agents
+    if not isinstance(agents_in, (list, tuple)):
+        raise ScenarioError("agents", f"must be a tuple of Agent, got {_tname(agents_in)}")
+    agents = []
+    for k, a in enumerate(agents_in):
+        _need(a, Agent, f"agents[{k}]")
+        _need(a.hydro, Hydrodynamics, f"agents[{k}].hydro")
+        agents.append({"id": _plain(a.id), "hydro": _fields(a.hydro), "delta": _plain(a.delta),
+                       "eta0": _plain(a.eta0), "nu0": _plain(a.nu0), "offset": _plain(a.offset)})
+    lead = _need(sc.leader, Leader, "leader")
+    leader = {"A0": _plain(lead.A0), "chi0": _plain(lead.chi0)}
+    if lead.period_s is not None:
+        leader["period_s"] = _plain(lead.period_s)
+    lat = _need(sc.lattice, Lattice, "rbf")
+    return {
+        "name": sc.name,
+        "description": sc.description,
+        "agents": agents,
+        "graph": {"edges": _plain(sc.edges)},
+        "leader": leader,
+        "gains": _fields(_need(sc.gains, Gains, "gains")),
+        "rbf": _fields(lat),
+        "phases": _fields(_need(sc.phases, Phases, "phases")),
+        "solver": _fields(_need(sc.solver, SolverSettings, "solver")),
+        "envelope": _fields(_need(sc.envelope, Envelope, "envelope")),
+    }
 
 
 def validate(sc: Scenario) -> None:
-    """Check the rules that span fields; raise :class:`ScenarioError` on the first broken one.
+    """Check a scenario built in Python exactly as :func:`scenario_from_dict` checks TOML.
 
-    Also warns (:class:`ScenarioWarning`) when the lattice box does not contain the
-    leader's velocity orbit.
+    Every field is checked for type, shape and finiteness (errors name the TOML path the
+    field would have, e.g. ``agents[1].offset``), then the rules that span fields.
+    ``Scenario(...)`` itself does not validate (the check module builds deliberately
+    broken scenarios); :func:`load_scenario`, :func:`load_preset`, :meth:`Scenario.replace`
+    and :meth:`Scenario.with_updates` do.
+
+    Raises
+    ------
+    ScenarioError
+        On the first broken rule. Also warns (:class:`ScenarioWarning`) when the lattice
+        box does not contain the leader's velocity orbit.
     """
+    _need(sc, Scenario, "<root>")
+    built = _build(_as_toml_dict(sc))
+    for k, a in enumerate(sc.agents):
+        if a.id != k + 1:
+            raise ScenarioError(f"agents[{k}].id", f"agents must be in id order 1..{sc.n_agents}; "
+                                f"position {k} holds id {a.id}")
+    _check_rules(built)
+
+
+def _check_rules(sc: Scenario) -> None:
+    """The rules that span fields, on a scenario whose fields passed :func:`_build`."""
+    with np.errstate(all="ignore"):  # absurd magnitudes are reported, not warned about
+        _check_rules_impl(sc)
+
+
+def _check_rules_impl(sc: Scenario) -> None:
     from .upper.graph import Digraph  # local: graph imports nothing from here
 
     for k, a in enumerate(sc.agents):
@@ -704,7 +844,7 @@ def validate(sc: Scenario) -> None:
             raise ScenarioError(
                 f"agents[{k}].hydro",
                 f"mass matrix M (m - X_udot, m - Y_vdot, m*x_g - Y_rdot, I_z - N_rdot) must be "
-                f"symmetric positive definite; eigenvalues {np.round(np.linalg.eigvalsh(M), 6).tolist()}",
+                f"symmetric positive definite; eigenvalues {_eigs(M, True)}",
             )
     g = sc.gains
     for key in ("beta1", "beta2", "Gamma", "sigma"):
@@ -718,8 +858,7 @@ def validate(sc: Scenario) -> None:
         if not _is_spd(K):
             raise ScenarioError(
                 f"gains.{key}",
-                f"must be symmetric positive definite; eigenvalues "
-                f"{np.round(np.linalg.eigvals(K).real, 6).tolist()}",
+                f"must be symmetric positive definite; eigenvalues {_eigs(K, False)}",
             )
     A0 = np.asarray(sc.leader.A0, dtype=float)
     if A0.shape != (6, 6) or not np.all(np.isfinite(A0)):
@@ -741,9 +880,14 @@ def validate(sc: Scenario) -> None:
         if lat.nodes[k] < 2:
             raise ScenarioError(f"rbf.nodes[{k}]", f"must be >= 2 nodes per axis, got {lat.nodes[k]}")
         if not lat.upper[k] > lat.lower[k]:
-            raise ScenarioError(f"rbf.upper[{k}]", f"must exceed rbf.lower[{k}] ({lat.lower[k]})")
+            raise ScenarioError(f"rbf.upper[{k}]", f"must exceed rbf.lower[{k}] ({lat.lower[k]}), "
+                                                   f"got {lat.upper[k]}")
         if not lat.widths[k] > 0:
             raise ScenarioError(f"rbf.widths[{k}]", f"must be positive, got {lat.widths[k]}")
+    n_neurons = math.prod(lat.nodes)
+    if n_neurons > MAX_NEURONS:
+        raise ScenarioError("rbf.nodes", f"lattice of {n_neurons} neurons is too large "
+                                         f"(at most {MAX_NEURONS}; the state holds 3 weights per neuron and agent)")
 
     ph = sc.phases
     for key in ("learning_s", "experience_s", "window_periods", "metric_periods"):
@@ -752,8 +896,10 @@ def validate(sc: Scenario) -> None:
             raise ScenarioError(f"phases.{key}", f"must be positive, got {val}")
     try:
         T = sc.leader.period
-    except ScenarioError:
-        raise
+    except np.linalg.LinAlgError:
+        raise ScenarioError("leader.A0", "eigenvalues cannot be computed (entries too large)") from None
+    if not (math.isfinite(T) and T > 0):
+        raise ScenarioError("leader.period_s", f"the leader period must be positive and finite, got {T}")
     if ph.window_periods * T > ph.learning_s + 1e-9:
         raise ScenarioError(
             "phases.window_periods",
@@ -767,14 +913,30 @@ def validate(sc: Scenario) -> None:
         if not val > 0:
             raise ScenarioError(f"solver.{key}", f"must be positive, got {val}")
     if so.chunk_s < so.output_dt:
-        raise ScenarioError("solver.chunk_s", f"must be >= solver.output_dt ({so.output_dt})")
+        raise ScenarioError("solver.chunk_s", f"must be >= solver.output_dt ({so.output_dt}), got {so.chunk_s}")
+    if so.min_step >= so.output_dt:
+        raise ScenarioError("solver.min_step", f"must be smaller than solver.output_dt ({so.output_dt}), "
+                                               f"got {so.min_step}")
     en = sc.envelope
     for key in ("nu_factor", "max_abs"):
         if not getattr(en, key) > 0:
             raise ScenarioError(f"envelope.{key}", f"must be positive, got {getattr(en, key)}")
 
+    # Δ_i must be finite where the run starts (else the first right-hand side is inf/nan)
+    for k, a in enumerate(sc.agents):
+        state = dict(zip(("x", "y", "psi", "u", "v", "r"), (*a.eta0, *a.nu0)))
+        for c, text in enumerate(a.delta):
+            val = evaluate_expression(text, state)
+            if not math.isfinite(val):
+                raise ScenarioError(
+                    f"agents[{k}].delta[{c}]",
+                    f"{text!r} is {val} at the agent's initial state (eta0, nu0); it must be finite")
+
     # the leader's velocity orbit should lie inside the box (eq. 15 needs a compact set)
-    lo, hi = _leader_velocity_range(A0, np.asarray(sc.leader.chi0, float), T)
+    try:
+        lo, hi = _leader_velocity_range(A0, np.asarray(sc.leader.chi0, float), T)
+    except (ValueError, np.linalg.LinAlgError, OverflowError):  # orbit not computable: no warning
+        return
     if np.any(lo < np.asarray(lat.lower)) or np.any(hi > np.asarray(lat.upper)):
         warnings.warn(
             f"rbf lattice box {list(lat.lower)}..{list(lat.upper)} does not contain the leader's "
@@ -857,7 +1019,9 @@ def load_scenario(path: str | Path) -> Scenario:
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ScenarioError("", f"cannot read scenario file {str(p)!r}: {exc.strerror}") from None
+        raise ScenarioError("", f"cannot read scenario file {str(p)!r}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError("", f"{p}: not valid TOML: not UTF-8 text (byte {exc.start})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -1,0 +1,124 @@
+"""Host builds of the generated C: shared libraries for the tests and the SIL loop.
+
+The flags are the firmware's: ``-std=c99 -Wall -Wextra -Werror -pedantic``. CasADi's
+generated functions all share one ABI, ``f(arg, res, iw, w, mem)``, and leaf functions do
+not use ``iw``, ``w`` or ``mem``, so the *generated* units alone add
+``-Wno-unused-parameter`` (:data:`GENERATED_EXTRA`); hand-written C gets no exception.
+The single-precision unit adds ``-Wdouble-promotion -Wfloat-conversion`` (:data:`F32_EXTRA`):
+any double arithmetic left in it is a build error.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Iterable, Sequence
+
+__all__ = [
+    "STRICT_FLAGS",
+    "GENERATED_EXTRA",
+    "F32_EXTRA",
+    "ALLOCATORS",
+    "BuildError",
+    "cc",
+    "unit_flags",
+    "compile_objects",
+    "build_shared",
+    "undefined_symbols",
+    "allocation_symbols",
+]
+
+#: Flags of every C file of the export (the issue's list).
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
+#: Added for CasADi-generated units only (fixed ABI with parameters a leaf does not use).
+GENERATED_EXTRA = ("-Wno-unused-parameter",)
+#: Added for the single-precision unit: no implicit float→double anywhere.
+F32_EXTRA = ("-Wdouble-promotion", "-Wfloat-conversion")
+#: Symbols whose presence would mean dynamic allocation.
+ALLOCATORS = frozenset({"malloc", "calloc", "realloc", "free", "aligned_alloc",
+                        "posix_memalign", "memalign", "valloc", "pvalloc", "reallocarray",
+                        "sbrk", "brk", "mmap", "alloca"})
+
+
+class BuildError(RuntimeError):
+    """A compiler or tool invocation failed; the message carries its stderr."""
+
+
+def cc() -> str:
+    """The host C compiler: ``$CC`` or ``gcc``."""
+    return os.environ.get("CC", "gcc")
+
+
+def unit_flags(unit: str) -> list[str]:
+    """Warning flags for one C unit (generated units get :data:`GENERATED_EXTRA`)."""
+    flags = list(STRICT_FLAGS)
+    if unit.startswith("fl_") and not unit.startswith("fl_registry"):
+        flags += GENERATED_EXTRA
+    if unit.endswith("_f32"):
+        flags += F32_EXTRA
+    return flags
+
+
+def compile_objects(sources: Iterable[Path], obj_dir: Path, flags: Sequence[str] = ("-O2",),
+                    compiler: str | None = None, include: Sequence[Path] = ()) -> list[Path]:
+    """Compile C sources to objects, in parallel (one process per source).
+
+    Raises
+    ------
+    BuildError
+        With the compiler's output if any source fails.
+    """
+    obj_dir = Path(obj_dir)
+    obj_dir.mkdir(parents=True, exist_ok=True)
+    compiler = compiler or cc()
+    procs = []
+    for src in sources:
+        src = Path(src)
+        obj = obj_dir / (src.stem + ".o")
+        cmd = [compiler, *unit_flags(src.stem), *flags, *[f"-I{p}" for p in include],
+               "-c", str(src), "-o", str(obj)]
+        procs.append((cmd, obj, subprocess.Popen(cmd, stdout=subprocess.PIPE,
+                                                 stderr=subprocess.STDOUT, text=True)))
+    objs = []
+    errors = []
+    for cmd, obj, p in procs:
+        out, _ = p.communicate()
+        if p.returncode != 0:
+            errors.append(f"$ {' '.join(cmd)}\n{out[-4000:]}")
+        objs.append(obj)
+    if errors:
+        raise BuildError("\n".join(errors))
+    return objs
+
+
+def build_shared(generated: Path, units: Sequence[str], out: Path,
+                 flags: Sequence[str] = ("-O2",)) -> Path:
+    """Build ``out`` (a shared library) from ``generated/<unit>.c`` for ``units``.
+
+    Position-independent code, the strict flags, ``-lm``. Used by the tests
+    (``casadi.external``) and the SIL loop (ctypes).
+    """
+    out = Path(out)
+    objs = compile_objects([Path(generated) / f"{u}.c" for u in units], out.parent / "obj",
+                           [*flags, "-fPIC"])
+    cmd = [cc(), "-shared", *map(str, objs), "-o", str(out), "-lm"]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise BuildError(f"$ {' '.join(cmd)}\n{p.stderr[-4000:]}")
+    return out
+
+
+def undefined_symbols(obj: Path, nm: str = "nm") -> set[str]:
+    """Undefined (imported) symbols of an object file, from ``nm -u``."""
+    tool = shutil.which(nm)
+    if tool is None:
+        raise BuildError(f"{nm} not found")
+    p = subprocess.run([tool, "-u", str(obj)], capture_output=True, text=True, check=True)
+    return {line.split()[-1] for line in p.stdout.splitlines() if line.strip()}
+
+
+def allocation_symbols(obj: Path, nm: str = "nm") -> set[str]:
+    """The allocator symbols (:data:`ALLOCATORS`) an object imports: must be empty."""
+    return {s for s in undefined_symbols(obj, nm) if s.split("@")[0] in ALLOCATORS}

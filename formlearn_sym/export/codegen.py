@@ -1,0 +1,448 @@
+"""``formlearn codegen``: generate the embedded C of a scenario, with a manifest.
+
+Pipeline (acados-style: describe → generate → render → build → load):
+
+1. the Functions of :mod:`formlearn_sym.export.firmware` (building blocks and firmware
+   steps) are generated with CasADi's C code generator (``with_header``, no ``main``,
+   no ``with_mem``) into ``fl_blocks.c/.h`` and ``fl_firmware.c/.h``;
+2. a single-precision copy of the firmware, ``fl_firmware_f32.c/.h`` (C names ``fl32_*``),
+   is generated with ``casadi_real=float`` and then made single precision on purpose:
+   CasADi's option only changes the typedef, so every floating literal gets an ``f``
+   suffix and every libm call its ``f`` variant (:func:`to_single_precision`); the build
+   proves it with ``-Wdouble-promotion -Wfloat-conversion -Werror`` and, on ARM, by the
+   absence of software double routines (``__aeabi_d*``);
+3. ``formlearn_fw.h`` / ``formlearn_fw_f32.h`` (scenario constants, slot tables, the
+   discretization), ``fl_registry*.c/.h`` (a table of the generated functions for the C
+   test driver), a byte copy of the weights and ``manifest.json``.
+
+Everything is byte-deterministic: no timestamps, sorted JSON, fixed CasADi options; the
+output depends only on the CasADi version (recorded, and checked by
+:mod:`formlearn_sym.export.freshness`), the scenario and the weights file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .. import __version__
+from ..errors import KnowledgeError, ScenarioError
+from ..scenario import Scenario, load_preset, load_scenario
+from ..upper.graph import Digraph
+from ..upper.observer import MESSAGE_SIZE, message_layout
+from .firmware import (
+    DISCRETIZATION,
+    block_functions,
+    firmware_functions,
+    make_kernels,
+    n_slots,
+)
+from .knowledge import file_sha256, load_knowledge
+
+__all__ = [
+    "CODEGEN_OPTIONS",
+    "MANIFEST_FORMAT",
+    "FILE_GROUPS",
+    "generate",
+    "unit_functions",
+    "load_generated",
+    "to_single_precision",
+    "read_manifest",
+    "add_codegen_arguments",
+    "codegen_command",
+]
+
+#: Options passed to :class:`casadi.CodeGenerator` (recorded in the manifest).
+CODEGEN_OPTIONS = {"with_header": True, "with_mem": False, "main": False, "verbose": True,
+                   "indent": 2, "casadi_int": "long long int"}
+#: Version of the manifest layout.
+MANIFEST_FORMAT = 1
+#: Generated C units and what goes in them.
+FILE_GROUPS = {
+    "fl_blocks": "building blocks: observer (3)(4), controller (16), adaptation (17), "
+                 "constant-weight controller (27) per agent, plant (1) per agent",
+    "fl_firmware": "firmware steps per agent (double precision), boot message, virtual leader",
+    "fl_firmware_f32": "the firmware in single precision (C names fl32_*)",
+}
+
+_MATH_FUNCTIONS = frozenset(
+    "exp expm1 log log1p sin cos tan asin acos atan atan2 sinh cosh tanh sqrt cbrt fabs "
+    "pow floor ceil fmod fmin fmax copysign erf erfc round trunc hypot".split())
+
+_TOKEN = re.compile(
+    r"(?P<comment>/\*.*?\*/|//[^\n]*)"
+    r"|(?P<string>\"(?:\\.|[^\"\\])*\")"
+    r"|(?P<ident>[A-Za-z_]\w*)"
+    r"|(?P<float>(?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?P<suffix>[fFlL]?)"
+    r"|(?P<int>\d\w*)",
+    re.S,
+)
+
+
+def to_single_precision(source: str) -> str:
+    """Make CasADi C generated with ``casadi_real=float`` really single precision.
+
+    Floating literals outside comments and strings get an ``f`` suffix (so ``x*2.5``
+    stays in float instead of promoting to double), and calls of libm functions
+    (``exp(``, ``sin(`` …) become their float versions (``expf(`` …). Identifiers
+    such as ``casadi_expm1`` and integer literals are untouched.
+    """
+
+    def repl(m: re.Match) -> str:
+        if m.group("float") is not None:
+            return m.group("float") + (m.group("suffix") or "f")
+        ident = m.group("ident")
+        if ident is not None and ident in _MATH_FUNCTIONS:
+            rest = source[m.end():m.end() + 40].lstrip()
+            if rest.startswith("("):
+                return ident + "f"
+        return m.group(0)
+
+    return _TOKEN.sub(repl, source)
+
+
+def _generate_unit(name: str, functions: Sequence[ca.Function], out: Path,
+                   options: dict) -> None:
+    cg = ca.CodeGenerator(f"{name}.c", dict(options))
+    for f in functions:
+        cg.add(f)
+    cg.generate(str(out) + os.sep)
+
+
+_SZ = re.compile(r"#define (\w+)_SZ_(ARG|RES|IW|W) (\d+)")
+
+
+def _work_sizes(header: str) -> dict[str, dict[str, int]]:
+    sizes: dict[str, dict[str, int]] = {}
+    for fname, kind, val in _SZ.findall(header):
+        sizes.setdefault(fname, {})[f"sz_{kind.lower()}"] = int(val)
+    return sizes
+
+
+def _io(f: ca.Function, inputs: bool) -> list[dict]:
+    n = f.n_in() if inputs else f.n_out()
+    rows = []
+    for k in range(n):
+        sp = f.sparsity_in(k) if inputs else f.sparsity_out(k)
+        rows.append({"name": f.name_in(k) if inputs else f.name_out(k),
+                     "shape": [sp.size1(), sp.size2()], "nnz": sp.nnz(), "dense": sp.is_dense()})
+    return rows
+
+
+def _registry(prefix_unit: str, headers: Sequence[str], names: Sequence[str]) -> tuple[str, str]:
+    guard = f"{prefix_unit.upper()}_H"
+    h = [f"/* Table of the generated functions, for the C test driver (formlearn_sym). */",
+         f"#ifndef {guard}", f"#define {guard}"]
+    h += [f'#include "{hd}"' for hd in headers]
+    h += ["",
+          "typedef struct {",
+          "  const char* name;",
+          "  int (*eval)(const casadi_real** arg, casadi_real** res, casadi_int* iw, "
+          "casadi_real* w, int mem);",
+          "  int (*work)(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, "
+          "casadi_int* sz_w);",
+          "  casadi_int (*n_in)(void);",
+          "  casadi_int (*n_out)(void);",
+          "  const casadi_int* (*sparsity_in)(casadi_int i);",
+          "  const casadi_int* (*sparsity_out)(casadi_int i);",
+          "} fl_function_entry;",
+          "",
+          f"extern const fl_function_entry {prefix_unit}[];",
+          f"extern const int {prefix_unit}_size;",
+          "",
+          f"#endif /* {guard} */", ""]
+    c = [f'#include "{prefix_unit}.h"', "", f"const fl_function_entry {prefix_unit}[] = {{"]
+    for n in names:
+        c.append(f'  {{"{n}", {n}, {n}_work, {n}_n_in, {n}_n_out, {n}_sparsity_in, '
+                 f'{n}_sparsity_out}},')
+    c += ["};", f"const int {prefix_unit}_size = {len(names)};", ""]
+    return "\n".join(h), "\n".join(c)
+
+
+def _c_comment(text: str) -> str:
+    return "\n".join((" * " + line).rstrip() for line in text.rstrip("\n").split("\n"))
+
+
+def _api_header(scenario: Scenario, prefix: str, unit: str, sizes: dict, names: Sequence[str],
+                source: dict, weights_sha: str | None) -> str:
+    P = prefix.upper()
+    graph = Digraph(scenario.n_agents, scenario.edges)
+    K = n_slots(scenario)
+    real = "float" if prefix == "fl32" else "double"
+
+    def lits(values) -> str:
+        suffix = "f" if real == "float" else ""
+        return "{" + ", ".join(f"{float(v)!r}{suffix}" for v in values) + "}"
+    lay = message_layout()
+    lines = [
+        "/* formlearn firmware API (generated by formlearn_sym; do not edit).",
+        " *",
+        f" * Scenario {scenario.name!r} ({_source_text(source)}), structure hash "
+        f"{scenario.structure_hash()}; CasADi {ca.__version__}; casadi_real = {real}.",
+        f" * Weights W_bar (experience steps): "
+        + (f"weights.npz, sha256 {weights_sha[:16]}" if weights_sha else "none"),
+        " *",
+        f" * Per agent i (C names {prefix}_step_learning_<i>, {prefix}_step_experience_<i>):",
+        " *   in : h, nbr_msgs[48 x K], nbr_weights[K], eta[3], nu[3], chi_hat[6],",
+        " *        A_hat[6x6] (column-major), W[N_n x 3] (learning only, column-major)",
+        " *   out: tau[3], chi_hat_next[6], A_hat_next[6x6], W_next (learning only),",
+        " *        msg[48] (this agent's broadcast for t_{k+1}), z1[3] (tracking error at t_k)",
+        f" * {prefix}_message(nbr_msgs, nbr_weights, chi_hat, A_hat) -> msg: boot message.",
+        f" * {prefix}_leader_step(h, chi0) -> (chi0_next, msg), {prefix}_leader_message(chi0)"
+        " -> msg:",
+        " *   the virtual leader (2).",
+        " * Calling convention (CasADi): f(arg, res, iw, w, 0) with arg/res arrays of",
+        " * pointers of length <f>_SZ_ARG/<f>_SZ_RES and caller-provided work arrays",
+        " * iw[<f>_SZ_IW], w[<f>_SZ_W]; no allocation, no static mutable state, reentrant.",
+        " *",
+        _c_comment(DISCRETIZATION),
+        " *",
+        f" * Message m = [chi_hat ({lay['chi_hat'].start}..{lay['chi_hat'].stop - 1}), "
+        f"vec A_hat ({lay['A_hat'].start}..{lay['A_hat'].stop - 1}), "
+        f"chi_hat_dot ({lay['chi_hat_dot'].start}..{lay['chi_hat_dot'].stop - 1})].",
+        " */",
+        f"#ifndef {P}_FW_API_H",
+        f"#define {P}_FW_API_H",
+        "",
+        f'#include "{unit}.h"',
+        "",
+        f"#define {P}_N_AGENTS {scenario.n_agents}",
+        f"#define {P}_N_SLOTS {K}",
+        f"#define {P}_MSG_SIZE {MESSAGE_SIZE}",
+        f"#define {P}_N_NEURONS {scenario.lattice.size}",
+        f"#define {P}_W_SIZE {3 * scenario.lattice.size}",
+        "",
+        "/* Slot tables: node heard in each slot (0 = leader, -1 = unused) and weight a_ij. */",
+    ]
+    for a in scenario.agents:
+        nb = graph.neighbours(a.id)
+        nodes = [j for j, _ in nb] + [-1] * (K - len(nb))
+        ws = [w for _, w in nb] + [0.0] * (K - len(nb))
+        lines.append(f"#define {P}_SLOT_NODES_{a.id} {{{', '.join(str(j) for j in nodes)}}}")
+        lines.append(f"#define {P}_SLOT_WEIGHTS_{a.id} {lits(ws)}")
+    lines.append("")
+    lines.append("/* Scenario initial conditions (for examples and hardware-in-the-loop runs). */")
+    lines.append(f"#define {P}_CHI0 {lits(scenario.leader.chi0)}")
+    for a in scenario.agents:
+        lines.append(f"#define {P}_ETA0_{a.id} {lits(a.eta0)}")
+        lines.append(f"#define {P}_NU0_{a.id} {lits(a.nu0)}")
+    lines.append("")
+    lines.append("/* Largest work sizes over the functions of this unit (one static set serves all). */")
+    for kind in ("arg", "res", "iw", "w"):
+        mx = max(sizes[n][f"sz_{kind}"] for n in names)
+        lines.append(f"#define {P}_MAX_SZ_{kind.upper()} {mx}")
+    lines.append("")
+    lines.append(f"#endif /* {P}_FW_API_H */")
+    return "\n".join(lines) + "\n"
+
+
+def _source_text(source: dict) -> str:
+    if "preset" in source:
+        return f"preset {source['preset']}"
+    return f"scenario file {source.get('file')}"
+
+
+def unit_functions(scenario: Scenario, W_bar: np.ndarray | None) -> dict[str, list[ca.Function]]:
+    """The Functions of each generated unit (:data:`FILE_GROUPS`), by unit name."""
+    kern = make_kernels(scenario, "fl")
+    return {
+        "fl_blocks": block_functions(scenario, W_bar, kern),
+        "fl_firmware": firmware_functions(scenario, W_bar, "fl", kern),
+        "fl_firmware_f32": firmware_functions(scenario, W_bar, "fl32", make_kernels(scenario, "fl32")),
+    }
+
+
+def load_generated(directory: str | Path) -> tuple[Scenario, np.ndarray | None, dict]:
+    """Scenario, weights and manifest a generated directory was made from.
+
+    The scenario is reloaded from the preset or file the manifest names, the weights
+    from the directory's ``weights.npz``.
+    """
+    d = Path(directory)
+    manifest = read_manifest(d)
+    src = manifest["scenario"]
+    scenario = load_preset(src["preset"]) if "preset" in src else load_scenario(src["file"])
+    W = load_knowledge(d / manifest["weights"]["file"], scenario) if manifest["weights"] else None
+    return scenario, W, manifest
+
+
+def generate(scenario: Scenario, out_dir: str | Path, weights: str | Path | None = None,
+             source: dict | None = None) -> dict:
+    """Generate the C of ``scenario`` into ``out_dir``; return the manifest.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    out_dir : str or Path
+        Created if missing; files of a previous manifest there are replaced.
+    weights : str or Path, optional
+        Knowledge file (``W_bar``). Without it the experience variants (27) are omitted.
+    source : dict, optional
+        How the scenario was named, recorded for regeneration: ``{"preset": "scaled"}``
+        or ``{"file": "path.toml"}``.
+
+    Returns
+    -------
+    dict
+        The manifest, as written to ``out_dir/manifest.json``.
+
+    Raises
+    ------
+    KnowledgeError
+        If the weights do not fit the scenario.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    source = dict(source or {"preset": scenario.name})
+    W = load_knowledge(weights, scenario) if weights is not None else None
+
+    units = unit_functions(scenario, W)
+    opts = {"fl_blocks": dict(CODEGEN_OPTIONS, casadi_real="double"),
+            "fl_firmware": dict(CODEGEN_OPTIONS, casadi_real="double"),
+            "fl_firmware_f32": dict(CODEGEN_OPTIONS, casadi_real="float")}
+
+    old = read_manifest(out) if (out / "manifest.json").exists() else None
+    files: dict[str, bytes] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tdir = Path(tmp)
+        for unit, funcs in units.items():
+            _generate_unit(unit, funcs, tdir, opts[unit])
+        for unit in units:
+            for ext in (".c", ".h"):
+                text = (tdir / f"{unit}{ext}").read_text()
+                if unit == "fl_firmware_f32":
+                    text = to_single_precision(text)
+                files[f"{unit}{ext}"] = text.encode()
+
+    sizes = {}
+    for unit in units:
+        sizes.update(_work_sizes(files[f"{unit}.h"].decode()))
+
+    weights_sha = None
+    if weights is not None:
+        weights_sha = file_sha256(weights)
+    fw_names = [f.name() for f in units["fl_firmware"]]
+    fw32_names = [f.name() for f in units["fl_firmware_f32"]]
+    files["formlearn_fw.h"] = _api_header(scenario, "fl", "fl_firmware", sizes, fw_names,
+                                          source, weights_sha).encode()
+    files["formlearn_fw_f32.h"] = _api_header(scenario, "fl32", "fl_firmware_f32", sizes,
+                                              fw32_names, source, weights_sha).encode()
+    double_names = [f.name() for f in units["fl_blocks"]] + fw_names
+    rh, rc = _registry("fl_registry", ["fl_blocks.h", "fl_firmware.h"], double_names)
+    files["fl_registry.h"], files["fl_registry.c"] = rh.encode(), rc.encode()
+    rh, rc = _registry("fl_registry_f32", ["fl_firmware_f32.h"], fw32_names)
+    files["fl_registry_f32.h"], files["fl_registry_f32.c"] = rh.encode(), rc.encode()
+
+    functions = {}
+    for unit, funcs in units.items():
+        for f in funcs:
+            functions[f.name()] = {"unit": unit, **sizes[f.name()],
+                                   "inputs": _io(f, True), "outputs": _io(f, False)}
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "generator": f"formlearn_sym {__version__}",
+        "casadi_version": ca.__version__,
+        "codegen_options": {u: opts[u] for u in units},
+        "single_precision": "fl_firmware_f32: casadi_real=float, then every floating literal "
+                            "suffixed f and every libm call replaced by its float version",
+        "scenario": {**source, "name": scenario.name, "structure_hash": scenario.structure_hash(),
+                     "n_agents": scenario.n_agents, "n_neurons": scenario.lattice.size},
+        "weights": ({"file": "weights.npz", "sha256": weights_sha} if weights_sha else None),
+        "slots": n_slots(scenario),
+        "message_layout": {k: [v.start, v.stop] for k, v in message_layout().items()},
+        "discretization": DISCRETIZATION.rstrip("\n").split("\n"),
+        "units": FILE_GROUPS,
+        "functions": functions,
+        "files": {k: _sha(v) for k, v in sorted(files.items())},
+    }
+
+    # write: remove files of an older manifest first, then the new set
+    if old is not None:
+        for name in old.get("files", {}):
+            p = out / name
+            if p.is_file() and name not in files:
+                p.unlink()
+    for name, data in files.items():
+        (out / name).write_bytes(data)
+    if weights is not None:
+        dst = out / "weights.npz"
+        if not (dst.exists() and os.path.samefile(weights, dst)):
+            shutil.copyfile(weights, dst)
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return manifest
+
+
+def _sha(data: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
+
+
+def read_manifest(directory: str | Path) -> dict:
+    """Load ``manifest.json`` of a generated directory."""
+    return json.loads((Path(directory) / "manifest.json").read_text())
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def add_codegen_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``formlearn codegen`` options to ``parser``.
+
+    ``--preset NAME | --scenario FILE`` (default preset ``scaled``), ``--weights FILE``
+    (knowledge file; enables the experience firmware (27)), ``--out DIR`` (default
+    ``generated/``).
+    """
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--preset", metavar="NAME", default=None,
+                     help="shipped scenario preset (default: scaled)")
+    src.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML file")
+    parser.add_argument("--weights", metavar="FILE", default=None,
+                        help="knowledge file (.npz with W_bar, from `formlearn run`); "
+                             "without it the experience firmware (27) is not emitted")
+    parser.add_argument("--out", metavar="DIR", default="generated",
+                        help="output directory (default: generated/)")
+
+
+def codegen_command(args: argparse.Namespace) -> int:
+    """Run ``formlearn codegen``; return the exit code (0 ok, 2 bad scenario or weights)."""
+    try:
+        if args.scenario is not None:
+            scenario = load_scenario(args.scenario)
+            source = {"file": str(args.scenario)}
+        else:
+            name = args.preset or "scaled"
+            scenario = load_preset(name)
+            source = {"preset": name}
+        manifest = generate(scenario, args.out, weights=args.weights, source=source)
+    except (ScenarioError, KnowledgeError) as exc:
+        print(f"formlearn codegen: error: {exc}", file=sys.stderr)
+        return 2
+    n = len(manifest["functions"])
+    print(f"formlearn codegen: {n} functions for scenario {scenario.name!r} "
+          f"(hash {manifest['scenario']['structure_hash']}) written to {args.out}/")
+    if manifest["weights"] is None:
+        print("  note: no --weights given, experience firmware (27) not emitted")
+    for unit, text in FILE_GROUPS.items():
+        print(f"  {unit}.c/.h: {text}")
+    return 0
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m formlearn_sym.export.codegen",
+                                     description="Generate the embedded C of a scenario.")
+    add_codegen_arguments(parser)
+    return codegen_command(parser.parse_args(argv))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(_main())

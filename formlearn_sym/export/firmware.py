@@ -1,0 +1,392 @@
+"""What one AUV's onboard computer runs: the per-agent firmware step as a CasADi Function.
+
+The continuous closed loop of :mod:`formlearn_sym.network` is cut at the agent boundary
+and discretized on purpose with the sample period ``h`` (an input, so one build serves
+any rate). One call at t_k maps
+
+    (h, neighbour messages m_j(t_k), a_ij, η(t_k), ν(t_k), χ̂(t_k), Â(t_k), Ŵ(t_k))
+        ↦ (τ_k, χ̂(t_k+1), Â(t_k+1), Ŵ(t_k+1), m_i(t_k+1), z1_k)
+
+Discretization (:data:`DISCRETIZATION` is the same text, copied into the C header):
+
+* **Controller (16)/(27)**: evaluated at t_k from the measured η, ν and the observer
+  state; τ_k is held over [t_k, t_k+h) (zero-order hold, the actuator's behaviour).
+  χ̂̇ and χ̂̈ come from the observer right-hand side at t_k with the neighbours'
+  messages, exactly as in the continuous loop.
+* **Observer (3)(4)**: classical RK4 over [t_k, t_k+h] on (χ̂, Â) with the neighbours'
+  information extrapolated from their messages: χ̂_j(t_k+s) = χ̂_j + s χ̂̇_j (first-order
+  hold, using the broadcast derivative), Â_j held (zero-order hold; Â_j is not
+  differentiated on the wire). RK4 is stable here with margin (h·β1·deg ≈ 0.1 at 10 ms).
+* **Adaptation (17)**: exact for the held regressor: with S = S(ν_k) and z2 = z2_k held,
+  Ŵ(t_k+h) = φ Ŵ − ((1 − φ)/σ) S z2ᵀ, φ = exp(−Γσh) (``expm1`` keeps 1 − φ accurate).
+* **Message**: the step returns the message for t_k+1 (its own χ̂, Â at t_k+1 and χ̂̇
+  evaluated there with the extrapolated neighbour information), so in a synchronous
+  network every agent uses, at t_k, messages that describe t_k: no one-sample delay and
+  no algebraic loop between agents. :func:`message_function` forms the first message
+  (boot) from the neighbours' first 42 entries, on which χ̂̇ alone depends.
+
+Messages arrive in a fixed number of slots (the graph's largest in-degree); slot s
+carries a message and a weight a_ij, weight 0 meaning an unused slot (its message must
+be finite, e.g. zeros: 0·x contributes exactly 0). One signature serves every agent.
+Agent-specific data (M_i, d_i; K1, K2, Γ, σ, β1, β2 of the scenario; W̄_i for (27)) is
+compiled in as constants.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..lower.adaptation import adaptation_function
+from ..lower.controller import controller_core_function
+from ..lower.plant import plant_function
+from ..lower.rbf import rbf_function
+from ..scenario import Agent, Scenario
+from ..upper.graph import Digraph
+from ..upper.observer import MESSAGE_SIZE, leader_message, message_layout, observer_function
+
+__all__ = [
+    "DISCRETIZATION",
+    "STEP_MODES",
+    "Kernels",
+    "make_kernels",
+    "n_slots",
+    "controller_block_function",
+    "experience_controller_function",
+    "firmware_step_function",
+    "message_function",
+    "leader_step_function",
+    "leader_message_function",
+    "block_functions",
+    "firmware_functions",
+]
+
+#: Firmware variants: adaptive learning (16)(17) or experience with W̄ compiled in (27).
+STEP_MODES = ("learning", "experience")
+
+DISCRETIZATION = """\
+Discretization of the firmware step (sample period h is an input):
+  controller (16)/(27): evaluated at t_k from measured eta, nu and the observer state;
+    tau_k is held over [t_k, t_k+h) (zero-order hold).
+  observer (3)(4): classical RK4 over [t_k, t_k+h] on (chi_hat, A_hat); neighbour
+    chi_hat_j extrapolated with the broadcast derivative (first-order hold),
+    neighbour A_hat_j held (zero-order hold).
+  adaptation (17): exact for the held regressor S(nu_k) and z2_k:
+    W(t_k+h) = phi W - ((1 - phi)/sigma) S z2^T,  phi = exp(-Gamma sigma h).
+  message: the step returns this agent's message for t_{k+1} (chi_hat, vec A_hat
+    column-major, chi_hat_dot at t_{k+1}); at t_k every agent uses messages that
+    describe t_k. The first message comes from the *_message function.
+  slots: messages arrive in a fixed number of slots, each with weight a_ij
+    (0 = unused slot; its message must be finite, e.g. zeros).
+  buffers: outputs must not alias inputs (use two state buffers and swap).
+"""
+
+
+@dataclass(frozen=True)
+class Kernels:
+    """The shared SX kernels the MX firmware graphs call (generated once in C).
+
+    Attributes
+    ----------
+    observer : casadi.Function
+        Eqs. (3)(4), :func:`~formlearn_sym.upper.observer.observer_function`.
+    rbf : casadi.Function
+        S(ν) of eq. (15), :func:`~formlearn_sym.lower.rbf.rbf_function`.
+    controller_core : casadi.Function
+        Eqs. (9)(10)(13)(16) with ŴᵀS as input,
+        :func:`~formlearn_sym.lower.controller.controller_core_function`.
+    """
+
+    observer: ca.Function
+    rbf: ca.Function
+    controller_core: ca.Function
+
+
+def make_kernels(scenario: Scenario, prefix: str = "fl") -> Kernels:
+    """Build the shared kernels of ``scenario`` with C names ``<prefix>_observer`` etc."""
+    g = scenario.gains
+    return Kernels(
+        observer=observer_function(g.beta1, g.beta2, name=f"{prefix}_observer"),
+        rbf=rbf_function(scenario.lattice, name=f"{prefix}_rbf"),
+        controller_core=controller_core_function(name=f"{prefix}_controller_core"),
+    )
+
+
+def n_slots(scenario: Scenario) -> int:
+    """Number of message slots of the firmware: the digraph's largest in-degree."""
+    return Digraph(scenario.n_agents, scenario.edges).max_in_neighbours
+
+
+def _agent(scenario: Scenario, agent_id: int) -> Agent:
+    for a in scenario.agents:
+        if a.id == agent_id:
+            return a
+    raise KeyError(f"no agent with id {agent_id} (ids: {[a.id for a in scenario.agents]})")
+
+
+def _nn_output(W, S):
+    """ŴᵀS as S ᵀ W (one 512-vector transpose instead of a 512×3 one)."""
+    return ca.mtimes(S.T, W).T
+
+
+def controller_block_function(scenario: Scenario, kernels: Kernels,
+                              name: str = "fl_controller") -> ca.Function:
+    """The DDL controller (16), generic over agents, composed as the network composes it.
+
+    Same inputs and outputs as :func:`~formlearn_sym.lower.controller.controller_function`
+    (``eta, nu, eta_ref, eta_ref_dot, eta_ref_ddot, offset, W, M, K1, K2`` →
+    ``tau, z1, z2, alpha, alpha_dot, WS, S``), but built from MX around the SX kernels,
+    so the C code is a loop over the neurons instead of 3·N_n unrolled products.
+    """
+    nn = scenario.lattice.size
+    sym = {
+        "eta": ca.MX.sym("eta", 3), "nu": ca.MX.sym("nu", 3),
+        "eta_ref": ca.MX.sym("eta_ref", 3), "eta_ref_dot": ca.MX.sym("eta_ref_dot", 3),
+        "eta_ref_ddot": ca.MX.sym("eta_ref_ddot", 3), "offset": ca.MX.sym("offset", 3),
+        "W": ca.MX.sym("W", nn, 3), "M": ca.MX.sym("M", 3, 3),
+        "K1": ca.MX.sym("K1", 3, 3), "K2": ca.MX.sym("K2", 3, 3),
+    }
+    S = kernels.rbf(sym["nu"])
+    WS = _nn_output(sym["W"], S)
+    tau, z1, z2, alpha, adot = kernels.controller_core(
+        sym["eta"], sym["nu"], sym["eta_ref"], sym["eta_ref_dot"], sym["eta_ref_ddot"],
+        sym["offset"], WS, sym["M"], sym["K1"], sym["K2"])
+    names = list(sym)
+    return ca.Function(name, [sym[k] for k in names], [tau, z1, z2, alpha, adot, WS, S],
+                       names, ["tau", "z1", "z2", "alpha", "alpha_dot", "WS", "S"])
+
+
+def experience_controller_function(scenario: Scenario, agent_id: int, W_bar: np.ndarray,
+                                   kernels: Kernels, name: str | None = None) -> ca.Function:
+    """The constant-weight controller (27) of one agent, W̄_i compiled in as static data.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    agent_id : int
+    W_bar : (N_n, 3) array
+        The agent's learned weights W̄_i (eq. 24).
+    kernels : Kernels
+    name : str, optional
+        Default ``fl_controller_exp_<id>``.
+
+    Returns
+    -------
+    casadi.Function
+        ``(eta, nu, eta_ref, eta_ref_dot, eta_ref_ddot) -> (tau, z1, z2, alpha, alpha_dot, WS)``
+        with the agent's M_i, d_i and the scenario's K1, K2 baked in.
+    """
+    a = _agent(scenario, agent_id)
+    g = scenario.gains
+    Wb = np.asarray(W_bar, float)
+    if Wb.shape != (scenario.lattice.size, 3):
+        raise ValueError(f"W_bar of agent {agent_id}: shape {Wb.shape}, "
+                         f"expected ({scenario.lattice.size}, 3)")
+    ins = {k: ca.MX.sym(k, 3) for k in ("eta", "nu", "eta_ref", "eta_ref_dot", "eta_ref_ddot")}
+    S = kernels.rbf(ins["nu"])
+    WS = ca.mtimes(ca.DM(Wb.T), S)
+    tau, z1, z2, alpha, adot = kernels.controller_core(
+        ins["eta"], ins["nu"], ins["eta_ref"], ins["eta_ref_dot"], ins["eta_ref_ddot"],
+        ca.DM(a.offset), WS, ca.DM(a.hydro.mass_matrix()), ca.DM(g.K1), ca.DM(g.K2))
+    return ca.Function(name or f"fl_controller_exp_{agent_id}", list(ins.values()),
+                       [tau, z1, z2, alpha, adot, WS], list(ins),
+                       ["tau", "z1", "z2", "alpha", "alpha_dot", "WS"])
+
+
+def _slot_inputs(K: int):
+    msgs = ca.MX.sym("nbr_msgs", MESSAGE_SIZE, K)
+    weights = ca.MX.sym("nbr_weights", K)
+    return msgs, weights
+
+
+def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learning",
+                           W_bar: np.ndarray | None = None, kernels: Kernels | None = None,
+                           name: str | None = None, slots: int | None = None) -> ca.Function:
+    """One firmware step of agent ``agent_id`` (see the module docstring for the scheme).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    agent_id : int
+        Agent whose M_i and d_i are compiled in.
+    mode : {"learning", "experience"}
+        ``learning``: (3)(4)(16)(17), Ŵ is state. ``experience``: (3)(4)(27), W̄_i
+        compiled in as static data, no weight state.
+    W_bar : (N_n, 3) array
+        The agent's W̄_i; required for ``experience``.
+    kernels : Kernels, optional
+        Shared kernels (pass the same object for all agents so C has one copy).
+    name : str, optional
+        Default ``fl_step_<mode>_<id>``.
+    slots : int, optional
+        Number of message slots; default :func:`n_slots`.
+
+    Returns
+    -------
+    casadi.Function
+        Inputs ``h`` (1), ``nbr_msgs`` (48×K, one message per column), ``nbr_weights``
+        (K), ``eta`` (3), ``nu`` (3), ``chi_hat`` (6), ``A_hat`` (6×6), and ``W``
+        (N_n×3, learning only). Outputs ``tau`` (3), ``chi_hat_next`` (6),
+        ``A_hat_next`` (6×6), ``W_next`` (N_n×3, learning only), ``msg`` (48, for
+        t_k+1) and ``z1`` (3, tracking error at t_k, telemetry).
+    """
+    if mode not in STEP_MODES:
+        raise ValueError(f"mode must be one of {STEP_MODES}, got {mode!r}")
+    if mode == "experience" and W_bar is None:
+        raise ValueError("the experience step needs W_bar")
+    kern = kernels or make_kernels(scenario)
+    a = _agent(scenario, agent_id)
+    g = scenario.gains
+    nn = scenario.lattice.size
+    K = slots or n_slots(scenario)
+    lay = message_layout()
+
+    h = ca.MX.sym("h")
+    msgs, weights = _slot_inputs(K)
+    eta, nu = ca.MX.sym("eta", 3), ca.MX.sym("nu", 3)
+    chi, A = ca.MX.sym("chi_hat", 6), ca.MX.sym("A_hat", 6, 6)
+    W = ca.MX.sym("W", nn, 3) if mode == "learning" else None
+
+    nbr = ca.mtimes(msgs, weights)  # Σ_j a_ij m_j
+    deg = ca.sum1(weights)
+    nbr_chi, nbr_rest, nbr_chi_dot = nbr[lay["chi_hat"]], nbr[6:MESSAGE_SIZE], nbr[lay["chi_hat_dot"]]
+
+    def nbr_at(s):
+        # neighbours' information at t_k + s: chi_hat_j first-order hold, the rest held
+        return nbr if s is None else ca.vertcat(nbr_chi + s * nbr_chi_dot, nbr_rest)
+
+    # controller at t_k, with the same observer quantities as the continuous loop
+    k1c, k1A, chi_ddot, _ = kern.observer(chi, A, nbr_at(None), deg)
+    S = kern.rbf(nu)
+    if mode == "learning":
+        WS = _nn_output(W, S)
+    else:
+        Wb = np.asarray(W_bar, float)
+        if Wb.shape != (nn, 3):
+            raise ValueError(f"W_bar of agent {agent_id}: shape {Wb.shape}, expected ({nn}, 3)")
+        WS = ca.mtimes(ca.DM(Wb.T), S)
+    tau, z1, z2, _, _ = kern.controller_core(
+        eta, nu, chi[0:3], k1c[0:3], chi_ddot[0:3], ca.DM(a.offset), WS,
+        ca.DM(a.hydro.mass_matrix()), ca.DM(g.K1), ca.DM(g.K2))
+
+    # observer: RK4 with the neighbours' information extrapolated from their messages
+    half = h / 2
+    k2c, k2A, _, _ = kern.observer(chi + half * k1c, A + half * k1A, nbr_at(half), deg)
+    k3c, k3A, _, _ = kern.observer(chi + half * k2c, A + half * k2A, nbr_at(half), deg)
+    k4c, k4A, _, _ = kern.observer(chi + h * k3c, A + h * k3A, nbr_at(h), deg)
+    chi_next = chi + (h / 6) * (k1c + 2 * k2c + 2 * k3c + k4c)
+    A_next = A + (h / 6) * (k1A + 2 * k2A + 2 * k3A + k4A)
+    _, _, _, msg_next = kern.observer(chi_next, A_next, nbr_at(h), deg)
+
+    in_names = ["h", "nbr_msgs", "nbr_weights", "eta", "nu", "chi_hat", "A_hat"]
+    ins = [h, msgs, weights, eta, nu, chi, A]
+    out_names = ["tau", "chi_hat_next", "A_hat_next"]
+    outs = [tau, chi_next, A_next]
+    if mode == "learning":
+        # eq. (17), exact for the held S(ν_k), z2_k: Ŵ⁺ = φŴ − ((1−φ)/σ) S z2ᵀ
+        gs = g.Gamma * g.sigma
+        phi = ca.exp(-gs * h)
+        one_minus_phi_over_sigma = -ca.expm1(-gs * h) / g.sigma
+        W_next = ca.mac(S, -one_minus_phi_over_sigma * z2.T, phi * W)
+        in_names.append("W")
+        ins.append(W)
+        out_names.append("W_next")
+        outs.append(W_next)
+    out_names += ["msg", "z1"]
+    outs += [msg_next, z1]
+    return ca.Function(name or f"fl_step_{mode}_{agent_id}", ins, outs, in_names, out_names)
+
+
+def message_function(scenario: Scenario, kernels: Kernels | None = None,
+                     name: str = "fl_message", slots: int | None = None) -> ca.Function:
+    """An agent's current message from its state and its neighbours' messages (boot).
+
+    χ̂̇ depends only on the neighbours' first 42 message entries (χ̂_j, Â_j), so at
+    start-up every agent may broadcast ``[χ̂, vec Â, 0]`` once, then the output of this
+    function: exact after one exchange, on any digraph.
+
+    Returns
+    -------
+    casadi.Function
+        ``(nbr_msgs[48×K], nbr_weights[K], chi_hat[6], A_hat[6×6]) -> (msg[48])``.
+    """
+    kern = kernels or make_kernels(scenario)
+    K = slots or n_slots(scenario)
+    msgs, weights = _slot_inputs(K)
+    chi, A = ca.MX.sym("chi_hat", 6), ca.MX.sym("A_hat", 6, 6)
+    _, _, _, msg = kern.observer(chi, A, ca.mtimes(msgs, weights), ca.sum1(weights))
+    return ca.Function(name, [msgs, weights, chi, A], [msg],
+                       ["nbr_msgs", "nbr_weights", "chi_hat", "A_hat"], ["msg"])
+
+
+def leader_message_function(scenario: Scenario, name: str = "fl_leader_message") -> ca.Function:
+    """``(chi0[6]) -> (msg[48])``: the virtual leader's broadcast m_0 = [χ0, vec A0, A0 χ0]."""
+    chi0 = ca.SX.sym("chi0", 6)
+    return ca.Function(name, [chi0], [leader_message(np.asarray(scenario.leader.A0), chi0)],
+                       ["chi0"], ["msg"])
+
+
+def leader_step_function(scenario: Scenario, name: str = "fl_leader_step") -> ca.Function:
+    """The virtual leader (2) as firmware: RK4 on χ̇0 = A0 χ0 and the message for t_k+1.
+
+    For a neutrally stable A0 with frequency ω the RK4 amplitude error per step is
+    O((ωh)⁶) (1e-18 at ω = 0.1 rad/s, h = 10 ms).
+
+    Returns
+    -------
+    casadi.Function
+        ``(h, chi0[6]) -> (chi0_next[6], msg[48])``.
+    """
+    A0 = ca.DM(np.asarray(scenario.leader.A0, float))
+    h = ca.SX.sym("h")
+    x = ca.SX.sym("chi0", 6)
+    k1 = ca.mtimes(A0, x)
+    k2 = ca.mtimes(A0, x + h / 2 * k1)
+    k3 = ca.mtimes(A0, x + h / 2 * k2)
+    k4 = ca.mtimes(A0, x + h * k3)
+    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, [h, x], [xn, leader_message(np.asarray(scenario.leader.A0), xn)],
+                       ["h", "chi0"], ["chi0_next", "msg"])
+
+
+def block_functions(scenario: Scenario, W_bar: np.ndarray | None,
+                    kernels: Kernels | None = None) -> list[ca.Function]:
+    """The building blocks: observer (3)(4), controller (16), adaptation (17),
+    constant-weight controller (27) per agent (if ``W_bar`` is given), plant (1) per agent.
+
+    Parameters
+    ----------
+    W_bar : (N, N_n, 3) array or None
+    """
+    kern = kernels or make_kernels(scenario)
+    out = [kern.observer, controller_block_function(scenario, kern),
+           adaptation_function(scenario.lattice.size, name="fl_adaptation")]
+    if W_bar is not None:
+        out += [experience_controller_function(scenario, a.id, W_bar[k], kern)
+                for k, a in enumerate(scenario.agents)]
+    out += [plant_function(a, name=f"fl_plant_{a.id}") for a in scenario.agents]
+    return out
+
+
+def firmware_functions(scenario: Scenario, W_bar: np.ndarray | None, prefix: str = "fl",
+                       kernels: Kernels | None = None) -> list[ca.Function]:
+    """All firmware Functions with C names ``<prefix>_...``.
+
+    ``<prefix>_step_learning_<id>`` for every agent, ``<prefix>_step_experience_<id>`` if
+    ``W_bar`` (N, N_n, 3) is given, ``<prefix>_message`` (boot message),
+    ``<prefix>_leader_step`` and ``<prefix>_leader_message`` (the virtual leader).
+    """
+    kern = kernels or make_kernels(scenario, prefix)
+    out = [firmware_step_function(scenario, a.id, "learning", kernels=kern,
+                                  name=f"{prefix}_step_learning_{a.id}")
+           for a in scenario.agents]
+    if W_bar is not None:
+        out += [firmware_step_function(scenario, a.id, "experience", W_bar=W_bar[k], kernels=kern,
+                                       name=f"{prefix}_step_experience_{a.id}")
+                for k, a in enumerate(scenario.agents)]
+    out += [message_function(scenario, kern, name=f"{prefix}_message"),
+            leader_step_function(scenario, name=f"{prefix}_leader_step"),
+            leader_message_function(scenario, name=f"{prefix}_leader_message")]
+    return out

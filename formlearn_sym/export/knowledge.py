@@ -1,0 +1,144 @@
+"""Knowledge files (learned weights W̄ of eq. 24) as the exporter reads them.
+
+A knowledge file is the ``.npz`` that ``formlearn run`` writes (``runs/<preset>/weights.npz``):
+``W_bar`` of shape (N, N_n, 3) and the lattice it was learned on (``lattice_lower``,
+``lattice_upper``, ``lattice_nodes``, ``lattice_widths``) and ``n_agents``. The exporter
+compiles W̄_i into the experience firmware (27) as static constant data, so the file must
+fit the scenario exactly; :func:`load_knowledge` checks that.
+
+:func:`orbit_fit_weights` makes a deterministic stand-in (a ridge fit of the true F_i
+along the reference orbit) for when no learning run exists yet; it is not eq. (24).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import KnowledgeError
+from ..lower.plant import unknown_dynamics_function
+from ..lower.rbf import rbf_function
+from ..scenario import Scenario
+from ..upper.leader import leader_state
+
+__all__ = ["load_knowledge", "save_knowledge", "orbit_fit_weights", "file_sha256"]
+
+
+def file_sha256(path: str | Path) -> str:
+    """SHA-256 (hex) of a file's bytes."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def load_knowledge(path: str | Path, scenario: Scenario) -> np.ndarray:
+    """Read W̄ from a knowledge file and check it fits ``scenario``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.npz`` file.
+    scenario : Scenario
+        The scenario the firmware is generated for.
+
+    Returns
+    -------
+    numpy.ndarray
+        W̄, shape (N, N_n, 3), float64.
+
+    Raises
+    ------
+    KnowledgeError
+        If the file is missing or unreadable, lacks ``W_bar``, has the wrong shape,
+        non-finite values, or was learned on a different lattice.
+    """
+    p = Path(path)
+    try:
+        with np.load(p, allow_pickle=False) as data:
+            fields = {k: np.asarray(data[k]) for k in data.files}
+    except FileNotFoundError:
+        raise KnowledgeError(f"{p}: knowledge file not found") from None
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise KnowledgeError(f"{p}: not a readable .npz knowledge file ({exc})") from None
+    if "W_bar" not in fields:
+        raise KnowledgeError(f"{p}: no 'W_bar' array (has: {', '.join(sorted(fields))})")
+    W = np.asarray(fields["W_bar"], float)
+    want = (scenario.n_agents, scenario.lattice.size, 3)
+    if W.shape != want:
+        raise KnowledgeError(f"{p}: W_bar has shape {W.shape}, scenario {scenario.name!r} "
+                             f"needs (N, N_n, 3) = {want}")
+    if not np.all(np.isfinite(W)):
+        raise KnowledgeError(f"{p}: W_bar contains non-finite values")
+    lat = scenario.lattice
+    for key, val in (("lattice_lower", lat.lower), ("lattice_upper", lat.upper),
+                     ("lattice_nodes", lat.nodes), ("lattice_widths", lat.widths)):
+        if key in fields and not np.allclose(np.asarray(fields[key], float), val,
+                                             rtol=1e-12, atol=0.0):
+            raise KnowledgeError(f"{p}: {key} = {fields[key].tolist()} but the scenario's "
+                                 f"lattice has {list(val)}: weights learned on another lattice")
+    if "n_agents" in fields and int(fields["n_agents"]) != scenario.n_agents:
+        raise KnowledgeError(f"{p}: n_agents = {int(fields['n_agents'])}, scenario has "
+                             f"{scenario.n_agents}")
+    return W
+
+
+def save_knowledge(path: str | Path, W_bar: np.ndarray, scenario: Scenario,
+                   source: str = "") -> None:
+    """Write a knowledge file in the layout :func:`load_knowledge` reads.
+
+    The archive is written with fixed zip timestamps, so equal weights give equal bytes.
+    """
+    lat = scenario.lattice
+    arrays = {
+        "W_bar": np.asarray(W_bar, float),
+        "lattice_lower": np.asarray(lat.lower, float),
+        "lattice_upper": np.asarray(lat.upper, float),
+        "lattice_nodes": np.asarray(lat.nodes, np.int64),
+        "lattice_widths": np.asarray(lat.widths, float),
+        "n_agents": np.asarray(scenario.n_agents, np.int64),
+        "source": np.asarray(source),
+    }
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
+        for key in sorted(arrays):
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, arrays[key], allow_pickle=False)
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            zf.writestr(info, buf.getvalue())
+
+
+def orbit_fit_weights(scenario: Scenario, samples: int = 2000,
+                      ridge: float = 1e-3) -> np.ndarray:
+    """Deterministic stand-in for W̄: ridge fit of W_iᵀS(ν) to the true F_i on the orbit.
+
+    Along one leader period, each agent's desired motion η_d = η0 + d_i gives the body
+    velocity ν_d = α(z1 = 0) = J(ψ_d)ᵀ η̇0; W_i minimizes
+    Σ |W_iᵀ S(ν_d) − F_i(η_d, ν_d)|² + ridge · trace(SᵀS)/N_n · |W_i|².
+    This is the kind of weight (24) converges to, but it is an oracle (it uses F_i),
+    used only until a learning run provides real weights.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N, N_n, 3).
+    """
+    t = np.linspace(0.0, scenario.leader.period, samples, endpoint=False)
+    chi0 = leader_state(np.asarray(scenario.leader.A0, float),
+                        np.asarray(scenario.leader.chi0, float), t)
+    rbf = rbf_function(scenario.lattice)
+    out = []
+    for a in scenario.agents:
+        F = unknown_dynamics_function(a)
+        eta_d = chi0[:, 0:3] + np.asarray(a.offset)
+        eta_dot = chi0[:, 3:6]
+        c, s = np.cos(eta_d[:, 2]), np.sin(eta_d[:, 2])
+        # ν_d = J(ψ_d)ᵀ η̇0 (eq. 10 with z1 = 0)
+        nu_d = np.stack([c * eta_dot[:, 0] + s * eta_dot[:, 1],
+                         -s * eta_dot[:, 0] + c * eta_dot[:, 1], eta_dot[:, 2]], axis=1)
+        S = np.array(rbf.map(samples)(nu_d.T)).T  # (samples, N_n)
+        Fv = np.array(F.map(samples)(eta_d.T, nu_d.T)).T  # (samples, 3)
+        G = S.T @ S
+        lam = ridge * np.trace(G) / G.shape[0]
+        out.append(np.linalg.solve(G + lam * np.eye(G.shape[0]), S.T @ Fv))
+    return np.stack(out)

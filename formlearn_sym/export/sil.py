@@ -1,0 +1,412 @@
+"""Software-in-the-loop: the generated firmware steps drive the CasADi/CVODES plants.
+
+Each agent is a :class:`FirmwareAgent`: its own compiled step (called through ctypes
+with caller-provided work arrays, exactly as on the vehicle), its own internal state
+(χ̂, Â, Ŵ) and its own plant, integrated by its own CVODES integrator over each
+sample period with τ held. The only thing that passes between agents is the 48-number
+message each step returns, through a synchronous bus (:func:`run_sil`): at t_k every
+agent reads the messages describing t_k, steps, and publishes its message for t_k+1.
+The virtual leader's message is exact, m_0(t_k) = [χ0, vec A0, A0 χ0] with
+χ0(t_k) = exp(A0 t_k) χ0(0).
+
+:func:`continuous_reference` integrates the continuous closed loop of
+:func:`~formlearn_sym.network.build_network` on the same grid, so the two can be
+compared (the firmware is a sampled-data implementation: the difference is O(h)).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+from scipy.linalg import expm
+
+from ..lower.plant import plant_function
+from ..network import build_network
+from ..scenario import Scenario
+from ..upper.graph import Digraph
+from ..upper.observer import MESSAGE_SIZE
+from .firmware import n_slots
+
+__all__ = ["CFunction", "FirmwareLibrary", "FirmwareAgent", "SilResult", "run_sil",
+           "continuous_reference", "leader_message_np", "on_orbit_initial",
+           "network_initial_state"]
+
+_casadi_int = ctypes.c_longlong
+
+
+class CFunction:
+    """A CasADi-generated C function called through ctypes, with its own work arrays.
+
+    Parameters
+    ----------
+    lib : ctypes.CDLL
+        Library holding the generated code (host build, ``casadi_int = long long``).
+    name : str
+        C name of the function.
+    real : {numpy.float64, numpy.float32}
+        ``casadi_real`` of the build.
+
+    Notes
+    -----
+    Inputs are copied into preallocated buffers and outputs returned as fresh arrays
+    (column-major, shaped like the CasADi outputs); work arrays (``iw``, ``w``) are
+    allocated once here, by the caller, as the firmware does statically.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, name: str, real=np.float64):
+        self.name = name
+        self.real = np.dtype(real)
+        ct = ctypes.c_double if self.real == np.float64 else ctypes.c_float
+        self._ptr = ctypes.POINTER(ct)
+        f = getattr(lib, name)
+        f.restype = ctypes.c_int
+        f.argtypes = [ctypes.POINTER(self._ptr), ctypes.POINTER(self._ptr),
+                      ctypes.POINTER(_casadi_int), self._ptr, ctypes.c_int]
+        self._f = f
+        for suffix, res in (("_n_in", _casadi_int), ("_n_out", _casadi_int)):
+            getattr(lib, name + suffix).restype = res
+        sp_in = getattr(lib, name + "_sparsity_in")
+        sp_out = getattr(lib, name + "_sparsity_out")
+        for sp in (sp_in, sp_out):
+            sp.restype = ctypes.POINTER(_casadi_int)
+            sp.argtypes = [_casadi_int]
+        self.n_in = int(getattr(lib, name + "_n_in")())
+        self.n_out = int(getattr(lib, name + "_n_out")())
+        self.shape_in = [self._shape(sp_in(k)) for k in range(self.n_in)]
+        self.shape_out = [self._shape(sp_out(k)) for k in range(self.n_out)]
+        sizes = [_casadi_int() for _ in range(4)]
+        work = getattr(lib, name + "_work")
+        work.argtypes = [ctypes.POINTER(_casadi_int)] * 4
+        work(*[ctypes.byref(s) for s in sizes])
+        self.sz_arg, self.sz_res, self.sz_iw, self.sz_w = (int(s.value) for s in sizes)
+        self._in = [np.zeros(r * c, self.real) for r, c in self.shape_in]
+        self._out = [np.zeros(r * c, self.real) for r, c in self.shape_out]
+        self._iw = np.zeros(max(1, self.sz_iw), np.int64)
+        self._w = np.zeros(max(1, self.sz_w), self.real)
+        self._arg = (self._ptr * max(1, self.sz_arg))()
+        self._res = (self._ptr * max(1, self.sz_res))()
+        for k, b in enumerate(self._in):
+            self._arg[k] = b.ctypes.data_as(self._ptr)
+        for k, b in enumerate(self._out):
+            self._res[k] = b.ctypes.data_as(self._ptr)
+        self._iw_p = self._iw.ctypes.data_as(ctypes.POINTER(_casadi_int))
+        self._w_p = self._w.ctypes.data_as(self._ptr)
+
+    @staticmethod
+    def _shape(sp) -> tuple[int, int]:
+        nrow, ncol, dense = int(sp[0]), int(sp[1]), int(sp[2])
+        if dense != 1:
+            raise ValueError("CFunction supports dense inputs and outputs only")
+        return nrow, ncol
+
+    def __call__(self, *inputs) -> tuple[np.ndarray, ...]:
+        """Evaluate; inputs in the Function's order (arrays, column-major layout)."""
+        if len(inputs) != self.n_in:
+            raise TypeError(f"{self.name} takes {self.n_in} inputs, got {len(inputs)}")
+        for buf, x in zip(self._in, inputs):
+            buf[:] = np.asarray(x).ravel(order="F")
+        if self._f(self._arg, self._res, self._iw_p, self._w_p, 0) != 0:
+            raise RuntimeError(f"{self.name} returned an error")
+        return tuple(b.reshape(shape, order="F").copy() for b, shape in
+                     zip(self._out, self.shape_out))
+
+
+class FirmwareLibrary:
+    """A host build of ``fl_firmware.c`` (or the ``fl32_`` single-precision unit).
+
+    Parameters
+    ----------
+    path : str or Path
+        Shared library (:func:`formlearn_sym.export.build.build_shared`).
+    precision : {"double", "single"}
+        Which unit it holds: C names ``fl_*`` (double) or ``fl32_*`` (float).
+    """
+
+    def __init__(self, path: str | Path, precision: str = "double"):
+        if precision not in ("double", "single"):
+            raise ValueError(f"precision must be 'double' or 'single', got {precision!r}")
+        self.path = Path(path)
+        self.precision = precision
+        self.prefix = "fl" if precision == "double" else "fl32"
+        self.real = np.float64 if precision == "double" else np.float32
+        self._lib = ctypes.CDLL(str(self.path))
+
+    def function(self, name: str) -> CFunction:
+        """The C function ``<prefix>_<name>`` (e.g. ``step_learning_3``, ``message``)."""
+        return CFunction(self._lib, f"{self.prefix}_{name}", self.real)
+
+
+def leader_message_np(A0: np.ndarray, chi0: np.ndarray) -> np.ndarray:
+    """m_0 = [χ0, vec A0 (column-major), A0 χ0] in NumPy."""
+    A0 = np.asarray(A0, float)
+    return np.concatenate([chi0, A0.ravel(order="F"), A0 @ chi0])
+
+
+@dataclass
+class FirmwareAgent:
+    """One AUV in the SIL loop: firmware, internal state, slot table.
+
+    Attributes
+    ----------
+    agent_id : int
+    step : CFunction
+        The agent's ``step_<mode>_<id>``.
+    slot_nodes : list of int
+        Node heard in each slot (0 = leader, -1 = unused).
+    slot_weights : numpy.ndarray
+        a_ij per slot (0 for unused slots).
+    learning : bool
+        Whether the step carries the weights Ŵ as state.
+    chi_hat, A_hat, W : numpy.ndarray
+        Internal state, in the firmware's precision.
+    """
+
+    agent_id: int
+    step: CFunction
+    slot_nodes: list[int]
+    slot_weights: np.ndarray
+    learning: bool
+    chi_hat: np.ndarray
+    A_hat: np.ndarray
+    W: np.ndarray | None = None
+
+    def slots(self, bus: dict[int, np.ndarray]) -> np.ndarray:
+        """The 48×K slot matrix from the bus (unused slots: zeros)."""
+        m = np.zeros((MESSAGE_SIZE, len(self.slot_nodes)))
+        for s, j in enumerate(self.slot_nodes):
+            if j >= 0:
+                m[:, s] = bus[j]
+        return m
+
+    def __call__(self, h: float, bus: dict[int, np.ndarray], eta: np.ndarray, nu: np.ndarray):
+        """One firmware step; updates the internal state, returns (τ, message for t_k+1, z1)."""
+        args = [h, self.slots(bus), self.slot_weights, eta, nu, self.chi_hat, self.A_hat]
+        if self.learning:
+            args.append(self.W)
+            tau, chi, A, W, msg, z1 = self.step(*args)
+            self.W = W
+        else:
+            tau, chi, A, msg, z1 = self.step(*args)
+        self.chi_hat, self.A_hat = chi, A
+        return tau.ravel().astype(float), msg.ravel().astype(float), z1.ravel().astype(float)
+
+
+@dataclass
+class SilResult:
+    """Samples of a SIL run at the sample instants t_k = k h.
+
+    Attributes
+    ----------
+    time : (n,) array
+    eta, nu, tau, z1 : (n, N, 3) arrays
+        Measured pose and velocity at t_k, the τ_k applied over [t_k, t_k+h), z1_k.
+    messages : (n, N, 48) array
+        What each agent broadcast at t_k (for t_k+1); the only inter-agent data.
+    h : float
+    precision : str
+    mode : str
+    """
+
+    time: np.ndarray
+    eta: np.ndarray
+    nu: np.ndarray
+    tau: np.ndarray
+    z1: np.ndarray
+    messages: np.ndarray
+    h: float
+    precision: str
+    mode: str
+    info: dict = field(default_factory=dict)
+
+
+def _plant_integrator(agent, h: float, rtol: float, atol: float) -> ca.Function:
+    f = plant_function(agent)
+    x = ca.SX.sym("x", 6)
+    tau = ca.SX.sym("tau", 3)
+    ed, nd = f(x[0:3], x[3:6], tau)
+    return ca.integrator(f"plant_sil_{agent.id}", "cvodes",
+                         {"x": x, "p": tau, "ode": ca.vertcat(ed, nd)}, 0.0, h,
+                         {"reltol": rtol, "abstol": atol})
+
+
+def on_orbit_initial(scenario: Scenario, W: np.ndarray | None = None) -> dict[int, dict]:
+    """A state on the converged formation at t = 0, for transient-free comparisons.
+
+    Every agent sits at its desired pose η0(0) + d_i with the body velocity
+    ν = J(ψ)ᵀ η̇0(0) (so z1 = 0 and, with exact estimates, z2 = 0), every observer holds
+    the exact leader state and matrix (χ̂ = χ0(0), Â = A0), and the weights are ``W``
+    (N, N_n, 3; default zero). From there the continuous loop is smooth, so the SIL
+    difference is the discretization alone (from the scenario's own initial state the
+    first second is a violent transient: observers start at zero, |z1| ≈ 18 m, yaw rates
+    reach tens of rad/s, which no 100 Hz loop follows).
+
+    Returns
+    -------
+    dict
+        ``{agent_id: {"eta", "nu", "chi_hat", "A_hat", "W"}}`` (W only if given).
+    """
+    chi0 = np.asarray(scenario.leader.chi0, float)
+    A0 = np.asarray(scenario.leader.A0, float)
+    out = {}
+    for k, a in enumerate(scenario.agents):
+        eta = chi0[0:3] + np.asarray(a.offset, float)
+        c, s_ = np.cos(eta[2]), np.sin(eta[2])
+        J = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        st = {"eta": eta, "nu": J.T @ chi0[3:6], "chi_hat": chi0.copy(), "A_hat": A0.copy()}
+        if W is not None:
+            st["W"] = np.asarray(W[k], float).copy()
+        out[a.id] = st
+    return out
+
+
+def network_initial_state(scenario: Scenario, mode: str,
+                          initial: dict[int, dict] | None = None) -> np.ndarray:
+    """x(0) of :func:`~formlearn_sym.network.build_network` with per-agent overrides
+    (the ``initial`` layout of :func:`run_sil`)."""
+    net = build_network(scenario, mode)
+    lay = net.layout
+    x = net.initial_state()
+    for aid, st in (initial or {}).items():
+        for key in ("eta", "nu", "chi_hat"):
+            if key in st:
+                x[lay.field(aid, key)] = np.asarray(st[key], float)
+        if "A_hat" in st:
+            x[lay.field(aid, "A_hat")] = np.asarray(st["A_hat"], float).ravel(order="F")
+        if "W" in st and lay.with_weights:
+            x[lay.weights(aid)] = np.asarray(st["W"], float).ravel(order="F")
+    return x
+
+
+def run_sil(scenario: Scenario, library: FirmwareLibrary, h: float, duration: float,
+            mode: str = "learning", initial: dict[int, dict] | None = None,
+            plant_rtol: float = 1e-10, plant_atol: float = 1e-12) -> SilResult:
+    """Closed loop of the generated firmware steps and the CasADi/CVODES plants.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    library : FirmwareLibrary
+        Compiled firmware (its precision is the run's).
+    h : float
+        Sample period.
+    duration : float
+        Simulated time; ``round(duration / h)`` steps.
+    mode : {"learning", "experience"}
+        Which firmware step runs (experience needs a library generated with weights).
+    initial : dict, optional
+        Per-agent overrides of the initial state, ``{agent_id: {"eta", "nu", "chi_hat",
+        "A_hat", "W"}}`` (any subset; e.g. :func:`on_orbit_initial`, or one perturbed pose
+        to show that only the agents downstream in the digraph notice).
+    plant_rtol, plant_atol : float
+        CVODES tolerances of the plants (tight: the plant is the reference world).
+
+    Returns
+    -------
+    SilResult
+    """
+    if mode not in ("learning", "experience"):
+        raise ValueError(f"mode must be 'learning' or 'experience', got {mode!r}")
+    N = scenario.n_agents
+    K = n_slots(scenario)
+    graph = Digraph(N, scenario.edges)
+    real = library.real
+    nn = scenario.lattice.size
+    agents: list[FirmwareAgent] = []
+    plants = []
+    x = {}
+    for a in scenario.agents:
+        nb = graph.neighbours(a.id)
+        nodes = [j for j, _ in nb] + [-1] * (K - len(nb))
+        weights = np.array([w for _, w in nb] + [0.0] * (K - len(nb)))
+        st = (initial or {}).get(a.id, {})
+        agents.append(FirmwareAgent(
+            a.id, library.function(f"step_{mode}_{a.id}"), nodes, weights, mode == "learning",
+            np.asarray(st.get("chi_hat", np.zeros(6)), real),
+            np.asarray(st.get("A_hat", np.zeros((6, 6))), real),
+            np.asarray(st.get("W", np.zeros((nn, 3))), real) if mode == "learning" else None))
+        plants.append(_plant_integrator(a, h, plant_rtol, plant_atol))
+        x[a.id] = np.concatenate([np.asarray(st.get("eta", a.eta0), float),
+                                  np.asarray(st.get("nu", a.nu0), float)])
+    boot = library.function("message")
+
+    A0 = np.asarray(scenario.leader.A0, float)
+    Phi = expm(A0 * h)
+    chi0 = np.asarray(scenario.leader.chi0, float)
+
+    # boot: one exchange of [chi_hat, vec A_hat, 0], then every agent's exact message
+    pre = {0: leader_message_np(A0, chi0)}
+    for ag in agents:
+        pre[ag.agent_id] = np.concatenate([ag.chi_hat, ag.A_hat.ravel(order="F"), np.zeros(6)])
+    bus = {0: pre[0]}
+    for ag in agents:
+        bus[ag.agent_id] = boot(ag.slots(pre), ag.slot_weights, ag.chi_hat, ag.A_hat)[0].ravel()
+
+    steps = int(round(duration / h))
+    out = {k: np.zeros((steps + 1, N, 3)) for k in ("eta", "nu", "tau", "z1")}
+    msgs = np.zeros((steps + 1, N, MESSAGE_SIZE))
+    for k in range(steps + 1):
+        new_bus = {}
+        for n, ag in enumerate(agents):
+            xi = x[ag.agent_id]
+            tau, msg, z1 = ag(h, bus, xi[0:3], xi[3:6])
+            out["eta"][k, n], out["nu"][k, n] = xi[0:3], xi[3:6]
+            out["tau"][k, n], out["z1"][k, n] = tau, z1
+            msgs[k, n] = msg
+            new_bus[ag.agent_id] = msg
+        if k == steps:
+            break
+        for n, ag in enumerate(agents):
+            res = plants[n](x0=x[ag.agent_id], p=out["tau"][k, n])
+            x[ag.agent_id] = np.asarray(res["xf"]).ravel()
+        chi0 = Phi @ chi0
+        new_bus[0] = leader_message_np(A0, chi0)
+        bus = new_bus
+    t = h * np.arange(steps + 1)
+    return SilResult(t, out["eta"], out["nu"], out["tau"], out["z1"], msgs, h,
+                     library.precision, mode)
+
+
+def continuous_reference(scenario: Scenario, times: np.ndarray, mode: str = "learning",
+                         W_bar: np.ndarray | None = None, initial: dict[int, dict] | None = None,
+                         rtol: float = 1e-10, atol: float = 1e-10) -> dict[str, np.ndarray]:
+    """The continuous closed loop (network ODE) sampled at ``times``, for comparison.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    times : (n,) array
+        Increasing sample times starting at 0.
+    mode : {"learning", "experience"}
+    W_bar : (N, N_n, 3) array, optional
+        Required for ``experience``.
+    initial : dict, optional
+        Per-agent initial-state overrides, as for :func:`run_sil`.
+    rtol, atol : float
+        CVODES tolerances (Adams, functional iteration: no Jacobian).
+
+    Returns
+    -------
+    dict
+        ``time`` (n,), ``eta`` and ``nu`` (n, N, 3).
+    """
+    net = build_network(scenario, mode)
+    lay = net.layout
+    x0 = network_initial_state(scenario, mode, initial)
+    p = net.params(W_bar)
+    t = np.asarray(times, float)
+    xs = ca.MX.sym("x", lay.size)
+    ps = ca.MX.sym("p", net.n_params)
+    integ = ca.integrator("reference", "cvodes",
+                          {"x": xs, "p": ps, "ode": net.rhs(xs, ps)}, 0.0, list(t[1:]),
+                          {"reltol": rtol, "abstol": atol, "linear_multistep_method": "adams",
+                           "nonlinear_solver_iteration": "functional", "max_num_steps": 10 ** 6})
+    X = np.hstack([x0[:, None], np.asarray(integ(x0=x0, p=p)["xf"])])
+    N = scenario.n_agents
+    eta = np.stack([X[lay.field(a.id, "eta")].T for a in scenario.agents], axis=1)
+    nu = np.stack([X[lay.field(a.id, "nu")].T for a in scenario.agents], axis=1)
+    assert eta.shape == (t.size, N, 3)
+    return {"time": t, "eta": eta, "nu": nu}

@@ -1,0 +1,31 @@
+#include "fl_registry.h"
+
+const fl_function_entry fl_registry[] = {
+  {"fl_observer", fl_observer, fl_observer_work, fl_observer_n_in, fl_observer_n_out, fl_observer_sparsity_in, fl_observer_sparsity_out},
+  {"fl_controller", fl_controller, fl_controller_work, fl_controller_n_in, fl_controller_n_out, fl_controller_sparsity_in, fl_controller_sparsity_out},
+  {"fl_adaptation", fl_adaptation, fl_adaptation_work, fl_adaptation_n_in, fl_adaptation_n_out, fl_adaptation_sparsity_in, fl_adaptation_sparsity_out},
+  {"fl_controller_exp_1", fl_controller_exp_1, fl_controller_exp_1_work, fl_controller_exp_1_n_in, fl_controller_exp_1_n_out, fl_controller_exp_1_sparsity_in, fl_controller_exp_1_sparsity_out},
+  {"fl_controller_exp_2", fl_controller_exp_2, fl_controller_exp_2_work, fl_controller_exp_2_n_in, fl_controller_exp_2_n_out, fl_controller_exp_2_sparsity_in, fl_controller_exp_2_sparsity_out},
+  {"fl_controller_exp_3", fl_controller_exp_3, fl_controller_exp_3_work, fl_controller_exp_3_n_in, fl_controller_exp_3_n_out, fl_controller_exp_3_sparsity_in, fl_controller_exp_3_sparsity_out},
+  {"fl_controller_exp_4", fl_controller_exp_4, fl_controller_exp_4_work, fl_controller_exp_4_n_in, fl_controller_exp_4_n_out, fl_controller_exp_4_sparsity_in, fl_controller_exp_4_sparsity_out},
+  {"fl_controller_exp_5", fl_controller_exp_5, fl_controller_exp_5_work, fl_controller_exp_5_n_in, fl_controller_exp_5_n_out, fl_controller_exp_5_sparsity_in, fl_controller_exp_5_sparsity_out},
+  {"fl_plant_1", fl_plant_1, fl_plant_1_work, fl_plant_1_n_in, fl_plant_1_n_out, fl_plant_1_sparsity_in, fl_plant_1_sparsity_out},
+  {"fl_plant_2", fl_plant_2, fl_plant_2_work, fl_plant_2_n_in, fl_plant_2_n_out, fl_plant_2_sparsity_in, fl_plant_2_sparsity_out},
+  {"fl_plant_3", fl_plant_3, fl_plant_3_work, fl_plant_3_n_in, fl_plant_3_n_out, fl_plant_3_sparsity_in, fl_plant_3_sparsity_out},
+  {"fl_plant_4", fl_plant_4, fl_plant_4_work, fl_plant_4_n_in, fl_plant_4_n_out, fl_plant_4_sparsity_in, fl_plant_4_sparsity_out},
+  {"fl_plant_5", fl_plant_5, fl_plant_5_work, fl_plant_5_n_in, fl_plant_5_n_out, fl_plant_5_sparsity_in, fl_plant_5_sparsity_out},
+  {"fl_step_learning_1", fl_step_learning_1, fl_step_learning_1_work, fl_step_learning_1_n_in, fl_step_learning_1_n_out, fl_step_learning_1_sparsity_in, fl_step_learning_1_sparsity_out},
+  {"fl_step_learning_2", fl_step_learning_2, fl_step_learning_2_work, fl_step_learning_2_n_in, fl_step_learning_2_n_out, fl_step_learning_2_sparsity_in, fl_step_learning_2_sparsity_out},
+  {"fl_step_learning_3", fl_step_learning_3, fl_step_learning_3_work, fl_step_learning_3_n_in, fl_step_learning_3_n_out, fl_step_learning_3_sparsity_in, fl_step_learning_3_sparsity_out},
+  {"fl_step_learning_4", fl_step_learning_4, fl_step_learning_4_work, fl_step_learning_4_n_in, fl_step_learning_4_n_out, fl_step_learning_4_sparsity_in, fl_step_learning_4_sparsity_out},
+  {"fl_step_learning_5", fl_step_learning_5, fl_step_learning_5_work, fl_step_learning_5_n_in, fl_step_learning_5_n_out, fl_step_learning_5_sparsity_in, fl_step_learning_5_sparsity_out},
+  {"fl_step_experience_1", fl_step_experience_1, fl_step_experience_1_work, fl_step_experience_1_n_in, fl_step_experience_1_n_out, fl_step_experience_1_sparsity_in, fl_step_experience_1_sparsity_out},
+  {"fl_step_experience_2", fl_step_experience_2, fl_step_experience_2_work, fl_step_experience_2_n_in, fl_step_experience_2_n_out, fl_step_experience_2_sparsity_in, fl_step_experience_2_sparsity_out},
+  {"fl_step_experience_3", fl_step_experience_3, fl_step_experience_3_work, fl_step_experience_3_n_in, fl_step_experience_3_n_out, fl_step_experience_3_sparsity_in, fl_step_experience_3_sparsity_out},
+  {"fl_step_experience_4", fl_step_experience_4, fl_step_experience_4_work, fl_step_experience_4_n_in, fl_step_experience_4_n_out, fl_step_experience_4_sparsity_in, fl_step_experience_4_sparsity_out},
+  {"fl_step_experience_5", fl_step_experience_5, fl_step_experience_5_work, fl_step_experience_5_n_in, fl_step_experience_5_n_out, fl_step_experience_5_sparsity_in, fl_step_experience_5_sparsity_out},
+  {"fl_message", fl_message, fl_message_work, fl_message_n_in, fl_message_n_out, fl_message_sparsity_in, fl_message_sparsity_out},
+  {"fl_leader_step", fl_leader_step, fl_leader_step_work, fl_leader_step_n_in, fl_leader_step_n_out, fl_leader_step_sparsity_in, fl_leader_step_sparsity_out},
+  {"fl_leader_message", fl_leader_message, fl_leader_message_work, fl_leader_message_n_in, fl_leader_message_n_out, fl_leader_message_sparsity_in, fl_leader_message_sparsity_out},
+};
+const int fl_registry_size = 26;

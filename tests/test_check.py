@@ -1,0 +1,521 @@
+"""Tests of formlearn_sym.check: Assumptions 1–2, Theorem 1 (Jacobians), Theorem 2, partial PE, CLI."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+import warnings
+
+import casadi as ca
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from formlearn_sym.check import (
+    ResultsFileError,
+    add_check_arguments,
+    block_eigvals,
+    check_command,
+    load_results,
+    match_eigenvalues,
+    observer_decay_rate,
+    observer_error_jacobian_function,
+    observer_network_function,
+    partial_pe,
+    run_check,
+    tracking_error_function,
+    tracking_error_jacobian_function,
+)
+from formlearn_sym.lower.plant import rotation
+from formlearn_sym.network import build_network
+from formlearn_sym.scenario import PRESETS, ScenarioWarning, load_preset
+from formlearn_sym.upper.graph import Digraph
+
+EPS = np.finfo(float).eps
+
+
+@pytest.fixture(scope="module", params=PRESETS)
+def preset(request):
+    return load_preset(request.param)
+
+
+@pytest.fixture(scope="module")
+def report(preset):
+    return run_check(preset)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _replace_gains(sc, **kw):
+    return dataclasses.replace(sc, gains=dataclasses.replace(sc.gains, **kw))
+
+
+def _replace_A0(sc, A0):
+    return dataclasses.replace(sc, leader=dataclasses.replace(sc.leader, A0=tuple(map(tuple, A0))))
+
+
+def _simulate_observers(sc, t_end, dt, rtol=1e-12, atol=1e-14):
+    """Leader + DA observers of all agents (no plant), from zero estimates, with CVODES."""
+    N = sc.n_agents
+    f = observer_network_function(sc)
+    x = ca.SX.sym("x", 42 * N + 6)
+    o = f(chi_hat=x[:6 * N], A_hat=x[6 * N:42 * N], chi0=x[42 * N:])
+    ode = {"x": x, "ode": ca.vertcat(o["chi_hat_dot"], o["A_hat_dot"], o["chi0_dot"])}
+    tg = np.arange(0.0, t_end + dt / 2, dt)
+    integ = ca.integrator("observers", "cvodes", ode, 0.0, tg, {"reltol": rtol, "abstol": atol})
+    x0 = np.zeros(42 * N + 6)
+    x0[42 * N:] = sc.leader.chi0
+    X = np.asarray(integ(x0=x0)["xf"]).T
+    return tg, X[:, :6 * N].reshape(-1, N, 6), X[:, 42 * N:]
+
+
+def _ideal_orbit(sc, t):
+    """ν of a follower that tracks its reference exactly: ν = Jᵀ(ψ0) η̇0 (eq. 10 with z1 = 0)."""
+    # exact χ0(t) = exp(A0 t) χ0(0) in closed form for A0 = [[0, I], [-w² I, 0]]
+    A0 = np.asarray(sc.leader.A0)
+    w = float(np.sqrt(-A0[3, 0]))
+    assert_allclose(A0, np.block([[np.zeros((3, 3)), np.eye(3)], [-w**2 * np.eye(3), np.zeros((3, 3))]]))
+    p0, v0 = np.asarray(sc.leader.chi0[:3]), np.asarray(sc.leader.chi0[3:])
+    c, s = np.cos(w * t)[:, None], np.sin(w * t)[:, None]
+    chi0 = np.hstack([p0 * c + v0 / w * s, -p0 * w * s + v0 * c])
+    psi, ed = chi0[:, 2], chi0[:, 3:6]
+    u = np.cos(psi) * ed[:, 0] + np.sin(psi) * ed[:, 1]
+    v = -np.sin(psi) * ed[:, 0] + np.cos(psi) * ed[:, 1]
+    nu = np.stack([u, v, ed[:, 2]], axis=1)
+    return chi0, np.repeat(nu[:, None, :], sc.n_agents, axis=1)
+
+
+def _args(**kw):
+    parser = argparse.ArgumentParser()
+    add_check_arguments(parser)
+    argv = []
+    for k, v in kw.items():
+        flag = "--" + k.replace("_", "-")
+        argv += [flag] if v is True else [flag, str(v)]
+    return parser.parse_args(argv)
+
+
+# ----------------------------------------------------------------------------- presets pass
+
+
+class TestPresets:
+    def test_every_condition_holds(self, report):
+        assert report.ok, report.format_text()
+        assert report.assumption1.ok and report.assumption2.ok
+        assert report.theorem1.ok and report.theorem2.ok
+        assert report.assumption2.unreachable == ()
+
+    def test_blocks_hurwitz_and_decay_rate(self, preset, report):
+        t1 = report.theorem1
+        graph = Digraph(preset.n_agents, preset.edges)
+        # the presets' digraph is acyclic, so eig(H) are exactly the in-degrees: an independent
+        # closed form; the block-triangular eigen-solver is exact to round-off (rtol 1e-12)
+        min_re_H = min(graph.in_degree(i) for i in range(1, preset.n_agents + 1))
+        b1, b2 = preset.gains.beta1, preset.gains.beta2
+        assert t1.observer_max_real < 0 and t1.estimator_max_real < 0
+        assert_allclose(t1.observer_max_real, -b1 * min_re_H, rtol=1e-12)
+        assert_allclose(t1.estimator_max_real, -b2 * min_re_H, rtol=1e-12)
+        assert_allclose(t1.decay_rate, min(b1, b2) * min_re_H, rtol=1e-12)
+        assert_allclose(t1.whole_max_real, max(t1.observer_max_real, t1.estimator_max_real),
+                        rtol=1e-12)
+
+    def test_runs_under_5_s(self, preset):
+        run_check(preset)  # warm-up: lazy SciPy imports
+        start = time.perf_counter()
+        rep = run_check(preset)
+        assert time.perf_counter() - start < 5.0
+        assert rep.elapsed_s < 5.0
+
+    def test_text_and_json(self, report):
+        text = report.format_text()
+        assert "Result: every condition holds." in text
+        data = json.loads(json.dumps(report.to_dict()))
+        assert data["ok"] is True
+        for key in ("assumption1", "assumption2", "theorem1", "theorem2"):
+            assert data[key]["ok"] is True
+        assert data["assumption2"]["unreachable"] == []
+        assert data["theorem1"]["observer_max_real"] == report.theorem1.observer_max_real
+        assert data["theorem1"]["estimator_max_real"] == report.theorem1.estimator_max_real
+
+    def test_assumption1_figures(self, preset, report):
+        a1 = report.assumption1
+        w = float(np.sqrt(-preset.leader.A0[3][0]))  # A0 = [[0, I], [-w² I, 0]]
+        assert a1.semisimple
+        assert [g.multiplicity for g in a1.eigenvalues] == [3, 3]
+        assert list(a1.geometric_multiplicities) == [3, 3]
+        # eigenvalues ±i w, computed on 2×2 blocks: round-off level (atol 1e-12)
+        assert_allclose(sorted(g.value.imag for g in a1.eigenvalues), [-w, w], atol=1e-12)
+        assert a1.max_abs_real <= a1.tolerance
+
+
+# ----------------------------------------------------------------------------- Theorem 1
+
+
+class TestTheorem1Jacobian:
+    def _jacobian(self, sc):
+        N = sc.n_agents
+        out = observer_error_jacobian_function(sc)(
+            chi_tilde=np.zeros(6 * N), A_tilde=np.zeros(36 * N), chi0=np.asarray(sc.leader.chi0))
+        return {k: np.asarray(ca.DM(v)) for k, v in out.items()}
+
+    def test_blocks_equal_closed_form_matrices(self, preset):
+        J = self._jacobian(preset)
+        N = preset.n_agents
+        H = Digraph(N, preset.edges).H
+        A0 = np.asarray(preset.leader.A0)
+        b1, b2 = preset.gains.beta1, preset.gains.beta2
+        # the entries are sums of products of exact small numbers: equal to 1e-14
+        assert_allclose(J["J_chi_chi"], np.kron(np.eye(N), A0) - b1 * np.kron(H, np.eye(6)),
+                        rtol=0, atol=1e-14)
+        assert_allclose(J["J_A_A"], -b2 * np.kron(H, np.eye(36)), rtol=0, atol=1e-14)
+        assert_allclose(J["J_A_chi"], 0.0, atol=0)
+        # coupling Ã_b (1⊗χ0) of eq. (5): d(Â_i χ̂_i)/d vec Ã_i = χ0ᵀ ⊗ I6 per agent
+        coupling = np.kron(np.eye(N), np.kron(np.asarray(preset.leader.chi0)[None, :], np.eye(6)))
+        assert_allclose(J["J_chi_A"], coupling, rtol=0, atol=1e-14)
+
+    def test_eigenvalues_agree_with_closed_form_to_round_off(self, preset):
+        J = self._jacobian(preset)
+        H = Digraph(preset.n_agents, preset.edges).H
+        A0 = np.asarray(preset.leader.A0)
+        b1, b2 = preset.gains.beta1, preset.gains.beta2
+        closed_chi = (np.linalg.eigvals(A0)[None, :] - b1 * np.linalg.eigvals(H)[:, None]).ravel()
+        closed_A = np.repeat(-b2 * np.linalg.eigvals(H), 36)
+        scale = np.linalg.norm(J["J"], 2)
+        # block-triangular form: every diagonal block is at most 6×6 and well conditioned, so
+        # the eigenvalues are backward stable: |error| ~ n·ε·‖J‖ ≈ 1e-13; tolerance 100 n ε ‖J‖
+        tol = 100 * J["J"].shape[0] * EPS * scale
+        assert match_eigenvalues(block_eigvals(J["J_chi_chi"]), closed_chi) <= tol
+        assert match_eigenvalues(block_eigvals(J["J_A_A"]), closed_A) <= tol
+        assert match_eigenvalues(block_eigvals(J["J"]), np.concatenate([closed_chi, closed_A])) <= tol
+        rep = run_check(preset)
+        assert rep.theorem1.closed_form_discrepancy <= tol
+        assert rep.theorem1.structure_residual <= 1e-14
+
+    def test_cyclic_digraph(self):
+        # add the cycles 5 -> 1 -> 3 -> 4 -> 5 and 4 -> 3: H is no longer triangular, a 5×5
+        # strongly connected block with distinct eigenvalues (dense eig is accurate, atol 1e-12)
+        sc = load_preset("scaled")
+        sc = dataclasses.replace(sc, edges=sc.edges + ((5, 1, 1.0), (4, 3, 0.5)))
+        rep = run_check(sc)
+        H = Digraph(sc.n_agents, sc.edges).H
+        min_re = np.linalg.eigvals(H).real.min()
+        assert rep.ok and 0 < min_re < 1
+        assert_allclose(rep.theorem1.observer_max_real, -sc.gains.beta1 * min_re, atol=1e-12)
+        assert rep.theorem1.closed_form_discrepancy < 1e-12
+
+    def test_dense_eigensolver_is_only_jordan_accurate(self, preset):
+        # H has eigenvalue 1 with a Jordan block of size 3 (tree digraph), so a dense solver
+        # perturbs the χ̃-block eigenvalues by ~(ε‖J‖)^(1/3) ≈ 4e-5; they still agree to 1e-3.
+        # This is why the check uses block_eigvals.
+        J = self._jacobian(preset)["J_chi_chi"]
+        H = Digraph(preset.n_agents, preset.edges).H
+        closed = (np.linalg.eigvals(np.asarray(preset.leader.A0))[None, :]
+                  - preset.gains.beta1 * np.diag(H)[:, None]).ravel()
+        assert match_eigenvalues(np.linalg.eigvals(J), closed) < 1e-3
+
+    def test_same_jacobian_as_network_rhs(self, preset):
+        # restrict the closed-loop network (oracle mode: no weight states) to the observer states
+        # at χ̂ = χ0, Â = A0: it must be the same matrix (identical arithmetic: atol 1e-14)
+        net = build_network(preset, mode="oracle")
+        lay, N = net.layout, preset.n_agents
+        idx = np.concatenate([np.r_[lay.field(i, "chi_hat")] for i in range(1, N + 1)]
+                             + [np.r_[lay.field(i, "A_hat")] for i in range(1, N + 1)]).tolist()
+        x = ca.MX.sym("x", lay.size)
+        xdot = net.rhs(x, ca.MX(0, 1))
+        jac = ca.Function("jac_obs", [x], [ca.jacobian(xdot[idx], x)[:, idx]], ["x"], ["J"])
+        x0 = net.initial_state()
+        for i in range(1, N + 1):
+            x0[lay.field(i, "chi_hat")] = preset.leader.chi0
+            x0[lay.field(i, "A_hat")] = np.asarray(preset.leader.A0).ravel(order="F")
+        assert_allclose(np.asarray(jac(x0)), self._jacobian(preset)["J"], rtol=0, atol=1e-14)
+
+    def test_observer_error_of_a_run_decays_at_the_reported_rate(self, preset):
+        rate = run_check(preset).theorem1.decay_rate
+        t, chi_hat, chi0 = _simulate_observers(preset, t_end=10.0, dt=0.01)
+        # fit log max_i|χ̃_i| from 1e-4 of its peak down to 1e-11·|χ0| (above the cancellation
+        # floor of χ̂ − χ0 at rtol 1e-12). Jordan blocks of H (and the Ã→χ̃ coupling at the
+        # same rate) add polynomial factors t^k, so the fitted slope is r − k/t: below r
+        # (measured 4.53 scaled, 4.39 paper against 5) but within the issue's 20 %.
+        fitted = observer_decay_rate(t, chi_hat, chi0, upper=1e-4, lower=1e-11)
+        assert fitted is not None
+        assert fitted <= rate * 1.001
+        assert_allclose(fitted, rate, rtol=0.20)
+
+
+# ----------------------------------------------------------------------------- Theorem 2
+
+
+class TestTheorem2:
+    def test_gain_figures(self, preset, report):
+        t2 = report.theorem2
+        k1, k2 = preset.gains.K1[0][0], preset.gains.K2[0][0]
+        assert t2.K1_spd and t2.K2_spd
+        assert_allclose(t2.K2_minus_K1_min_eig, k2 - k1, rtol=1e-12)
+        assert_allclose(t2.stated_margin, k2 - 2 * k1, rtol=1e-12)
+        for a in t2.agents:
+            assert a.M_spd and a.nominal_max_real < 0
+            assert a.rho > 0
+
+    def test_printed_condition_is_a_warning_on_paper(self):
+        rep = run_check(load_preset("paper"))
+        assert rep.ok
+        assert rep.theorem2.stated_margin == pytest.approx(-10.0)
+        conds = [w.condition for w in rep.warnings]
+        assert "theorem2.printed_condition" in conds
+        msg = next(w.message for w in rep.warnings if w.condition == "theorem2.printed_condition")
+        assert "50" in msg and "60" in msg
+        assert run_check(load_preset("scaled")).warnings == ()
+
+    def test_nominal_jacobian_matches_hand_formula(self, preset):
+        a = preset.agents[2]
+        M, K1, K2 = a.hydro.mass_matrix(), np.asarray(preset.gains.K1), np.asarray(preset.gains.K2)
+        jac = tracking_error_jacobian_function()
+        for psi in (0.0, 0.7, -2.0):
+            J = np.asarray(jac(psi_d=psi, M=M, K1=K1, K2=K2)["J"])
+            R = np.asarray(ca.DM(rotation(psi)))
+            Minv = np.linalg.inv(M)
+            ref = np.block([[-K1, R], [-Minv @ R.T, -Minv @ K2]])
+            # symbolic 3×3 solve vs numpy inverse: round-off of a condition-~14 matrix
+            assert_allclose(J, ref, rtol=0, atol=1e-12)
+
+    def test_tracking_error_dynamics_are_the_implemented_closed_loop(self):
+        # In oracle mode (ŴᵀS replaced by the true F: W̃ = 0, ε = 0) the time derivative of the
+        # network's (z1, z2) along its own vector field must be eq. (18) at any state.
+        sc = load_preset("scaled")
+        net = build_network(sc, mode="oracle")
+        x = ca.MX.sym("x", net.layout.size)
+        p = ca.MX(0, 1)
+        outs = net.outputs(x, p)
+        z1, z2 = outs[1], outs[2]
+        zdot = ca.jtimes(ca.vertcat(z1, z2), x, net.rhs(x, p))
+        f = ca.Function("zdot", [x], [z1, z2, zdot], ["x"], ["z1", "z2", "zdot"])
+        rng = np.random.default_rng(3)
+        x0 = net.initial_state() + 0.3 * rng.standard_normal(net.layout.size)
+        Z1, Z2, ZD = (np.asarray(v) for v in f(x0))  # 3×N, 3×N, 6×N
+        zdot_fun = tracking_error_function()
+        lay = net.layout
+        for k, a in enumerate(sc.agents):
+            psi_d = x0[lay.field(a.id, "eta")][2] - Z1[2, k]
+            r1, r2 = zdot_fun(Z1[:, k], Z2[:, k], psi_d, a.hydro.mass_matrix(),
+                              np.asarray(sc.gains.K1), np.asarray(sc.gains.K2))
+            # the same expression evaluated two ways (AD vs formula): round-off, atol 1e-9
+            assert_allclose(ZD[:, k], np.concatenate([r1.full().ravel(), r2.full().ravel()]),
+                            rtol=1e-9, atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- negative tests
+
+
+class TestNegative:
+    @pytest.fixture(scope="class")
+    def scaled(self):
+        return load_preset("scaled")
+
+    def test_agent_4_hears_nobody(self, scaled):
+        sc = dataclasses.replace(scaled, edges=tuple(e for e in scaled.edges if e[1] != 4))
+        rep = run_check(sc)
+        assert not rep.ok and not rep.assumption2.ok
+        assert rep.assumption2.unreachable == (4,)
+        assert rep.assumption2.no_in_neighbours == (4,)
+        msg = next(f.message for f in rep.failures if f.condition == "assumption2.spanning_tree")
+        assert "[4]" in msg and "agent 4 hears nobody" in msg
+        assert not rep.theorem1.ok  # H singular: blocks not Hurwitz
+        assert rep.to_dict()["assumption2"]["unreachable"] == [4]
+
+    def test_beta1_zero(self, scaled):
+        rep = run_check(_replace_gains(scaled, beta1=0.0))
+        assert not rep.ok and not rep.theorem1.ok
+        conds = {f.condition: f.message for f in rep.failures}
+        assert "theorem1.beta1" in conds and "beta1" in conds["theorem1.beta1"]
+        assert "theorem1.observer_block" in conds
+        assert rep.theorem1.observer_max_real == pytest.approx(0.0, abs=1e-12)
+        assert rep.theorem1.estimator_max_real < 0  # β2 still works
+        assert rep.assumption1.ok and rep.assumption2.ok and rep.theorem2.ok
+
+    def test_A0_with_positive_real_part(self, scaled):
+        A0 = np.asarray(scaled.leader.A0) + 0.05 * np.eye(6)
+        rep = run_check(_replace_A0(scaled, A0))
+        assert not rep.ok and not rep.assumption1.ok
+        msg = next(f.message for f in rep.failures if f.condition == "assumption1.imaginary_axis")
+        assert "positive real part" in msg and "0.05" in msg
+        assert rep.assumption1.max_abs_real == pytest.approx(0.05, rel=1e-12)
+        assert rep.theorem1.ok  # 0.05 − β1·1 < 0: observers still converge
+
+    def test_A0_jordan_block(self, scaled):
+        # double integrator: eigenvalues 0 (on the axis) but not semisimple
+        A0 = np.block([[np.zeros((3, 3)), np.eye(3)], [np.zeros((3, 3)), np.zeros((3, 3))]])
+        sc = dataclasses.replace(scaled, leader=dataclasses.replace(
+            scaled.leader, A0=tuple(map(tuple, A0)), period_s=10.0))
+        rep = run_check(sc)
+        assert not rep.assumption1.ok and not rep.assumption1.semisimple
+        msg = next(f.message for f in rep.failures if f.condition == "assumption1.semisimple")
+        assert "Jordan block of size 2" in msg
+
+    def test_K1_not_positive_definite(self, scaled):
+        rep = run_check(_replace_gains(scaled, K1=((0.5, 0, 0), (0, 0.5, 0), (0, 0, -0.5))))
+        assert not rep.ok and not rep.theorem2.ok
+        conds = {f.condition: f.message for f in rep.failures}
+        assert "not positive definite" in conds["theorem2.K1"] and "-0.5" in conds["theorem2.K1"]
+        assert "theorem2.nominal" in conds  # the ψ error channel grows at +0.48
+        assert rep.assumption1.ok and rep.assumption2.ok and rep.theorem1.ok
+
+    def test_K1_not_symmetric(self, scaled):
+        rep = run_check(_replace_gains(scaled, K1=((0.5, 0.1, 0), (0, 0.5, 0), (0, 0, 0.5))))
+        msg = next(f.message for f in rep.failures if f.condition == "theorem2.K1")
+        assert "not symmetric" in msg
+
+    def test_K2_below_K1_fails_the_proof_condition(self, scaled):
+        rep = run_check(_replace_gains(scaled, K1=((60.0, 0, 0), (0, 60.0, 0), (0, 0, 60.0))))
+        conds = [f.condition for f in rep.failures]
+        assert "theorem2.K2_minus_K1" in conds
+        assert rep.theorem2.K2_minus_K1_min_eig == pytest.approx(-10.0)
+
+    def test_sigma_zero(self, scaled):
+        rep = run_check(_replace_gains(scaled, sigma=0.0))
+        assert [f.condition for f in rep.failures] == ["theorem2.sigma"]
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def test_block_eigvals_equals_dense_on_random_matrices():
+    rng = np.random.default_rng(0)
+    for n in (1, 4, 9):
+        M = rng.standard_normal((n, n)) * (rng.random((n, n)) < 0.4)
+        # generic (non-defective) random matrices: both solvers backward stable, atol 1e-10
+        assert match_eigenvalues(block_eigvals(M), np.linalg.eigvals(M)) < 1e-10
+
+
+# ----------------------------------------------------------------------------- partial PE
+
+
+class TestPartialPE:
+    @pytest.fixture(scope="class")
+    def results_file(self, tmp_path_factory):
+        """A results.npz of the scaled preset: ideal follower orbit + a real observer run."""
+        sc = load_preset("scaled")
+        t, chi_hat, chi0 = _simulate_observers(sc, t_end=70.0, dt=0.1, rtol=1e-10, atol=1e-12)
+        chi0_exact, nu = _ideal_orbit(sc, t)
+        # the simulated leader is the exact one (CVODES at rtol 1e-10 over 70 s: 1e-6 m)
+        assert_allclose(chi0, chi0_exact, rtol=0, atol=1e-6)
+        path = tmp_path_factory.mktemp("run") / "results.npz"
+        np.savez(path, time=t, nu=nu, chi_hat=chi_hat, chi0=chi0_exact,
+                 eta=chi0_exact[:, None, 0:3] + np.asarray([a.offset for a in sc.agents])[None])
+        return path
+
+    def test_levels_reported_per_agent(self, results_file):
+        sc = load_preset("scaled")
+        rep = run_check(sc, results_path=results_file)
+        pe = rep.partial_pe
+        assert pe is not None and rep.ok
+        assert [a.id for a in pe.agents] == [1, 2, 3, 4, 5]
+        T = sc.leader.period
+        assert_allclose(pe.window[1] - pe.window[0], T, atol=0.1)  # one sample spacing
+        for a in pe.agents:
+            assert a.n_neurons > 0
+            assert 0 < a.lambda_min <= a.lambda_max
+            assert a.resolvable
+            # s_j ≤ 1, so λ_max ≤ trace Φ ≤ |ζ| T
+            assert a.lambda_max <= a.n_neurons * T
+        # the observer error of this run decays at about the Theorem 1 rate (20 %)
+        assert_allclose(pe.observer_decay_rate, rep.theorem1.decay_rate, rtol=0.2)
+        data = rep.to_dict()["partial_pe"]
+        assert data["agents"][0]["lambda_min"] == pe.agents[0].lambda_min
+        assert "Partial PE" in rep.format_text()
+
+    def test_more_neurons_lower_excitation(self, results_file):
+        # ζ(0.95) ⊂ ζ(0.9) ⊂ ζ(0.5): Φ of the smaller set is a principal submatrix, so by Cauchy
+        # interlacing λ_min can only decrease as neurons are added (exact, up to round-off)
+        sc = load_preset("scaled")
+        data = load_results(results_file, sc)
+        levels = [partial_pe(sc, data["time"], data["nu"], th).agents[0] for th in (0.95, 0.9, 0.5)]
+        assert levels[0].n_neurons <= levels[1].n_neurons <= levels[2].n_neurons
+        assert levels[1].lambda_min <= levels[0].lambda_min * (1 + 1e-9)
+        assert levels[2].lambda_min <= levels[1].lambda_min * (1 + 1e-9) + 1e-12
+
+    def test_short_run_warns(self):
+        sc = load_preset("scaled")
+        t = np.linspace(0, 10, 101)
+        _, nu = _ideal_orbit(sc, t)
+        pe = partial_pe(sc, t, nu)
+        assert any(w.condition == "partial_pe.window" for w in pe.warnings)
+
+    def test_bad_results_files(self, tmp_path):
+        sc = load_preset("scaled")
+        with pytest.raises(ResultsFileError, match="does not exist"):
+            load_results(tmp_path / "missing.npz")
+        np.savez(tmp_path / "nonu.npz", time=np.arange(3.0))
+        with pytest.raises(ResultsFileError, match="'nu' is missing"):
+            load_results(tmp_path / "nonu.npz")
+        np.savez(tmp_path / "n3.npz", time=np.arange(3.0), nu=np.zeros((3, 3, 3)))
+        with pytest.raises(ResultsFileError, match="3 agents"):
+            load_results(tmp_path / "n3.npz", sc)
+        (tmp_path / "junk.npz").write_text("not a zip")
+        with pytest.raises(ResultsFileError, match="cannot read"):
+            load_results(tmp_path / "junk.npz")
+
+
+# ----------------------------------------------------------------------------- CLI semantics
+
+
+class TestCommand:
+    @pytest.mark.parametrize("name", PRESETS)
+    def test_presets_exit_0(self, name, capsys):
+        assert check_command(_args(preset=name)) == 0
+        assert "every condition holds" in capsys.readouterr().out
+
+    def test_default_is_scaled_and_json(self, capsys):
+        assert check_command(_args(json=True)) == 0
+        data = json.loads(capsys.readouterr().out)
+        assert data["scenario"] == "scaled" and data["ok"] is True
+        for key in ("assumption1", "assumption2", "theorem1", "theorem2"):
+            assert data[key]["ok"] is True
+        assert data["assumption2"]["unreachable"] == []
+        assert data["theorem1"]["observer_max_real"] < 0
+        assert data["theorem1"]["estimator_max_real"] < 0
+        assert data["failures"] == []
+
+    def test_unstable_leader_file_exits_1(self, tmp_path, capsys):
+        A0 = np.asarray(load_preset("scaled").leader.A0) + 0.05 * np.eye(6)
+        rows = ",\n  ".join("[" + ", ".join(repr(float(v)) for v in r) + "]" for r in A0)
+        f = tmp_path / "unstable.toml"
+        f.write_text(f'preset = "scaled"\n[leader]\nchi0 = [0.0, 20.0, 0.0, 2.0, 0.0, 0.05]\n'
+                     f'A0 = [\n  {rows}\n]\n')
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScenarioWarning)
+            assert check_command(_args(scenario=f, json=True)) == 1
+        data = json.loads(capsys.readouterr().out)
+        assert data["ok"] is False and data["assumption1"]["ok"] is False
+        assert any("positive real part" in x["message"] for x in data["failures"])
+
+    @pytest.mark.parametrize("body, fragment", [
+        ('[graph]\nedges = [[0, 1], [1, 2], [1, 3], [4, 5], [2, 5]]\n', "agents [4] cannot be reached"),
+        ('[gains]\nbeta1 = 0.0\n', "gains.beta1"),
+        ('[gains]\nK1 = [0.5, 0.5, -0.5]\n', "gains.K1"),
+        ('this is = = not toml', "not valid TOML"),
+    ])
+    def test_loader_rejections_exit_2(self, tmp_path, capsys, body, fragment):
+        f = tmp_path / "bad.toml"
+        f.write_text('preset = "scaled"\n' + body if "toml" not in fragment else body)
+        assert check_command(_args(scenario=f)) == 2
+        assert fragment in capsys.readouterr().err
+        assert check_command(_args(scenario=f, json=True)) == 2
+        out = capsys.readouterr()
+        data = json.loads(out.out)
+        assert data["ok"] is False and fragment in data["error"]["message"]
+
+    def test_unknown_preset_and_missing_file_exit_2(self, tmp_path, capsys):
+        assert check_command(_args(preset="scaledd")) == 2
+        assert "did you mean 'scaled'" in capsys.readouterr().err
+        assert check_command(_args(scenario=tmp_path / "nope.toml")) == 2
+        assert check_command(_args(preset="scaled", results=tmp_path / "nope.npz")) == 2
+        assert "does not exist" in capsys.readouterr().err
+
+    def test_preset_and_scenario_are_exclusive(self):
+        parser = argparse.ArgumentParser()
+        add_check_arguments(parser)
+        with pytest.raises(SystemExit):
+            parser.parse_args(["--preset", "scaled", "--scenario", "x.toml"])

@@ -1,0 +1,64 @@
+"""The main job end to end on a short duration, and the example scripts."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formlearn_sym.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_run_end_to_end(tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["run", "--duration", "130", "--experience-duration", "70", "--out", str(out),
+               "--no-progress"])
+    assert rc == 0
+    for name in ("summary.json", "results.npz", "weights.npz", "scenario.json"):
+        assert (out / name).is_file(), name
+    figs = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert len(figs) == 7, figs
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "ok"
+    L, E, Z = s["learning"], s["experience"], s["experience_zero"]
+    for key in ("tracking_rms", "observer_error_final", "weight_drift", "approx_rel_rms", "wall_s"):
+        assert key in L, key
+    assert np.asarray(L["approx_rel_rms"]).shape == (5, 3)
+    assert len(L["tracking_rms"]) == 5 and len(E["tracking_rms"]) == 5
+    # Theorem 1: the observers have converged; learned knowledge beats none
+    assert max(L["observer_error_final"]) < 1e-8
+    assert np.all(np.asarray(E["tracking_rms"]) < np.asarray(Z["tracking_rms"]))
+    assert set(s["wall_s"]) == {"learning", "experience", "experience_zero"}
+    with np.load(out / "results.npz") as z:
+        assert z["learning/eta"].shape[1:] == (5, 3)
+        assert z["experience/time"][-1] == pytest.approx(70.0)
+    assert "tracking RMS" in capsys.readouterr().out
+
+
+def test_run_rejects_short_duration(tmp_path, capsys):
+    assert main(["run", "--duration", "10", "--out", str(tmp_path)]) == 2
+    assert "averaging window" in capsys.readouterr().err
+
+
+def test_presets_command(capsys):
+    assert main(["presets"]) == 0
+    out = capsys.readouterr().out
+    assert "scaled" in out and "paper" in out
+
+
+@pytest.mark.parametrize("script,args", [
+    ("one_agent_blocks.py", []),
+    ("custom_scenario.py", []),
+    ("reproduce_default.py", ["{tmp}/ex"]),
+])
+def test_examples_run(tmp_path, script, args):
+    env = dict(os.environ, FORMLEARN_QUICK="1", MPLBACKEND="Agg")
+    cmd = [sys.executable, str(ROOT / "examples" / script), *[a.format(tmp=tmp_path) for a in args]]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip()
