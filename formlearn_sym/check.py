@@ -33,6 +33,7 @@ round-off.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -1226,49 +1227,72 @@ def check_theorem2(scenario: Scenario, tol: float = DEFAULT_TOL,
 # ----------------------------------------------------------------------------- runs (partial PE)
 
 
-def load_results(path: str | Path, scenario: Scenario | None = None) -> dict[str, np.ndarray]:
-    """Read a ``results.npz`` of ``formlearn run`` (arrays ``time``, ``nu``; optionally
-    ``chi_hat``, ``chi0``, ``eta``).
+def load_results(path: str | Path, scenario: Scenario | None = None,
+                 phase: str | None = None) -> dict[str, np.ndarray]:
+    """Read the arrays of one phase of a ``results.npz`` written by ``formlearn run``.
+
+    Two layouts are accepted: flat keys (``time``, ``nu``, optionally ``chi_hat``, ``chi0``,
+    ``eta``), or one group per phase, ``<phase>/time``, ``<phase>/nu``, ... as written by
+    :mod:`formlearn_sym.pipeline` (phases ``learning``, ``experience``, ``experience_zero``).
 
     Parameters
     ----------
     path : str or Path
     scenario : Scenario, optional
         If given, the agent count must match.
+    phase : str, optional
+        Phase group to read; default ``learning`` if present, else the first group (ignored for
+        the flat layout).
 
     Returns
     -------
     dict of str to ndarray
+        Keys without the phase prefix, plus ``phase`` (0-d str array, "" for the flat layout).
 
     Raises
     ------
     ResultsFileError
-        Missing or unreadable file, missing arrays, inconsistent shapes.
+        Missing or unreadable file, unknown phase, missing arrays, inconsistent shapes.
     """
     p = Path(path)
     try:
         with np.load(p, allow_pickle=False) as data:
-            arrays = {k: np.asarray(data[k]) for k in data.files}
+            raw = {k: np.asarray(data[k]) for k in data.files}
     except FileNotFoundError:
         raise ResultsFileError(f"results file {str(p)!r} does not exist") from None
     except Exception as exc:  # zipfile / pickle / format errors
         raise ResultsFileError(f"cannot read results file {str(p)!r}: {exc}") from None
+    groups = sorted({k.split("/", 1)[0] for k in raw if "/" in k})
+    if "time" in raw or not groups:
+        if phase not in (None, ""):
+            raise ResultsFileError(f"{p}: has no phase groups, cannot select phase {phase!r}")
+        arrays, name = raw, ""
+    else:
+        name = phase or ("learning" if "learning" in groups else groups[0])
+        if name not in groups:
+            raise ResultsFileError(f"{p}: no phase {name!r} (has {', '.join(groups)})")
+        arrays = {k.split("/", 1)[1]: v for k, v in raw.items() if k.startswith(name + "/")}
+    where = f"{p}" + (f" [{name}]" if name else "")
     for key in ("time", "nu"):
         if key not in arrays:
-            raise ResultsFileError(f"{p}: array {key!r} is missing (has {sorted(arrays)})")
+            raise ResultsFileError(f"{where}: array {key!r} is missing (has {sorted(arrays)})")
     t, nu = arrays["time"], arrays["nu"]
     if t.ndim != 1 or t.size < 2 or nu.ndim != 3 or nu.shape[0] != t.size or nu.shape[2] != 3:
-        raise ResultsFileError(f"{p}: expected time (n,) and nu (n, N, 3), got {t.shape} and {nu.shape}")
+        raise ResultsFileError(
+            f"{where}: expected time (n,) and nu (n, N, 3), got {t.shape} and {nu.shape}")
     if not np.all(np.diff(t) > 0):
-        raise ResultsFileError(f"{p}: time must be strictly increasing")
+        raise ResultsFileError(f"{where}: time must be strictly increasing")
     if scenario is not None and nu.shape[1] != scenario.n_agents:
-        raise ResultsFileError(f"{p}: nu has {nu.shape[1]} agents, the scenario {scenario.n_agents}")
+        raise ResultsFileError(
+            f"{where}: nu has {nu.shape[1]} agents, the scenario {scenario.n_agents}")
     if "chi_hat" in arrays and "chi0" in arrays:
         ch, c0 = arrays["chi_hat"], arrays["chi0"]
         if ch.shape != (t.size, nu.shape[1], 6) or c0.shape != (t.size, 6):
-            raise ResultsFileError(f"{p}: expected chi_hat (n, N, 6) and chi0 (n, 6), got "
+            raise ResultsFileError(f"{where}: expected chi_hat (n, N, 6) and chi0 (n, 6), got "
                                    f"{ch.shape} and {c0.shape}")
-    return arrays
+    out = dict(arrays)
+    out["phase"] = np.array(name)
+    return out
 
 
 def observer_decay_rate(time: np.ndarray, chi_hat: np.ndarray, chi0: np.ndarray,
@@ -1391,7 +1415,7 @@ def partial_pe(scenario: Scenario, time: np.ndarray, nu: np.ndarray,
 
 def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
               tol: float = DEFAULT_TOL, headings: int = DEFAULT_HEADINGS,
-              pe_threshold: float = DEFAULT_PE_THRESHOLD) -> CheckReport:
+              pe_threshold: float = DEFAULT_PE_THRESHOLD, phase: str | None = None) -> CheckReport:
     """Check Assumptions 1–2 and Theorems 1–2 (and partial PE given a run) for a scenario.
 
     Works on any :class:`~formlearn_sym.scenario.Scenario` object, including ones the loader
@@ -1411,6 +1435,8 @@ def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
         Reference headings sampled for the nominal tracking-error Jacobian.
     pe_threshold : float
         Activation threshold of the neurons near the orbit.
+    phase : str, optional
+        Phase group of the results file (default ``learning``; see :func:`load_results`).
 
     Returns
     -------
@@ -1432,9 +1458,16 @@ def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
     t2 = check_theorem2(sc, tol, headings)
     pe = None
     if results_path is not None:
-        data = load_results(results_path, sc)
-        pe = partial_pe(sc, data["time"], data["nu"], pe_threshold, source=str(results_path),
+        data = load_results(results_path, sc, phase)
+        name = str(data["phase"])
+        pe = partial_pe(sc, data["time"], data["nu"], pe_threshold,
+                        source=str(results_path) + (f" [{name}]" if name else ""),
                         chi_hat=data.get("chi_hat"), chi0=data.get("chi0"))
+        status = str(data["status"]) if "status" in data else "ok"
+        if status != "ok":
+            pe = dataclasses.replace(pe, warnings=pe.warnings + (Finding(
+                "partial_pe.status", f"the run's status is {status!r}: the orbit is truncated "
+                "and the levels describe its last period before the stop"),))
     return CheckReport(scenario=sc.name, n_agents=sc.n_agents, tolerance=tol, assumption1=a1,
                        assumption2=a2, theorem1=t1, theorem2=t2, partial_pe=pe,
                        elapsed_s=_time.perf_counter() - start)
@@ -1444,7 +1477,7 @@ def add_check_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     """Add the options of ``formlearn check`` to ``parser``.
 
     ``--preset NAME`` | ``--scenario FILE`` (default: preset ``scaled``), ``--results FILE``,
-    ``--json``, ``--pe-threshold X``.
+    ``--phase NAME``, ``--json``, ``--pe-threshold X``.
 
     Returns
     -------
@@ -1457,6 +1490,8 @@ def add_check_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     src.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML file to check")
     parser.add_argument("--results", metavar="FILE", default=None,
                         help="results.npz of 'formlearn run': adds partial PE levels per agent")
+    parser.add_argument("--phase", metavar="NAME", default=None,
+                        help="phase of the results file to use (default learning)")
     parser.add_argument("--json", action="store_true", help="print the report as JSON")
     parser.add_argument("--pe-threshold", type=float, default=DEFAULT_PE_THRESHOLD, metavar="X",
                         help="activation threshold of the neurons near the orbit "
@@ -1494,7 +1529,8 @@ def check_command(args: argparse.Namespace) -> int:
         for w in caught:
             print(f"formlearn check: warning: {w.message}", file=sys.stderr)
         report = run_check(sc, results_path=getattr(args, "results", None),
-                           pe_threshold=getattr(args, "pe_threshold", DEFAULT_PE_THRESHOLD))
+                           pe_threshold=getattr(args, "pe_threshold", DEFAULT_PE_THRESHOLD),
+                           phase=getattr(args, "phase", None))
     except ScenarioError as exc:
         return fail(exc, "scenario")
     except ResultsFileError as exc:

@@ -426,6 +426,27 @@ class TestPartialPE:
         assert data["agents"][0]["lambda_min"] == pe.agents[0].lambda_min
         assert "Partial PE" in rep.format_text()
 
+    def test_phase_grouped_layout(self, results_file, tmp_path):
+        # the layout of formlearn_sym.pipeline: "<phase>/<array>", plus "<phase>/status"
+        sc = load_preset("scaled")
+        flat = dict(np.load(results_file))
+        grouped = {f"learning/{k}": v for k, v in flat.items()}
+        grouped["learning/status"] = np.array("ok")
+        short = {k: v[-300:] for k, v in flat.items()}  # the last 30 s: less than a period
+        grouped.update({f"experience/{k}": v for k, v in short.items()})
+        grouped["experience/status"] = np.array("diverged")
+        path = tmp_path / "results.npz"
+        np.savez(path, **grouped)
+        ref = run_check(sc, results_path=results_file).partial_pe
+        pe = run_check(sc, results_path=path).partial_pe  # default phase: learning
+        assert pe.source.endswith("[learning]") and pe.warnings == ()
+        assert [a.lambda_min for a in pe.agents] == [a.lambda_min for a in ref.agents]
+        pe = run_check(sc, results_path=path, phase="experience").partial_pe
+        conds = {w.condition for w in pe.warnings}
+        assert {"partial_pe.window", "partial_pe.status"} <= conds
+        with pytest.raises(ResultsFileError, match="no phase 'oracle'"):
+            run_check(sc, results_path=path, phase="oracle")
+
     def test_more_neurons_lower_excitation(self, results_file):
         # ζ(0.95) ⊂ ζ(0.9) ⊂ ζ(0.5): Φ of the smaller set is a principal submatrix, so by Cauchy
         # interlacing λ_min can only decrease as neurons are added (exact, up to round-off)
