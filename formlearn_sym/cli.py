@@ -1,4 +1,4 @@
-"""Command line: ``formlearn run | check | codegen | presets``.
+"""Command line: ``formlearn run | check | codegen | sweep | presets``.
 
 Exit codes: 0 success; 1 a checked condition fails (``check``); 2 bad input (the
 scenario or a weights file breaks a rule; the message names the field); 3 the
@@ -8,6 +8,7 @@ simulation diverged or the integrator failed (the partial files are on disk).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -43,15 +44,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"formlearn: invalid scenario: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    if args.duration is not None and not args.duration > 0:
-        print("formlearn: --duration must be positive", file=sys.stderr)
-        return EXIT_INPUT
+    for flag, val in (("--duration", args.duration), ("--experience-duration", args.experience_duration)):
+        if val is not None and not (math.isfinite(val) and val > 0):
+            print(f"formlearn: {flag} must be a positive, finite number of seconds, got {val:g}",
+                  file=sys.stderr)
+            return EXIT_INPUT
     if args.duration is not None and args.duration < sc.phases.window_periods * sc.leader.period:
         print(f"formlearn: --duration {args.duration:g} s is shorter than the averaging window "
               f"(phases.window_periods = {sc.phases.window_periods:g} periods = "
               f"{sc.phases.window_periods * sc.leader.period:.4g} s)", file=sys.stderr)
         return EXIT_INPUT
     out = args.out or Path("runs") / sc.name
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"formlearn: cannot create the output folder {out}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_INPUT
     try:
         res = run_pipeline(sc, out, duration=args.duration, experience_duration=args.experience_duration,
                            progress=not args.no_progress and sys.stderr.isatty(),
@@ -62,7 +70,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_DIVERGED
     except KeyboardInterrupt:
-        print(f"formlearn: interrupted; files in {out}/ are the last complete ones", file=sys.stderr)
+        print(f"formlearn: interrupted; partial results in {out}/ (summary.json has "
+              f"\"status\": \"interrupted\")", file=sys.stderr)
         return 130
     print(format_summary(res.summary))
     print(f"[formlearn] wrote {len(res.files)} files to {out}/")
@@ -112,19 +121,45 @@ def build_parser() -> argparse.ArgumentParser:
     except ImportError as exc:  # pragma: no cover
         g.set_defaults(func=lambda a, e=exc: (print(f"formlearn codegen unavailable: {e}"), 2)[1])
 
+    sw = sub.add_parser("sweep", help="many runs over grids, seeds and digraphs, on Dask")
+    from .sweep import add_sweep_arguments, sweep_command  # imports Dask only when it runs
+
+    add_sweep_arguments(sw)
+    sw.set_defaults(func=sweep_command)
+
     ps = sub.add_parser("presets", help="list the shipped presets")
     ps.set_defaults(func=_cmd_presets)
     return p
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings as one line ``formlearn: warning: ...`` (no source line, no file name)."""
+    print(f"formlearn: warning: {message}", file=file if file is not None else sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``formlearn`` console script."""
+    from .errors import DivergenceError, FormlearnError
     from .scenario import ScenarioWarning
 
     warnings.simplefilter("always", ScenarioWarning)
     warnings.filterwarnings("ignore", category=FutureWarning, module="casadi")
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    old_show = warnings.showwarning
+    warnings.showwarning = _show_warning
+    try:
+        return int(args.func(args) or 0)
+    except DivergenceError as exc:
+        print(f"formlearn: DIVERGED: {exc}", file=sys.stderr)
+        return EXIT_DIVERGED
+    except FormlearnError as exc:  # ScenarioError, KnowledgeError from any command: bad input
+        print(f"formlearn: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("formlearn: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        warnings.showwarning = old_show
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -12,6 +12,7 @@ observer with τ = −Jᵀz1 − K2 z2 + W̄ᵀS(ν) + M α̇ and no adaptation.
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,18 +85,21 @@ class Knowledge:
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise KnowledgeError(f"{path}: cannot read knowledge file: {exc}") from None
         need = ("W_bar", "lattice_lower", "lattice_upper", "lattice_nodes", "lattice_widths")
         missing = [k for k in need if k not in data]
         if missing:
             raise KnowledgeError(f"{path}: not a knowledge file (missing {', '.join(missing)})")
-        lat = Lattice(
-            lower=tuple(float(v) for v in data["lattice_lower"]),
-            upper=tuple(float(v) for v in data["lattice_upper"]),
-            nodes=tuple(int(v) for v in data["lattice_nodes"]),
-            widths=tuple(float(v) for v in data["lattice_widths"]),
-        )
+        try:
+            lat = Lattice(
+                lower=tuple(float(v) for v in data["lattice_lower"]),
+                upper=tuple(float(v) for v in data["lattice_upper"]),
+                nodes=tuple(int(v) for v in data["lattice_nodes"]),
+                widths=tuple(float(v) for v in data["lattice_widths"]),
+            )
+        except (TypeError, ValueError) as exc:
+            raise KnowledgeError(f"{path}: malformed lattice fields: {exc}") from None
         W = np.asarray(data["W_bar"], float)
         if W.ndim != 3 or W.shape[1:] != (lat.size, 3):
             raise KnowledgeError(f"{path}: W_bar has shape {W.shape}, expected (N, {lat.size}, 3)")

@@ -131,15 +131,49 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
         "status": "running",
     }
     files: list[Path] = []
+    # the folder now belongs to this run: no stale results of a previous one next to the
+    # new scenario.json; summary.json says "running" until the run ends
+    for stale in ("results.npz", "weights.npz"):
+        (out / stale).unlink(missing_ok=True)
     atomic_write_text(out / "scenario.json", __import__("json").dumps(scenario_to_dict(sc), indent=2))
+    atomic_write_json(out / "summary.json", summary)
+    phases: dict[str, SimulationResult] = {}
+    try:
+        return _run(sc, out, t_learn, t_exp, periods, progress, figures, baseline, log, summary,
+                    files, phases)
+    except (KeyboardInterrupt, SystemError) as exc:
+        if isinstance(exc, SystemError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+            raise  # a real SystemError; a Ctrl-C inside CasADi's SWIG layer surfaces as this one
+        # Ctrl-C: the phases that exist (the interrupted one up to its last sample) and a
+        # summary marked "interrupted"; then the interrupt goes on to the caller
+        summary["status"] = "interrupted"
+        last = next((r for r in reversed(list(phases.values())) if r.status == "interrupted"), None)
+        summary["diagnosis"] = (last.diagnosis if last is not None and last.diagnosis else
+                                {"reason": "interrupted by the user (SIGINT)"})
+        if phases:
+            _write_results(out / "results.npz", phases)
+        atomic_write_json(out / "summary.json", summary)
+        raise KeyboardInterrupt from None
+
+
+def _interrupted(name: str, res: SimulationResult, summary: dict, phases: dict, periods: float) -> None:
+    if res.status == "interrupted":
+        phases[name] = res
+        summary[name] = phase_summary(res, periods)
+        raise KeyboardInterrupt
+
+
+def _run(sc, out, t_learn, t_exp, periods, progress, figures, baseline, log, summary, files,
+         phases) -> RunOutput:
 
     log(f"[formlearn] {sc.name}: learning phase (16)(17), {t_learn:g} s simulated")
     t0 = time.perf_counter()
     run = learn(sc, t_learn, progress=progress)
     lres = run.result
+    _interrupted("learning", lres, summary, phases, periods)
     summary["learning"] = phase_summary(lres, periods)
     summary["learning"]["wall_s"] = time.perf_counter() - t0
-    phases = {"learning": lres}
+    phases["learning"] = lres
     if not lres.ok:
         summary["status"] = lres.status
         summary["diagnosis"] = lres.diagnosis
@@ -163,6 +197,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     log(f"[formlearn] {sc.name}: experience phase (27) with W_bar, {t_exp:g} s simulated")
     t0 = time.perf_counter()
     eres = reuse(sc, know, t_exp, progress=progress)
+    _interrupted("experience", eres, summary, phases, periods)
     summary["experience"] = phase_summary(eres, periods)
     summary["experience"]["wall_s"] = time.perf_counter() - t0
     phases["experience"] = eres
@@ -171,6 +206,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
         log(f"[formlearn] {sc.name}: baseline (27) with W_bar = 0, {t_exp:g} s simulated")
         t0 = time.perf_counter()
         zres = reuse(sc, np.zeros_like(know.W_bar), t_exp, progress=progress)
+        _interrupted("experience_zero", zres, summary, phases, periods)
         summary["experience_zero"] = phase_summary(zres, periods)
         summary["experience_zero"]["wall_s"] = time.perf_counter() - t0
         phases["experience_zero"] = zres
@@ -197,9 +233,12 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
 
 def _divergence_message(sc: Scenario, phase: str, res: SimulationResult) -> str:
     d = res.diagnosis or {}
-    who = f"agent {d['agent']}" if d.get("agent") is not None else "the leader"
-    return (f"{sc.name}: the {phase} phase {res.status} at t = {d.get('time', float('nan')):.6g} s in "
-            f"{who}, state {d.get('state')} = {d.get('value')}: {d.get('reason')}")
+    where = ""
+    if d.get("state") is not None:
+        who = f"agent {d['agent']}" if d.get("agent") is not None else "the leader"
+        where = f" in {who}, state {d.get('state')} = {d.get('value')}"
+    return (f"{sc.name}: the {phase} phase {res.status} at t = {d.get('time', float('nan')):.6g} s"
+            f"{where}: {d.get('reason')}")
 
 
 def format_summary(summary: dict) -> str:

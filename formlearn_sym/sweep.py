@@ -46,7 +46,7 @@ import uuid
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -68,6 +68,7 @@ __all__ = [
     "sweep_spec_from_dict",
     "expand_points",
     "point_key",
+    "set_path",
     "run_point",
     "run_sweep",
     "read_table",
@@ -208,7 +209,7 @@ class SweepSpec:
         return n * max(1, len(self.graphs)) * (len(self.random.seeds) if self.random else 1)
 
 
-def _err(path: str, rule: str) -> ScenarioError:
+def _err(path: str, rule: str) -> ScenarioError:  # spec errors reuse ScenarioError(path, rule)
     return ScenarioError(path, rule)
 
 

@@ -31,9 +31,7 @@ from formlearn_sym import cli
 from formlearn_sym.errors import KnowledgeError, ScenarioError
 from formlearn_sym.learning import Knowledge
 from formlearn_sym.scenario import (
-    Agent,
     Gains,
-    Hydrodynamics,
     Lattice,
     Scenario,
     ScenarioWarning,
@@ -680,7 +678,8 @@ def test_cli_weights_mismatch_exits_2(tmp_path, capsys):
     _write_knowledge(w, "nodes")
     rc, _, err = _cli([found[0], found[1], str(w), "--out", str(tmp_path / "o")], capsys)
     assert rc == 2, err
-    assert "Traceback" not in err and "lattice nodes" in err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err and "weights.npz" in lines[0], err
 
 
 @pytest.mark.parametrize("content", [None, "name = \n"], ids=["missing", "syntax"])

@@ -1,0 +1,208 @@
+"""Divergence is diagnosed, nothing computed is lost, outputs are atomic (issue 6).
+
+* ``formlearn run --preset paper`` — the real case: from zero weights the literal
+  Section VII setup leaves the lattice within the first second. It must exit 3 well
+  within 60 s with the diagnosis (time, agent, state) on stderr and in ``summary.json``
+  (``"status": "diverged"``), and the partial ``results.npz`` on disk.
+* The envelope (``envelope.max_abs``, ``envelope.nu_factor``) and CVODES failures
+  (non-finite right-hand side, too many steps) are reported the same way.
+* Files are written atomically; Ctrl-C during a run leaves complete, loadable files
+  and a ``summary.json`` marked ``"interrupted"``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formlearn_sym.io import atomic_savez, atomic_write_bytes, atomic_write_json
+from formlearn_sym.network import build_network
+from formlearn_sym.scenario import load_preset
+from formlearn_sym.simulate import simulate
+
+CLI = [sys.executable, "-m", "formlearn_sym.cli"]
+
+
+def _load_all(npz: Path) -> dict:
+    """Every array of an npz (fails on a truncated or corrupt file)."""
+    with np.load(npz, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _child_env():
+    env = dict(os.environ)
+    env.setdefault("MPLBACKEND", "Agg")
+    return env
+
+
+# ----------------------------------------------------------------------------- the paper preset
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper") / "run"
+    t0 = time.perf_counter()
+    r = subprocess.run([*CLI, "run", "--preset", "paper", "--out", str(out), "--no-figures", "--no-progress"],
+                       capture_output=True, text=True, timeout=120, env=_child_env())
+    return r, time.perf_counter() - t0, out
+
+
+def test_paper_exits_3_within_60_s(paper_run):
+    r, wall, _ = paper_run
+    assert r.returncode == 3, r.stderr
+    assert wall < 60.0
+    assert "Traceback" not in r.stderr
+    assert "DIVERGED" in r.stderr and "partial results written" in r.stderr
+
+
+def test_paper_summary_has_the_diagnosis(paper_run):
+    r, _, out = paper_run
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "diverged"
+    assert s["learning"]["status"] == "diverged"
+    d = s["diagnosis"]
+    assert 0.0 <= d["time"] <= 100.0
+    assert d["agent"] in range(1, 6)
+    assert isinstance(d["state"], str) and d["state"]
+    assert isinstance(d["value"], float) and math.isfinite(d["value"])
+    assert isinstance(d["reason"], str) and d["reason"]
+    assert isinstance(d["solver_stats"], dict) and d["solver_stats"]
+    # the one-line report names time, agent and state too
+    assert f"in agent {d['agent']}" in r.stderr and d["state"] in r.stderr and "t = " in r.stderr
+    if "CVODES failed" in d["reason"]:
+        assert d["solver_stats"].get("nsteps", 0) > 0
+
+
+def test_paper_partial_results_on_disk(paper_run):
+    _, _, out = paper_run
+    z = _load_all(out / "results.npz")
+    assert str(z["learning/status"]) == "diverged"
+    t = z["learning/time"]
+    d = json.loads((out / "summary.json").read_text())["diagnosis"]
+    assert t.ndim == 1 and t.size >= 1 and t[-1] <= d["time"] + 1e-9
+    assert z["learning/eta"].shape == (t.size, 5, 3)
+    assert z["learning/nu"].shape == (t.size, 5, 3)
+    assert np.all(np.isfinite(z["learning/eta"]))
+    assert not (out / "weights.npz").exists()  # no knowledge from a diverged run
+    json.loads((out / "scenario.json").read_text())
+    assert not list(out.glob(".*.tmp"))
+
+
+# ----------------------------------------------------------------------------- envelope, CVODES
+
+
+@pytest.fixture(scope="module")
+def scaled():
+    return load_preset("scaled")
+
+
+def test_envelope_max_abs(scaled):
+    sc = scaled.with_updates({"envelope.max_abs": 10.0})
+    res = simulate(build_network(sc, "experience"), 2.0, weights=np.zeros((5, sc.lattice.size, 3)))
+    assert res.status == "diverged" and not res.ok
+    d = res.diagnosis
+    assert d["time"] == 0.0 and d["agent"] == 1 and d["state"] == "eta[1] (y)" and d["value"] == 18.0
+    assert "envelope.max_abs = 10" in d["reason"]
+    assert res.time.size == 1  # only the samples before the divergence
+
+
+def test_non_finite_rhs_reported_with_solver_stats(scaled):
+    W = np.full((5, scaled.lattice.size, 3), 1e300)  # τ overflows at once
+    res = simulate(build_network(scaled, "experience"), 1.0, weights=W)
+    assert res.status in ("diverged", "failed")
+    d = res.diagnosis
+    assert "CVODES failed" in d["reason"] and "RHSFUNC" in d["reason"]
+    assert d["agent"] in range(1, 6) and d["state"]
+    assert isinstance(d["solver_stats"], dict)
+
+
+def test_too_many_steps_is_a_solver_failure(scaled):
+    """A step limit that is too small is not a divergence of the formation: status 'failed'."""
+    sc = scaled.with_updates({"solver.max_num_steps": 3})
+    res = simulate(build_network(sc, "experience"), 2.0, weights=np.zeros((5, sc.lattice.size, 3)))
+    assert res.status == "failed"
+    d = res.diagnosis
+    assert "CV_TOO_MUCH_WORK" in d["reason"] and "max_num_steps" in d["reason"]
+    assert math.isfinite(d["time"])
+    assert isinstance(d["solver_stats"], dict) and d["solver_stats"]
+
+
+# ----------------------------------------------------------------------------- atomic outputs
+
+
+def test_interrupted_write_keeps_the_previous_file(tmp_path, monkeypatch):
+    target = tmp_path / "results.npz"
+    atomic_savez(target, {"a": np.arange(3)})
+    before = target.read_bytes()
+
+    def boom(fd):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "fsync", boom)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_savez(target, {"a": np.arange(10**5)})
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write_json(tmp_path / "summary.json", {"status": "ok"})
+    monkeypatch.undo()
+    assert target.read_bytes() == before
+    assert _load_all(target)["a"].tolist() == [0, 1, 2]
+    assert not (tmp_path / "summary.json").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.npz"]  # no temp files left
+
+
+def test_atomic_write_replaces_whole_file(tmp_path):
+    p = atomic_write_bytes(tmp_path / "x.bin", b"1" * 1000)
+    atomic_write_bytes(p, b"2")
+    assert p.read_bytes() == b"2"
+
+
+# ----------------------------------------------------------------------------- Ctrl-C
+
+
+def test_ctrl_c_leaves_complete_files(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    # a previous complete run in the same folder
+    atomic_savez(out / "results.npz", {"learning/time": np.arange(5.0)})
+    atomic_write_json(out / "summary.json", {"status": "ok", "scenario": "previous"})
+
+    proc = subprocess.Popen(
+        [*CLI, "run", "--duration", "200", "--no-figures", "--no-progress", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_child_env(),
+        # a shell that started pytest in the background may have ignored SIGINT
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        line = proc.stdout.readline()  # "[formlearn] scaled: learning phase ..."
+        assert "learning phase" in line, line
+        time.sleep(3.0)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    assert "interrupted" in stderr
+    for npz in out.rglob("*.npz"):
+        _load_all(npz)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted", summary.get("status")
+    assert summary.get("scenario") == "scaled"
+    assert "reason" in summary["diagnosis"]
+    # results.npz, if the interrupted phase had samples, is this run's (marked), never stale
+    if (out / "results.npz").exists():
+        z = _load_all(out / "results.npz")
+        assert str(z["learning/status"]) == "interrupted"
+        assert 0.0 <= z["learning/time"][-1] < 200.0
+    assert not (out / "weights.npz").exists()
+    assert not list(out.glob(".*.tmp"))
