@@ -52,7 +52,7 @@ __all__ = [
 #: Largest lattice accepted: the learning state holds 3·N_n weights per agent.
 MAX_NEURONS = 100_000
 
-PRESETS: tuple[str, ...] = ("scaled", "paper")
+PRESETS: tuple[str, ...] = ("scaled", "paper", "scaled_original")
 
 
 class ScenarioWarning(UserWarning):

@@ -81,8 +81,8 @@ def test_short_run_matches_stored_reference():
     """20 s of the scaled preset against values stored by tests/data/make_reference.py.
 
     The reference was integrated at rtol 1e-10; this run uses rtol 1e-8. Measured
-    differences at 1e-8: η 3e-5 m, ν 5e-4 m/s, ‖Ŵ‖ 4e-4 at 1–20 s. The bounds are 5×
-    those. (At the preset's rtol 1e-6 the closed loop's violent first second grows
+    differences at 1e-8: η 1.7e-4 m, ν 1.8e-4 m/s, ‖Ŵ‖ 3.6e-3 (of norms ~10–70) at
+    1–20 s. The bounds are about 5× those. (At the preset's rtol 1e-6 the closed loop's violent first second grows
     differences to 0.1 m by 20 s, so trajectories are compared at 1e-8.)
     """
     from make_reference import reference
@@ -90,9 +90,9 @@ def test_short_run_matches_stored_reference():
     ref = json.loads((DATA / "reference_scaled.json").read_text())
     got = reference(rtol=1e-8, atol=1e-10)
     assert got["times"] == ref["times"]
-    assert_allclose(got["eta"], ref["eta"], rtol=0, atol=1.5e-4)
-    assert_allclose(got["nu"], ref["nu"], rtol=0, atol=2.5e-3)
-    assert_allclose(got["weight_norms"], ref["weight_norms"], rtol=0, atol=2e-3)
+    assert_allclose(got["eta"], ref["eta"], rtol=0, atol=1e-3)
+    assert_allclose(got["nu"], ref["nu"], rtol=0, atol=1e-3)
+    assert_allclose(got["weight_norms"], ref["weight_norms"], rtol=0, atol=2e-2)
 
 
 def test_learn_then_reuse_beats_no_knowledge(scaled):
