@@ -2,9 +2,10 @@
 # benchmark driver and the Cortex-M4F builds, from the generated code in $(GEN).
 #
 #   make                          host libraries, example, test drivers, benchmark
-#   make check VEC=vectors.txt    run the C test drivers on test vectors
+#   make check VEC=vectors.bin    run the C test drivers on test vectors
 #                                 (python -m formlearn_sym.export.verify VEC writes them)
-#   make SAN=1 BUILD=build-asan check VEC=...   the same under AddressSanitizer + UBSan
+#   make SAN=1 OPT=-O0 BUILD=build-asan check VEC=...   the same under ASan + UBSan
+#                                 (-O0: instrumenting the generated units at -O2 is slow)
 #   make run-example              agent 1 at 100 Hz for 60 s against the HIL plant
 #   make arm                      Cortex-M4F objects and images, double and single
 #                                 precision; prints text/data/bss and stack use

@@ -19,8 +19,10 @@ from pathlib import Path
 from typing import Sequence
 
 import casadi as ca
+import numpy as np
 
-__all__ = ["CompileInfo", "cache_dir", "compile_functions", "compiler_available"]
+__all__ = ["CompileInfo", "cache_dir", "compile_functions", "compiler_available",
+           "compile_network_rhs"]
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
 
@@ -124,3 +126,90 @@ def compile_functions(functions: Sequence[ca.Function], name: str,
     loaded = {f.name(): ca.external(f.name(), str(lib)) for f in functions}
     return loaded, CompileInfo(lib, cached, codegen_s, compile_s, len(src),
                                [f.name() for f in functions])
+
+
+def _build_library(functions: Sequence[ca.Function], name: str, flags: Sequence[str],
+                   directory: Path | None) -> CompileInfo:
+    """Generate one C file for ``functions`` (as given, no derivatives added), compile or reuse."""
+    cc = os.environ.get("CC", "gcc")
+    t0 = time.perf_counter()
+    root = Path(directory) if directory is not None else cache_dir()
+    root.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=root) as tmp:
+        cfile = f"{name}.c"
+        cg = ca.CodeGenerator(cfile, {"with_header": False})
+        for f in functions:
+            cg.add(f)
+        old = os.getcwd()
+        os.chdir(tmp)
+        try:
+            cg.generate()
+        finally:
+            os.chdir(old)
+        src = Path(tmp, cfile).read_bytes()
+        codegen_s = time.perf_counter() - t0
+        key = hashlib.sha256(src + " ".join([cc, *flags, ca.__version__]).encode()).hexdigest()[:20]
+        lib = root / f"{name}_{key}.so"
+        compile_s = 0.0
+        cached = lib.exists()
+        if not cached:
+            t1 = time.perf_counter()
+            tmp_lib = Path(tmp, f"{name}.so")
+            proc = subprocess.run([cc, *flags, cfile, "-o", tmp_lib.name, "-lm"], cwd=tmp,
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"{cc} failed on generated {cfile}:\n{proc.stderr[-4000:]}")
+            os.replace(tmp_lib, lib)
+            compile_s = time.perf_counter() - t1
+    return CompileInfo(lib, cached, codegen_s, compile_s, len(src), [f.name() for f in functions])
+
+
+def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
+                        directory: Path | None = None) -> tuple[ca.Function, CompileInfo]:
+    """The whole network right-hand side as one compiled ``casadi.external``, cached on disk.
+
+    The MX graph of :func:`~formlearn_sym.network.build_network` is generated as it is
+    composed: the per-agent SX kernels become small C functions and the ``map`` calls
+    loops over them, so the C stays small (about 250 kB with its derivative) and gcc
+    -O2 builds it in seconds, unlike one expanded SX function (see docs/speed.md).
+    The library holds three symbols that ``casadi.external`` picks up by name:
+
+    ``network_rhs(x, p) -> x_dot``
+        The right-hand side.
+    ``fwd1_network_rhs``
+        Its exact forward derivative (AD), for Jacobian-vector products (CVODES BDF
+        with GMRES).
+    ``jac_network_rhs``
+        **A sparsity placeholder, not the Jacobian**: the diagonal ∂Ẇ/∂Ŵ = −Γσ I of the
+        weights and zeros elsewhere. Without it ``casadi.external`` declares a dense
+        7,926² Jacobian and CVODES' set-up never ends. The solver options of
+        :func:`formlearn_sym.simulate.integrator_options` never evaluate it (Adams with
+        functional iteration; BDF with unpreconditioned GMRES on ``fwd1``); do not use
+        this Function where a true Jacobian is needed.
+
+    The cache key is the SHA-256 of the generated C (which contains every constant of
+    the scenario), the compiler command and CasADi's version: a second run with the
+    same scenario structure and parameters loads the library without compiling.
+
+    Returns
+    -------
+    casadi.Function, CompileInfo
+    """
+    f = network.rhs
+    lay = network.layout
+    n, npar = lay.size, network.n_params
+    x = ca.MX.sym("x", n)
+    p = ca.MX.sym("p", npar)
+    rhs = ca.Function("network_rhs", [x, p], [f(x, p)], ["x", "p"], ["x_dot"])
+    fwd = rhs.forward(1)
+    diag = np.zeros(n)
+    if lay.n_weights:
+        g = network.scenario.gains
+        diag[: lay.n_weights] = -g.Gamma * g.sigma
+    J = ca.DM(ca.Sparsity.diag(n), diag)
+    jac = ca.Function("jac_network_rhs", [x, p, ca.MX.sym("out_x_dot", n)],
+                      [ca.MX(J), ca.MX(n, npar)], ["x", "p", "out_x_dot"],
+                      ["jac_x_dot_x", "jac_x_dot_p"])
+    name = f"{network.scenario.name}_{network.mode}_rhs".replace("-", "_")
+    info = _build_library([rhs, fwd, jac], name, flags, directory)
+    return ca.external("network_rhs", str(info.library)), info

@@ -257,7 +257,8 @@ class SolverSettings:
     method : {"adams", "bdf"}
         Linear multistep method. ``adams`` with functional iteration needs no
         Jacobian and is the measured fastest on ``scaled``; ``bdf`` uses Newton with
-        a Krylov (GMRES) linear solver on AD Jacobian-vector products.
+        unpreconditioned GMRES on AD Jacobian-vector products (measured slower than
+        adams on ``scaled``, docs/speed.md).
     rtol, atol : float
         Tolerances.
     output_dt : float
@@ -270,8 +271,10 @@ class SolverSettings:
         Smallest step CVODES may take; a diverging run hits it at once instead of
         grinding through ``max_num_steps`` ever smaller steps (default 1e-9 s).
     compile : bool
-        Compile the kernels to C (cached on disk) instead of CasADi's virtual machine
-        (default off: measured slower end to end on ``scaled``, see docs/speed.md).
+        Compile the composed network right-hand side to C with gcc, cached on disk by
+        the hash of the generated C; same trajectory as the virtual machine to
+        round-off; falls back to the virtual machine with a warning when no compiler is
+        found (docs/speed.md).
     """
 
     method: str = "adams"
@@ -281,7 +284,7 @@ class SolverSettings:
     chunk_s: float = 20.0
     max_num_steps: int = 100000
     min_step: float = 1e-9
-    compile: bool = False
+    compile: bool = True
 
 
 @dataclass(frozen=True)

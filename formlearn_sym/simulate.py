@@ -15,6 +15,8 @@ for the piecewise-linear interpolant of the samples.
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -138,8 +140,8 @@ def integrator_options(settings, max_num_steps: int | None = None) -> dict[str, 
     """CVODES options for :class:`~formlearn_sym.scenario.SolverSettings`.
 
     ``adams``: Adams–Moulton with functional (fixed-point) iteration, no Jacobian at
-    all. ``bdf``: BDF with Newton and GMRES on AD Jacobian-vector products, so no
-    7,926² Jacobian is ever formed or factorized.
+    all. ``bdf``: BDF with Newton and unpreconditioned GMRES on AD Jacobian-vector
+    products, so no 7,926² Jacobian is ever formed or factorized.
     """
     opts: dict[str, Any] = {
         "abstol": settings.atol,
@@ -156,8 +158,11 @@ def integrator_options(settings, max_num_steps: int | None = None) -> dict[str, 
     if settings.method == "adams":
         opts.update({"linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"})
     elif settings.method == "bdf":
+        # no preconditioner: CasADi's would form and factorize the full Jacobian (1,126
+        # colours of AD sweeps per set-up); unpreconditioned GMRES needs about one Krylov
+        # iteration per Newton iteration here (measured, docs/speed.md)
         opts.update({"linear_multistep_method": "bdf", "newton_scheme": "gmres",
-                     "max_krylov": 20})
+                     "max_krylov": 20, "use_preconditioner": False})
     else:
         raise ValueError(f"solver.method must be 'adams' or 'bdf', got {settings.method!r}")
     return opts
@@ -235,11 +240,38 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
     grid = chunk * np.arange(1, n_out + 1) / n_out
 
     t_create = time.perf_counter()
-    f = rhs if rhs is not None else network.rhs
-    xs = ca.MX.sym("x", lay.size)
-    ps = ca.MX.sym("p", network.n_params)
-    integ = ca.integrator("formation", "cvodes", {"x": xs, "p": ps, "ode": f(xs, ps)},
-                          0.0, grid, integrator_options(so))
+    compile_info = None
+    if rhs is not None:
+        f = rhs
+    elif getattr(so, "compile", False) and not _compiler_ok():
+        import warnings
+
+        warnings.warn("solver.compile = true but no C compiler ($CC or gcc) was found; "
+                      "using CasADi's virtual machine", RuntimeWarning, stacklevel=2)
+        f = network.rhs
+    elif getattr(so, "compile", False):
+        # one compiled library for the whole composed graph, cached by the hash of its C
+        from .compile import compile_network_rhs
+
+        if "_compiled_rhs" not in network.__dict__:
+            network.__dict__["_compiled_rhs"] = compile_network_rhs(network)
+        f, compile_info = network.__dict__["_compiled_rhs"]
+    else:
+        f = network.rhs
+    # the network is autonomous, so one integrator serves every chunk and every later
+    # call with the same right-hand side, grid and options (creation builds CasADi's
+    # Jacobian Function: seconds on the virtual-machine path)
+    opts = integrator_options(so)
+    key = (id(f), tuple(np.round(grid, 12)), repr(sorted(opts.items())))
+    cache = network.__dict__.setdefault("_integrators", {})
+    integ = cache.get(key, (None, None))[1]
+    if integ is None:
+        xs = ca.MX.sym("x", lay.size)
+        ps = ca.MX.sym("p", network.n_params)
+        integ = ca.integrator("formation", "cvodes", {"x": xs, "p": ps, "ode": f(xs, ps)},
+                              0.0, grid, opts)
+        cache.clear()  # keep one: an integrator holds work memory of the state size
+        cache[key] = (f, integ)  # f kept alive so id(f) stays unique
     outputs = network.outputs.map(n_out)
     outputs1 = network.outputs
     create_s = time.perf_counter() - t_create
@@ -315,46 +347,82 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         bar = tqdm(total=round(duration, 6), unit="s", desc=f"{sc.name}:{network.mode}",
                    leave=False, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]")
     t_wall = time.perf_counter()
+    # Ctrl-C stops the run cleanly at the end of the current chunk: status "interrupted",
+    # every sample so far kept. (A KeyboardInterrupt raised inside CasADi would surface as
+    # a CVODES failure or a SystemError.) A second Ctrl-C aborts at once.
+    interrupted: list[bool] = []
+
+    def on_sigint(signum, frame):
+        if interrupted:
+            raise KeyboardInterrupt
+        interrupted.append(True)
+
+    old_handler = None
+    if threading.current_thread() is threading.main_thread() and \
+            signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        old_handler = signal.signal(signal.SIGINT, on_sigint)
     k = 0
-    while status == "ok" and k < n_chunks:
-        t_start = k * chunk
-        try:
-            res = integ(x0=x, p=p)
-        except RuntimeError as exc:
+    try:
+        while status == "ok" and k < n_chunks and not interrupted:
+            t_start = k * chunk
+            try:
+                res = integ(x0=x, p=p)
+            except RuntimeError as exc:
+                if interrupted:  # a second Ctrl-C inside the RHS: CasADi reports CV_RHSFUNC_FAIL
+                    raise KeyboardInterrupt from None
+                st = integ.stats()
+                diagnosis = _diagnose_failure(network, f, x, p, t_start, chunk, so, st, str(exc), check)
+                status = "failed" if diagnosis.get("state") is None else "diverged"
+                # CasADi's stats of a failed call are often empty: add the settings and the
+                # totals of the chunks that completed
+                diagnosis.setdefault("solver_stats", {})
+                diagnosis["solver_stats"].update({
+                    "failed_chunk_s": [float(t_start), float(t_start + chunk)],
+                    "max_num_steps": int(so.max_num_steps), "min_step": float(so.min_step),
+                    "method": so.method, "completed_chunks": dict(totals)})
+                break
             st = integ.stats()
-            diagnosis = _diagnose_failure(network, f, x, p, t_start, chunk, so, st, str(exc), check)
-            status = "failed" if diagnosis.get("state") is None else "diverged"
-            break
-        st = integ.stats()
-        for key in ("nsteps", "nfevals", "nlinsetups", "netfails", "nncfails", "nniters"):
-            totals[key] = totals.get(key, 0) + int(st.get(key, 0))
-        totals["rhs_wall_s"] = totals.get("rhs_wall_s", 0.0) + float(st.get("t_wall_daeF", 0.0))
-        X = np.asarray(res["xf"])
-        ts = t_start + grid
-        diag = check(ts, X)
-        if diag is not None:
-            cut = int(np.searchsorted(ts, diag["time"]))
-            X, ts = X[:, :cut], ts[:cut]
-            diagnosis, status = diag, "diverged"
-            diagnosis["solver_stats"] = dict(totals)
-        if ts.size:
-            omap = outputs if ts.size == n_out else network.outputs.map(ts.size)
-            outs = omap(X, np.tile(p[:, None], (1, ts.size)))
-            record(ts, X, [np.asarray(o) for o in outs])
-            if lay.with_weights:
-                tt = np.concatenate([[t_prev], ts])
-                WW = np.concatenate([w_prev[:, None], X[: lay.n_weights]], axis=1)
-                for b in period_bins:
-                    if b.b > t_prev and b.a < ts[-1]:
-                        b.add(tt, WW)
-                if win is not None:
-                    win.add(tt, WW)
-                w_prev = X[: lay.n_weights, -1]
-            t_prev = float(ts[-1])
-            x = X[:, -1]
-        if bar is not None:
-            bar.update(round(chunk, 6))
-        k += 1
+            for key in ("nsteps", "nfevals", "nlinsetups", "netfails", "nncfails", "nniters"):
+                totals[key] = totals.get(key, 0) + int(st.get(key, 0))
+            totals["rhs_wall_s"] = totals.get("rhs_wall_s", 0.0) + float(st.get("t_wall_daeF", 0.0))
+            X = np.asarray(res["xf"])
+            ts = t_start + grid
+            diag = check(ts, X)
+            if diag is not None:
+                cut = int(np.searchsorted(ts, diag["time"]))
+                X, ts = X[:, :cut], ts[:cut]
+                diagnosis, status = diag, "diverged"
+                diagnosis["solver_stats"] = dict(totals)
+            if ts.size:
+                omap = outputs if ts.size == n_out else network.outputs.map(ts.size)
+                outs = omap(X, np.tile(p[:, None], (1, ts.size)))
+                record(ts, X, [np.asarray(o) for o in outs])
+                if lay.with_weights:
+                    tt = np.concatenate([[t_prev], ts])
+                    WW = np.concatenate([w_prev[:, None], X[: lay.n_weights]], axis=1)
+                    for b in period_bins:
+                        if b.b > t_prev and b.a < ts[-1]:
+                            b.add(tt, WW)
+                    if win is not None:
+                        win.add(tt, WW)
+                    w_prev = X[: lay.n_weights, -1]
+                t_prev = float(ts[-1])
+                x = X[:, -1]
+            if bar is not None:
+                bar.update(round(chunk, 6))
+            k += 1
+    except KeyboardInterrupt:
+        interrupted.append(True)
+        n = min(len(v) for v in store.values())  # drop a sample recorded half-way
+        for v in store.values():
+            del v[n:]
+    finally:
+        if old_handler is not None:
+            signal.signal(signal.SIGINT, old_handler)
+    if interrupted and status == "ok":
+        status = "interrupted"
+        diagnosis = {"time": float(t_prev), "agent": None, "state": None, "value": None,
+                     "reason": "interrupted by the user (SIGINT)", "solver_stats": dict(totals)}
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t_wall
@@ -366,6 +434,8 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
     wmw = None
     if win is not None and status == "ok":
         wmw = _unpack(win.mean(), N, nn)
+    if compile_info is not None:
+        totals.update({"compile_s": compile_info.compile_s, "compile_cached": compile_info.cached})
     totals.update({"create_s": create_s, "wall_s": wall, "n_chunks": k,
                    "n_states": lay.size, "method": so.method, "rtol": so.rtol, "atol": so.atol})
     return SimulationResult(
@@ -385,6 +455,12 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         diagnosis=diagnosis,
         stats=totals,
     )
+
+
+def _compiler_ok() -> bool:
+    from .compile import compiler_available
+
+    return compiler_available()
 
 
 def _unpack(vec: np.ndarray, N: int, nn: int) -> np.ndarray:
@@ -414,11 +490,21 @@ def _cvodes_flag(message: str) -> str:
 def _diagnose_failure(network, f, x, p, t_start, chunk, so, stats, message, check) -> dict:
     """Locate a CVODES failure: re-integrate the chunk in small pieces to the last good state."""
     lay = network.layout
+    flag = _cvodes_flag(message)
     info = {"time": float(t_start + stats.get("tcur", 0.0)) if math.isfinite(stats.get("tcur", math.nan))
             else float(t_start), "agent": None, "state": None, "value": None,
-            "reason": f"CVODES failed: {_cvodes_flag(message)}",
+            "reason": f"CVODES failed: {flag}",
             "solver_stats": {k: stats[k] for k in ("nsteps", "nfevals", "netfails", "nncfails")
                              if k in stats}}
+    if flag.startswith(("CV_TOO_MUCH_WORK", "CV_TOO_MUCH_ACC")):
+        # a solver limit, not a state leaving the envelope: status "failed", with a hint
+        rate = np.abs(np.asarray(f(x, p)).ravel())
+        k = int(np.nanargmax(np.where(np.isfinite(rate), rate, np.inf)))
+        agent, label = lay.describe(k)
+        info["reason"] += (f"; the state is finite (fastest-changing: {label} of agent {agent}, "
+                           f"|dx/dt| = {rate[k]:.3g}); raise solver.max_num_steps "
+                           f"(now {so.max_num_steps}) or loosen solver.rtol/atol")
+        return info
     # fine pieces: find the first piece whose end is bad or which fails
     n = 50
     xs = ca.MX.sym("x", lay.size)

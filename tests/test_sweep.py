@@ -183,7 +183,9 @@ class TestDask:
         par = run_sweep(spec, tmp_path / "dask", workers=2, progress=False, plots=False,
                         log=lambda *a: None)
         assert par.n_run == 4 and par.counts == {"ok": 4}
-        assert len({r["worker"] for r in par.rows}) == 2
+        # (which worker ran which point is up to the scheduler: under load one worker
+        # may take all four, so the worker count is not asserted)
+        assert all(r["worker"] for r in par.rows)
         a, b = read_table(ser.table), read_table(par.table)
         assert [r["Gamma"] for r in a] == [5.0, 5.0, 20.0, 20.0]
         # every point is the same deterministic computation: exact equality

@@ -30,12 +30,18 @@ __all__ = ["ARM_TOOLS", "toolchain_available", "ArmBuild", "build_arm", "stack_r
 #: Tools the ARM build needs.
 ARM_TOOLS = ("arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-nm", "arm-none-eabi-objdump")
 #: How to get them on Debian/Ubuntu (measured: about 30 s including ``apt-get update``).
-APT_INSTALL = "apt-get update && apt-get install -y --no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi"
+APT_INSTALL = "apt-get update && apt-get install -y gcc-arm-none-eabi"
 
 
 def toolchain_available() -> bool:
-    """True if every tool of :data:`ARM_TOOLS` is on the PATH."""
-    return all(shutil.which(t) for t in ARM_TOOLS)
+    """True if every tool of :data:`ARM_TOOLS` is on the PATH and newlib is installed
+    (``libnewlib-arm-none-eabi``, a recommended dependency of ``gcc-arm-none-eabi``)."""
+    if not all(shutil.which(t) for t in ARM_TOOLS):
+        return False
+    p = subprocess.run(["arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard",
+                        "-mfpu=fpv4-sp-d16", "-print-file-name=libm.a"],
+                       capture_output=True, text=True)
+    return p.returncode == 0 and Path(p.stdout.strip()).is_absolute()
 
 
 def default_codegen_dir() -> Path:

@@ -10,9 +10,11 @@ any double arithmetic left in it is a build error.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import subprocess
+import tempfile
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -93,20 +95,49 @@ def compile_objects(sources: Iterable[Path], obj_dir: Path, flags: Sequence[str]
     return objs
 
 
-def build_shared(generated: Path, units: Sequence[str], out: Path,
+def build_shared(generated: Path, units: Sequence[str], out: Path | None = None,
                  flags: Sequence[str] = ("-O2",)) -> Path:
-    """Build ``out`` (a shared library) from ``generated/<unit>.c`` for ``units``.
+    """Build a shared library from ``generated/<unit>.c`` for ``units``.
 
     Position-independent code, the strict flags, ``-lm``. Used by the tests
     (``casadi.external``) and the SIL loop (ctypes).
+
+    Parameters
+    ----------
+    generated : Path
+        Generated directory.
+    units : sequence of str
+        Unit names, e.g. ``["fl_blocks", "fl_firmware"]``.
+    out : Path, optional
+        Library path. Default: a cache entry under
+        :func:`formlearn_sym.compile.cache_dir` ``/export`` named by the SHA-256 of the
+        sources, flags and compiler, reused when it exists.
+    flags : sequence of str
+        Optimization flags (the warning flags come from :func:`unit_flags`).
     """
+    srcs = [Path(generated) / f"{u}.c" for u in units]
+    if out is None:
+        from ..compile import cache_dir
+
+        h = hashlib.sha256()
+        for src in srcs:
+            h.update(src.read_bytes())
+        for hdr in sorted(Path(generated).glob("*.h")):
+            h.update(hdr.read_bytes())
+        h.update(" ".join([cc(), *flags, *units]).encode())
+        out = cache_dir() / "export" / f"lib{'_'.join(units)}_{h.hexdigest()[:16]}.so"
+        if out.exists():
+            return out
     out = Path(out)
-    objs = compile_objects([Path(generated) / f"{u}.c" for u in units], out.parent / "obj",
-                           [*flags, "-fPIC"])
-    cmd = [cc(), "-shared", *map(str, objs), "-o", str(out), "-lm"]
-    p = subprocess.run(cmd, capture_output=True, text=True)
-    if p.returncode != 0:
-        raise BuildError(f"$ {' '.join(cmd)}\n{p.stderr[-4000:]}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+        objs = compile_objects(srcs, Path(tmp), [*flags, "-fPIC"])
+        tmp_lib = Path(tmp) / out.name
+        cmd = [cc(), "-shared", *map(str, objs), "-o", str(tmp_lib), "-lm"]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode != 0:
+            raise BuildError(f"$ {' '.join(cmd)}\n{p.stderr[-4000:]}")
+        os.replace(tmp_lib, out)  # atomic: concurrent builders never load half a file
     return out
 
 

@@ -435,14 +435,3 @@ def codegen_command(args: argparse.Namespace) -> int:
     for unit, text in FILE_GROUPS.items():
         print(f"  {unit}.c/.h: {text}")
     return 0
-
-
-def _main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m formlearn_sym.export.codegen",
-                                     description="Generate the embedded C of a scenario.")
-    add_codegen_arguments(parser)
-    return codegen_command(parser.parse_args(argv))
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(_main())

@@ -22,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 __all__ = ["INPUT_RANGES", "random_inputs", "compare", "ComparisonResult", "write_vectors",
-           "write_generated_vectors"]
+           "write_generated_vectors", "write_points"]
 
 #: Sampling of inputs by name: (kind, parameters). Unknown names: standard normal.
 INPUT_RANGES: dict[str, tuple[str, tuple]] = {
@@ -144,6 +144,21 @@ def _flat(v) -> np.ndarray:
     if isinstance(v, np.ndarray):
         return v.ravel(order="F").astype(float)
     return np.asarray(ca.DM(v)).ravel(order="F")
+
+
+def write_points(path: str | Path, cases: Sequence[tuple[ca.Function, Sequence]]) -> None:
+    """Write given points (one per case: a Function and its inputs) in the vector format
+    of :func:`write_vectors` (e.g. a realistic closed-loop state for the benchmark)."""
+    with open(path, "wb") as fp:
+        fp.write(b"FLVEC02\n")
+        fp.write(struct.pack("=i", len(cases)))
+        for f, x in cases:
+            nnz = [f.nnz_in(k) for k in range(f.n_in())] + [f.nnz_out(k) for k in range(f.n_out())]
+            fp.write(f.name().encode().ljust(64, b"\0"))
+            fp.write(struct.pack(f"=3i{len(nnz)}i", 1, f.n_in(), f.n_out(), *nnz))
+            vals = [np.asarray(v, float).ravel(order="F") for v in x]
+            vals += [_flat(v) for v in _as_list(f(*x))]
+            np.concatenate(vals).astype("=f8").tofile(fp)
 
 
 def write_vectors(path: str | Path, functions: Sequence[ca.Function], points: int = 100,

@@ -1,0 +1,209 @@
+"""Speed benchmark of issue 5: NumPy/SciPy baseline vs the toolkit's simulation paths.
+
+One run, same scenario and horizon for every path:
+
+(a) ``numpy``     the NumPy right-hand side (benchmarks/numpy_baseline.py) with SciPy
+                  ``solve_ivp`` RK45, checked first against ``Network.rhs`` at random states;
+(b) ``default``   :func:`formlearn_sym.simulate.simulate` with the scenario's solver settings;
+(c) ``compiled``  the same with ``solver.compile = True`` (whole composed graph in C, cached);
+    ``bdf``       BDF + unpreconditioned GMRES on AD Jacobian-vector products (virtual machine);
+    ``bdf_compiled`` the same on the compiled right-hand side.
+
+Accuracy: every path is also run over the first ``--acc-s`` seconds (≤ 20 s, where
+trajectories still agree, see /work/shared/facts.md) and compared with a tight-tolerance
+run (CVODES Adams, rtol 1e-10, atol 1e-12) — max |η − η_tight| over all agents and samples.
+
+Usage::
+
+    python benchmarks/bench_speed.py            # 300 s, 3 repeats (medians)
+    python benchmarks/bench_speed.py --quick    # 20 s, 1 repeat, CI (< 2 min)
+    python benchmarks/bench_speed.py --json     # one JSON object on stdout
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+warnings.filterwarnings("ignore", category=FutureWarning)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from numpy_baseline import NumpyNetwork, solve_ivp_baseline  # noqa: E402
+
+from formlearn_sym.network import build_network  # noqa: E402
+from formlearn_sym.scenario import load_preset  # noqa: E402
+from formlearn_sym.simulate import simulate  # noqa: E402
+
+PATHS = {
+    "default": {},
+    "compiled": {"compile": True},
+    "bdf": {"method": "bdf"},
+    "bdf_compiled": {"method": "bdf", "compile": True},
+}
+
+
+def rhs_agreement(scenario, net, n_states: int = 5, seed: int = 0) -> float:
+    """Max over random states and state blocks of ‖f_np − f_casadi‖∞ / ‖f_casadi‖∞."""
+    nb = NumpyNetwork(scenario)
+    rng = np.random.default_rng(seed)
+    lay = net.layout
+    x0 = net.initial_state()
+    blocks = [slice(0, lay.n_weights), slice(lay.n_weights, lay.leader.start), lay.leader]
+    worst = 0.0
+    for _ in range(n_states):
+        x = x0 + rng.normal(size=x0.size) * 0.3
+        a = np.asarray(net.rhs(x, [])).ravel()
+        b = nb.rhs(0.0, x)
+        for s in blocks:
+            worst = max(worst, float(np.max(np.abs(a[s] - b[s])) / np.max(np.abs(a[s]))))
+    return worst
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def run_path(sc, net, horizon, overrides, repeats):
+    so = dataclasses.replace(sc.solver, **overrides)
+    walls, res = [], None
+    first = None
+    for k in range(repeats + 1):
+        # the first call includes integrator creation (and compilation on a cold cache)
+        t0 = time.perf_counter()
+        res = simulate(net, horizon, settings=so)
+        w = time.perf_counter() - t0
+        if k == 0:
+            first = w
+        else:
+            walls.append(w)
+    st = res.stats
+    return {
+        "wall_s": statistics.median(walls),
+        "walls_s": walls,
+        "first_run_s": first,
+        "steps": int(st.get("nsteps", 0)),
+        "rhs_evals": int(st.get("nfevals", 0)),
+        "rhs_us": 1e6 * st.get("rhs_wall_s", 0.0) / max(1, st.get("nfevals", 1)),
+        "create_s": st.get("create_s"),
+        "status": res.status,
+        "final_state": res.final_state,
+        "result": res,
+    }
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="scaled")
+    ap.add_argument("--horizon", type=float, default=None, help="simulated seconds (300; quick 20)")
+    ap.add_argument("--repeats", type=int, default=None, help="timed repeats per path (3; quick 1)")
+    ap.add_argument("--paths", default=None, help="comma list of " + ",".join(PATHS))
+    ap.add_argument("--acc-s", type=float, default=None, help="accuracy horizon (20; quick 5)")
+    ap.add_argument("--quick", action="store_true", help="CI mode: 20 s, 1 repeat, 5 s accuracy")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    a = ap.parse_args(argv)
+    horizon = a.horizon or (20.0 if a.quick else 300.0)
+    repeats = a.repeats or (1 if a.quick else 3)
+    acc_s = min(a.acc_s or (5.0 if a.quick else 20.0), horizon)
+    paths = (a.paths or ("default,compiled" if a.quick else ",".join(PATHS))).split(",")
+    log = (lambda *m: print(*m, file=sys.stderr, flush=True)) if a.json else \
+        (lambda *m: print(*m, flush=True))
+
+    sc = load_preset(a.preset)
+    net = build_network(sc, "learning")
+    x0 = net.initial_state()
+    out: dict = {"preset": a.preset, "horizon_s": horizon, "repeats": repeats,
+                 "n_states": net.layout.size, "machine": machine(),
+                 "rtol": sc.solver.rtol, "atol": sc.solver.atol}
+
+    rel = rhs_agreement(sc, net)
+    out["rhs_rel_diff_numpy_vs_casadi"] = rel
+    log(f"RHS NumPy vs CasADi at random states: {rel:.2e} relative (blockwise max)")
+
+    nb = NumpyNetwork(sc)
+    t0 = time.perf_counter()
+    for _ in range(200):
+        nb.rhs(0.0, x0)
+    out["numpy_rhs_us"] = (time.perf_counter() - t0) / 200 * 1e6
+    xf_np, st_np = solve_ivp_baseline(sc, x0, horizon, rtol=sc.solver.rtol, atol=sc.solver.atol)
+    out["numpy_wall_s"] = st_np["wall_s"]
+    out["numpy_rhs_evals"] = st_np["nfev"]
+    log(f"(a) numpy RK45: {st_np['wall_s']:.2f} s, {st_np['nfev']} evals, "
+        f"{out['numpy_rhs_us']:.0f} µs/eval")
+
+    lay = net.layout
+    eta_idx = np.concatenate([np.arange(lay.field(i, "eta").start, lay.field(i, "eta").stop)
+                              for i in range(1, sc.n_agents + 1)])
+    results = {}
+    for name in paths:
+        r = run_path(sc, net, horizon, PATHS[name], repeats)
+        results[name] = r
+        log(f"({'b' if name == 'default' else 'c'}) {name}: {r['wall_s']:.2f} s median "
+            f"(first {r['first_run_s']:.2f} s), {r['steps']} steps, {r['rhs_evals']} evals, "
+            f"{r['rhs_us']:.0f} µs/eval, status {r['status']}")
+
+    # accuracy against a tight run over the first acc_s seconds
+    tight = dataclasses.replace(sc.solver, rtol=1e-10, atol=1e-12)
+    ref = simulate(net, acc_s, settings=tight)
+    for name in paths:
+        so = dataclasses.replace(sc.solver, **PATHS[name])
+        r = simulate(net, acc_s, settings=so)
+        results[name]["eta_err_vs_tight_m"] = float(np.max(np.abs(r.eta - ref.eta)))
+    out["acc_horizon_s"] = acc_s
+
+    base = results.get("default")
+    out["paths"] = {}
+    for name, r in results.items():
+        d = {k: v for k, v in r.items() if k not in ("final_state", "result")}
+        d["ratio_vs_numpy"] = out["numpy_wall_s"] / r["wall_s"]
+        d["eta_final_diff_vs_numpy_m"] = float(np.max(np.abs(r["final_state"][eta_idx]
+                                                             - xf_np[eta_idx])))
+        if base is not None:
+            d["eta_final_diff_vs_default_m"] = float(np.max(np.abs(
+                r["final_state"][eta_idx] - base["final_state"][eta_idx])))
+        out["paths"][name] = d
+    if base is not None:
+        out.update({"default_wall_s": base["wall_s"], "default_first_run_s": base["first_run_s"],
+                    "rhs_us": base["rhs_us"], "ratio_vs_numpy": out["numpy_wall_s"] / base["wall_s"],
+                    "default_steps": base["steps"]})
+    fastest = min(out["paths"], key=lambda k: out["paths"][k]["wall_s"])
+    out["fastest_path"] = fastest
+
+    if a.json:
+        print(json.dumps(out, indent=1, default=float))
+    else:
+        print(f"\n{a.preset}, {horizon:g} s simulated, {out['n_states']} states, "
+              f"medians of {repeats}; {out['machine']}")
+        hdr = (f"{'path':<13}{'wall s':>8}{'first s':>9}{'steps':>8}{'evals':>8}{'µs/RHS':>8}"
+               f"{'× numpy':>8}{'Δη end vs np':>14}{'Δη vs tight':>13}")
+        print(hdr)
+        print(f"{'numpy RK45':<13}{out['numpy_wall_s']:>8.2f}{'':>9}{'':>8}"
+              f"{out['numpy_rhs_evals']:>8}{out['numpy_rhs_us']:>8.0f}{1.0:>8.2f}")
+        for name, d in out["paths"].items():
+            print(f"{name:<13}{d['wall_s']:>8.2f}{d['first_run_s']:>9.2f}{d['steps']:>8}"
+                  f"{d['rhs_evals']:>8}{d['rhs_us']:>8.0f}{d['ratio_vs_numpy']:>8.2f}"
+                  f"{d['eta_final_diff_vs_numpy_m']:>14.2e}{d['eta_err_vs_tight_m']:>13.2e}")
+        print(f"(Δη vs tight: max |η − η(rtol 1e-10)| over the first {acc_s:g} s; "
+              f"Δη end: at {horizon:g} s, where the closed loop amplifies round-off)")
+    return out
+
+
+if __name__ == "__main__":
+    main()

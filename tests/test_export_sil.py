@@ -1,0 +1,117 @@
+"""Software-in-the-loop: the compiled firmware steps of the five agents drive the
+CasADi/CVODES plants, coupled only by their broadcast messages.
+
+Comparisons with the continuous closed loop (network ODE, CVODES at rtol 1e-10) start
+from a state on the converged formation (:func:`on_orbit_initial`): from the scenario's
+own initial state the first second is a violent transient (zero observers, |z1| ≈ 18 m,
+yaw rates of tens of rad/s in the continuous run) that a 100 Hz loop cannot follow
+sample for sample, so there the two runs are compared by their tracking afterwards.
+Short horizons (10 s) keep the file fast; the sampled-data difference is O(h)
+(measured max |Δη| over 10 s, scaled preset, placeholder W̄: learning 1.4e-2 m at
+h = 10 ms and 7.8e-3 m at 5 ms; experience 7.9e-2 and 3.8e-2 m, agent 4 largest, the
+others 0.6–2 mm; see docs/export.md).
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formlearn_sym.export.build import build_shared
+from formlearn_sym.export.codegen import generate
+from formlearn_sym.export.knowledge import load_knowledge
+from formlearn_sym.export.sil import (
+    FirmwareLibrary,
+    continuous_reference,
+    on_orbit_initial,
+    run_sil,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+WEIGHTS = REPO / "generated" / "weights.npz"
+T = 10.0
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available")
+
+
+@pytest.fixture(scope="module")
+def W_bar(scaled):
+    return load_knowledge(WEIGHTS, scaled)
+
+
+@pytest.fixture(scope="module")
+def gen_dir(tmp_path_factory, scaled):
+    """A fresh generation for the current preset with the committed weights."""
+    out = tmp_path_factory.mktemp("generated")
+    generate(scaled, out, weights=WEIGHTS, source={"preset": "scaled"})
+    return out
+
+
+@pytest.fixture(scope="module")
+def lib(gen_dir):
+    return FirmwareLibrary(build_shared(gen_dir, ["fl_firmware"]), "double")
+
+
+@pytest.fixture(scope="module")
+def lib32(gen_dir):
+    return FirmwareLibrary(build_shared(gen_dir, ["fl_firmware_f32"]), "single")
+
+
+def _max_diff(sil, ref, dt=0.1):
+    stride = int(round(dt / sil.h))
+    return float(np.abs(sil.eta[::stride] - ref["eta"]).max())
+
+
+@pytest.mark.parametrize("mode", ["learning", "experience"])
+def test_sil_tracks_continuous_and_converges_in_h(scaled, W_bar, lib, mode):
+    init = on_orbit_initial(scaled, W_bar if mode == "learning" else None)
+    ref = continuous_reference(scaled, np.arange(0.0, T + 1e-9, 0.1), mode, W_bar=W_bar,
+                               initial=init)
+    d10 = _max_diff(run_sil(scaled, lib, 0.01, T, mode, initial=init), ref)
+    d5 = _max_diff(run_sil(scaled, lib, 0.005, T, mode, initial=init), ref)
+    # first order: halving h halves the difference (measured ratios 0.54 / 0.48)
+    assert d5 < 0.65 * d10, (d10, d5)
+    # at 10 ms the formation follows the continuous run to centimetres on a 20 m orbit
+    # (measured 0.014 m learning, 0.079 m experience)
+    assert d10 < (0.1 if mode == "learning" else 0.15), d10
+
+
+def test_messages_are_the_only_coupling(scaled, lib):
+    """Perturb one agent: exactly the agents the perturbation reaches through messages change.
+
+    Digraph 0→1, 1→2, 1→3, 3→4, 4→5, 2→5. Each agent has its own firmware state, plant
+    and integrator. A different *observer* state of agent 3 travels in its messages to
+    4 and 5 (and nobody else); a different *pose* of agent 3 changes agent 3 alone, and
+    no message at all: no plant state crosses the network (Remark 5).
+    """
+    base = run_sil(scaled, lib, 0.01, 2.0)
+    eta3 = np.asarray(scaled.agents[2].eta0) + np.array([0.3, -0.2, 0.05])
+    chi3 = np.array([0.5, -0.5, 0.1, 0.0, 0.2, 0.0])
+    for initial, changed, msgs_changed in (({3: {"chi_hat": chi3}}, {3, 4, 5}, {3, 4, 5}),
+                                          ({3: {"eta": eta3}}, {3}, set())):
+        pert = run_sil(scaled, lib, 0.01, 2.0, initial=initial)
+        for n, a in enumerate(scaled.agents):
+            assert np.array_equal(pert.eta[:, n], base.eta[:, n]) == (a.id not in changed), a.id
+            assert np.array_equal(pert.messages[:, n], base.messages[:, n]) == \
+                (a.id not in msgs_changed), a.id
+
+
+def test_sil_from_scenario_start_converges(scaled, lib):
+    """Through the real start-up transient at 100 Hz the formation still forms
+    (measured max |z1_xy| over 28-30 s: 0.10 m; the continuous run is alike)."""
+    r = run_sil(scaled, lib, 0.01, 30.0)
+    assert np.all(np.isfinite(r.eta))
+    last = np.linalg.norm(r.z1[-200:, :, :2], axis=2)  # the last 2 s
+    assert last.max() < 0.5, last.max(axis=0)
+
+
+def test_single_precision_against_double(scaled, W_bar, lib, lib32):
+    """The float firmware in the same loop: η within 1e-3 m of the double one (measured
+    1.5e-5 m over 20 s); the plant stays double, measurements are rounded to float."""
+    init = on_orbit_initial(scaled, W_bar)
+    r64 = run_sil(scaled, lib, 0.01, T, "learning", initial=init)
+    r32 = run_sil(scaled, lib32, 0.01, T, "learning", initial=init)
+    assert np.abs(r32.eta - r64.eta).max() < 1e-3
