@@ -762,10 +762,10 @@ def _natural(s: str):
 
 
 def is_timing_column(name: str) -> bool:
-    """True for table columns that measure wall time (they differ between runs)."""
+    """True for columns that measure time or cache state (they differ between runs)."""
     last = name.split(".")
     return (name in ("worker", "point_wall_s", "point_cpu_s") or "wall_s" in last
-            or any(p in ("create_s", "rhs_wall_s") for p in last))
+            or any(p in ("create_s", "rhs_wall_s", "compile_s", "compile_cached") for p in last))
 
 
 def _row(point: SweepPoint, rec: dict) -> dict:
