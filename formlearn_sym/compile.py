@@ -88,44 +88,16 @@ def compile_functions(functions: Sequence[ca.Function], name: str,
     dict of str to casadi.Function, CompileInfo
         The loaded ``casadi.external`` functions by name, and what was done.
     """
-    cc = os.environ.get("CC", "gcc")
-    t0 = time.perf_counter()
-    root = Path(directory) if directory is not None else cache_dir()
-    root.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=root) as tmp:
-        cfile = f"{name}.c"
-        cg = ca.CodeGenerator(cfile, {"with_header": False})
-        for f in functions:
-            cg.add(f)
-            if with_forward:
-                # casadi.external finds "fwd1_<name>" and uses it for derivatives
-                cg.add(f.forward(1))
-        old = os.getcwd()
-        os.chdir(tmp)
-        try:
-            cg.generate()
-        finally:
-            os.chdir(old)
-        src = Path(tmp, cfile).read_bytes()
-        codegen_s = time.perf_counter() - t0
-        key = hashlib.sha256(
-            src + " ".join([cc, *flags, ca.__version__]).encode()
-        ).hexdigest()[:20]
-        lib = root / f"{name}_{key}.so"
-        compile_s = 0.0
-        cached = lib.exists()
-        if not cached:
-            t1 = time.perf_counter()
-            tmp_lib = Path(tmp, f"{name}.so")
-            proc = subprocess.run([cc, *flags, cfile, "-o", tmp_lib.name, "-lm"], cwd=tmp,
-                                  capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise RuntimeError(f"{cc} failed on generated {cfile}:\n{proc.stderr[-4000:]}")
-            os.replace(tmp_lib, lib)
-            compile_s = time.perf_counter() - t1
-    loaded = {f.name(): ca.external(f.name(), str(lib)) for f in functions}
-    return loaded, CompileInfo(lib, cached, codegen_s, compile_s, len(src),
-                               [f.name() for f in functions])
+    parts: list[ca.Function] = []
+    for f in functions:
+        parts.append(f)
+        if with_forward:
+            # casadi.external finds "fwd1_<name>" and uses it for derivatives
+            parts.append(f.forward(1))
+    info = _build_library(parts, name, flags, directory)
+    info.functions = [f.name() for f in functions]
+    loaded = {f.name(): ca.external(f.name(), str(info.library)) for f in functions}
+    return loaded, info
 
 
 def _build_library(functions: Sequence[ca.Function], name: str, flags: Sequence[str],
