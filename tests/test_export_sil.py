@@ -72,11 +72,11 @@ def test_sil_tracks_continuous_and_converges_in_h(scaled, W_bar, lib, mode):
                                initial=init)
     d10 = _max_diff(run_sil(scaled, lib, 0.01, T, mode, initial=init), ref)
     d5 = _max_diff(run_sil(scaled, lib, 0.005, T, mode, initial=init), ref)
-    # first order: halving h halves the difference (measured ratios 0.54 / 0.48)
+    # first order: halving h halves the difference (measured ratios 0.49 / 0.47)
     assert d5 < 0.65 * d10, (d10, d5)
-    # at 10 ms the formation follows the continuous run to centimetres on a 20 m orbit
-    # (measured 0.014 m learning, 0.079 m experience)
-    assert d10 < (0.1 if mode == "learning" else 0.15), d10
+    # at 10 ms the formation follows the continuous run to millimetres on a 20 m orbit
+    # (measured with the committed weights 0.96 mm learning, 2.8 mm experience; ~10x margin)
+    assert d10 < (0.01 if mode == "learning" else 0.03), d10
 
 
 def test_messages_are_the_only_coupling(scaled, lib):
