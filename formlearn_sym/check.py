@@ -46,7 +46,7 @@ from typing import Any, Iterable, Sequence
 import casadi as ca
 import numpy as np
 
-from .errors import FormlearnError, ScenarioError
+from .errors import ResultsFileError, ScenarioError
 from .lower.plant import rotation
 from .lower.rbf import rbf_function
 from .scenario import Scenario, ScenarioWarning, load_preset, load_scenario
@@ -98,10 +98,6 @@ DEFAULT_HEADINGS = 16
 DEFAULT_PE_THRESHOLD = 0.9
 
 _EPS = np.finfo(float).eps
-
-
-class ResultsFileError(FormlearnError, ValueError):
-    """A results file (``results.npz`` of ``formlearn run``) is missing or malformed."""
 
 
 # ----------------------------------------------------------------------------- report parts

@@ -12,6 +12,7 @@ __all__ = [
     "ScenarioError",
     "KnowledgeError",
     "DivergenceError",
+    "ResultsFileError",
 ]
 
 
@@ -55,3 +56,7 @@ class DivergenceError(FormlearnError, RuntimeError):
     def __init__(self, message: str, diagnosis: dict):
         self.diagnosis = diagnosis
         super().__init__(message)
+
+
+class ResultsFileError(FormlearnError, ValueError):
+    """A results file (``results.npz`` of ``formlearn run``) is missing or malformed."""
