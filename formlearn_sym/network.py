@@ -33,7 +33,7 @@ from .lower.plant import plant_function, unknown_dynamics_function
 from .lower.rbf import rbf_function
 from .scenario import Scenario
 from .upper.graph import Digraph
-from .upper.observer import MESSAGE_SIZE, leader_message, observer_function
+from .upper.observer import leader_message, observer_function
 
 __all__ = ["AGENT_BLOCK", "AGENT_FIELDS", "StateLayout", "Network", "build_network", "MODES",
            "kernel_functions", "nn_output_function"]

@@ -12,7 +12,6 @@ diverges, the partial ``results.npz`` and a ``summary.json`` with
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
