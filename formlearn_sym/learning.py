@@ -79,14 +79,18 @@ class Knowledge:
         Raises
         ------
         KnowledgeError
-            If the file is unreadable, or its lattice or agent count differs from the
-            scenario's (the message says which field and both values).
+            If the file is missing or unreadable, W̄ is malformed or non-finite, or its
+            lattice or agent count differs from the scenario's (the message says which
+            field and both values).
         """
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise KnowledgeError(f"{path}: cannot read knowledge file: not found") from None
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            raise KnowledgeError(f"{path}: cannot read knowledge file: {exc}") from None
+            raise KnowledgeError(
+                f"{path}: cannot read knowledge file: not a readable .npz ({exc})") from None
         need = ("W_bar", "lattice_lower", "lattice_upper", "lattice_nodes", "lattice_widths")
         missing = [k for k in need if k not in data]
         if missing:
@@ -103,6 +107,8 @@ class Knowledge:
         W = np.asarray(data["W_bar"], float)
         if W.ndim != 3 or W.shape[1:] != (lat.size, 3):
             raise KnowledgeError(f"{path}: W_bar has shape {W.shape}, expected (N, {lat.size}, 3)")
+        if not np.all(np.isfinite(W)):
+            raise KnowledgeError(f"{path}: W_bar contains non-finite values")
         k = cls(W, lat, tuple(float(v) for v in data.get("window", (np.nan, np.nan))),
                 str(data.get("scenario_name", "")), str(data.get("scenario_hash", "")))
         if scenario is not None:

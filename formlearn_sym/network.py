@@ -30,7 +30,7 @@ import numpy as np
 from .lower.adaptation import adaptation_function
 from .lower.controller import controller_core_function
 from .lower.plant import plant_function, unknown_dynamics_function
-from .lower.rbf import rbf_function
+from .lower.rbf import nn_output, rbf_function
 from .scenario import Scenario
 from .upper.graph import Digraph
 from .upper.observer import leader_message, observer_function
@@ -195,7 +195,7 @@ def nn_output_function(n_neurons: int) -> ca.Function:
     """``nn_output(W[N_n×3], S[N_n]) -> (WS[3])``: ŴᵀS (MX, so C code is a loop)."""
     W = ca.MX.sym("W", n_neurons, 3)
     S = ca.MX.sym("S", n_neurons)
-    return ca.Function("nn_output", [W, S], [ca.mtimes(W.T, S)], ["W", "S"], ["WS"])
+    return ca.Function("nn_output", [W, S], [nn_output(W, S)], ["W", "S"], ["WS"])
 
 
 def kernel_functions(scenario: Scenario, alpha_dot: str = "formula") -> dict[str, ca.Function]:

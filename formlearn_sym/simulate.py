@@ -24,8 +24,9 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .compile import compiler_available
 from .io import atomic_savez
-from .network import AGENT_BLOCK, Network
+from .network import AGENT_BLOCK, Network, unpack_weights
 
 __all__ = ["SimulationResult", "simulate", "integrator_options", "SIGNALS"]
 
@@ -243,7 +244,7 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
     compile_info = None
     if rhs is not None:
         f = rhs
-    elif getattr(so, "compile", False) and not _compiler_ok():
+    elif getattr(so, "compile", False) and not compiler_available():
         import warnings
 
         warnings.warn("solver.compile = true but no C compiler ($CC or gcc) was found; "
@@ -273,7 +274,6 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         cache.clear()  # keep one: an integrator holds work memory of the state size
         cache[key] = (f, integ)  # f kept alive so id(f) stays unique
     outputs = network.outputs.map(n_out)
-    outputs1 = network.outputs
     create_s = time.perf_counter() - t_create
 
     T = sc.leader.period
@@ -333,7 +333,7 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
 
     # t = 0 sample
     x = x_init
-    outs0 = outputs1(x, p)
+    outs0 = network.outputs(x, p)
     record(np.array([0.0]), x[:, None], [np.asarray(o) for o in outs0])
     diagnosis = check(np.array([0.0]), x[:, None])
     status = "ok" if diagnosis is None else "diverged"
@@ -429,11 +429,11 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
 
     cat = {key: np.concatenate(v, axis=0) for key, v in store.items()}
     done_periods = [b for b in period_bins if b.b <= t_prev + 1e-6]
-    pmw = np.array([_unpack(b.mean(), N, nn) for b in done_periods]) if done_periods \
+    pmw = np.array([unpack_weights(b.mean(), N, nn) for b in done_periods]) if done_periods \
         else np.zeros((0, N, nn, 3))
     wmw = None
     if win is not None and status == "ok":
-        wmw = _unpack(win.mean(), N, nn)
+        wmw = unpack_weights(win.mean(), N, nn)
     if compile_info is not None:
         totals.update({"compile_s": compile_info.compile_s, "compile_cached": compile_info.cached})
     totals.update({"create_s": create_s, "wall_s": wall, "n_chunks": k,
@@ -457,16 +457,6 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
     )
 
 
-def _compiler_ok() -> bool:
-    from .compile import compiler_available
-
-    return compiler_available()
-
-
-def _unpack(vec: np.ndarray, N: int, nn: int) -> np.ndarray:
-    return vec.reshape(N, 3, nn).transpose(0, 2, 1)
-
-
 _CVODES_FLAGS = {
     "CV_TOO_MUCH_WORK": "too many steps (solver.max_num_steps) in one chunk",
     "CV_ERR_FAILURE": "error test failed repeatedly or the step shrank to solver.min_step",
@@ -487,6 +477,14 @@ def _cvodes_flag(message: str) -> str:
     return f"{flag} ({_CVODES_FLAGS.get(flag, 'see the CVODES documentation')})"
 
 
+def _fastest_state(f, x, p, lay):
+    """(index, agent, label, |dx/dt|) of the state whose derivative is largest at x."""
+    rate = np.abs(np.asarray(f(x, p)).ravel())
+    k = int(np.nanargmax(np.where(np.isfinite(rate), rate, np.inf)))
+    agent, label = lay.describe(k)
+    return k, agent, label, rate[k]
+
+
 def _diagnose_failure(network, f, x, p, t_start, chunk, so, stats, message, check) -> dict:
     """Locate a CVODES failure: re-integrate the chunk in small pieces to the last good state."""
     lay = network.layout
@@ -498,11 +496,9 @@ def _diagnose_failure(network, f, x, p, t_start, chunk, so, stats, message, chec
                              if k in stats}}
     if flag.startswith(("CV_TOO_MUCH_WORK", "CV_TOO_MUCH_ACC")):
         # a solver limit, not a state leaving the envelope: status "failed", with a hint
-        rate = np.abs(np.asarray(f(x, p)).ravel())
-        k = int(np.nanargmax(np.where(np.isfinite(rate), rate, np.inf)))
-        agent, label = lay.describe(k)
+        k, agent, label, rate = _fastest_state(f, x, p, lay)
         info["reason"] += (f"; the state is finite (fastest-changing: {label} of agent {agent}, "
-                           f"|dx/dt| = {rate[k]:.3g}); raise solver.max_num_steps "
+                           f"|dx/dt| = {rate:.3g}); raise solver.max_num_steps "
                            f"(now {so.max_num_steps}) or loosen solver.rtol/atol")
         return info
     # fine pieces: find the first piece whose end is bad or which fails
@@ -523,13 +519,11 @@ def _diagnose_failure(network, f, x, p, t_start, chunk, so, stats, message, chec
             xn = None
         if xn is None or not np.all(np.isfinite(xn)):
             # the state that grows fastest over the last good piece is the culprit
-            rate = np.abs(np.asarray(f(xk, p)).ravel())
-            k = int(np.nanargmax(np.where(np.isfinite(rate), rate, np.inf)))
-            agent, label = lay.describe(k)
+            k, agent, label, rate = _fastest_state(f, xk, p, lay)
             info.update({"time": float(t_start + j * h), "agent": agent, "state": label,
                          "index": k, "value": float(xk[k]),
                          "reason": info["reason"] + f"; last finite state at t = {t_start + j * h:.6g} s, "
-                         f"fastest-growing state {label} of agent {agent} (|dx/dt| = {rate[k]:.3g})"})
+                         f"fastest-growing state {label} of agent {agent} (|dx/dt| = {rate:.3g})"})
             return info
         d = check(np.array([t_start + (j + 1) * h]), xn[:, None])
         if d is not None:

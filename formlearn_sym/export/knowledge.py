@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import KnowledgeError
+from ..learning import Knowledge
 from ..lower.plant import unknown_dynamics_function
 from ..lower.rbf import rbf_function
 from ..scenario import Scenario
@@ -54,34 +54,8 @@ def load_knowledge(path: str | Path, scenario: Scenario) -> np.ndarray:
         If the file is missing or unreadable, lacks ``W_bar``, has the wrong shape,
         non-finite values, or was learned on a different lattice.
     """
-    p = Path(path)
-    try:
-        with np.load(p, allow_pickle=False) as data:
-            fields = {k: np.asarray(data[k]) for k in data.files}
-    except FileNotFoundError:
-        raise KnowledgeError(f"{p}: knowledge file not found") from None
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise KnowledgeError(f"{p}: not a readable .npz knowledge file ({exc})") from None
-    if "W_bar" not in fields:
-        raise KnowledgeError(f"{p}: no 'W_bar' array (has: {', '.join(sorted(fields))})")
-    W = np.asarray(fields["W_bar"], float)
-    want = (scenario.n_agents, scenario.lattice.size, 3)
-    if W.shape != want:
-        raise KnowledgeError(f"{p}: W_bar has shape {W.shape}, scenario {scenario.name!r} "
-                             f"needs (N, N_n, 3) = {want}")
-    if not np.all(np.isfinite(W)):
-        raise KnowledgeError(f"{p}: W_bar contains non-finite values")
-    lat = scenario.lattice
-    for key, val in (("lattice_lower", lat.lower), ("lattice_upper", lat.upper),
-                     ("lattice_nodes", lat.nodes), ("lattice_widths", lat.widths)):
-        if key in fields and not np.allclose(np.asarray(fields[key], float), val,
-                                             rtol=1e-12, atol=0.0):
-            raise KnowledgeError(f"{p}: {key} = {fields[key].tolist()} but the scenario's "
-                                 f"lattice has {list(val)}: weights learned on another lattice")
-    if "n_agents" in fields and int(fields["n_agents"]) != scenario.n_agents:
-        raise KnowledgeError(f"{p}: n_agents = {int(fields['n_agents'])}, scenario has "
-                             f"{scenario.n_agents}")
-    return W
+    # the same file format and checks as formlearn run's own loader
+    return Knowledge.load(path, scenario).W_bar
 
 
 def save_knowledge(path: str | Path, W_bar: np.ndarray, scenario: Scenario,
