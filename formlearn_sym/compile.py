@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Sequence
 
 import casadi as ca
-import numpy as np
 
 __all__ = ["CompileInfo", "cache_dir", "compile_functions", "compiler_available",
            "compile_network_rhs"]
@@ -152,12 +151,12 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
         Its exact forward derivative (AD), for Jacobian-vector products (CVODES BDF
         with GMRES).
     ``jac_network_rhs``
-        **A sparsity placeholder, not the Jacobian**: the diagonal ∂Ẇ/∂Ŵ = −Γσ I of the
-        weights and zeros elsewhere. Without it ``casadi.external`` declares a dense
-        7,926² Jacobian and CVODES' set-up never ends. The solver options of
-        :func:`formlearn_sym.simulate.integrator_options` never evaluate it (Adams with
-        functional iteration; BDF with unpreconditioned GMRES on ``fwd1``); do not use
-        this Function where a true Jacobian is needed.
+        **The Newton-matrix Jacobian, not the exact one**: :func:`formlearn_sym.newton.
+        newton_jacobian` (exact observer and lower-layer blocks, weights only through
+        −Γσ). CVODES BDF factorizes it (sparse LU, ~10 k nonzeros); Adams with
+        functional iteration never evaluates it. Without a ``jac_`` symbol
+        ``casadi.external`` would declare a dense 7,926² Jacobian and CVODES' set-up
+        would never end. Do not use this Function where the exact Jacobian is needed.
 
     The cache key is the SHA-256 of the generated C (which contains every constant of
     the scenario), the compiler command and CasADi's version: a second run with the
@@ -167,6 +166,8 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
     -------
     casadi.Function, CompileInfo
     """
+    from .newton import newton_jacobian
+
     f = network.rhs
     lay = network.layout
     n, npar = lay.size, network.n_params
@@ -174,14 +175,9 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
     p = ca.MX.sym("p", npar)
     rhs = ca.Function("network_rhs", [x, p], [f(x, p)], ["x", "p"], ["x_dot"])
     fwd = rhs.forward(1)
-    diag = np.zeros(n)
-    if lay.n_weights:
-        g = network.scenario.gains
-        diag[: lay.n_weights] = -g.Gamma * g.sigma
-    J = ca.DM(ca.Sparsity.diag(n), diag)
     jac = ca.Function("jac_network_rhs", [x, p, ca.MX.sym("out_x_dot", n)],
-                      [ca.MX(J), ca.MX(n, npar)], ["x", "p", "out_x_dot"],
-                      ["jac_x_dot_x", "jac_x_dot_p"])
+                      [newton_jacobian(network, x, p), ca.MX(n, npar)],
+                      ["x", "p", "out_x_dot"], ["jac_x_dot_x", "jac_x_dot_p"])
     name = f"{network.scenario.name}_{network.mode}_rhs".replace("-", "_")
     info = _build_library([rhs, fwd, jac], name, flags, directory)
     return ca.external("network_rhs", str(info.library)), info

@@ -22,7 +22,7 @@ kernel mapped over the agents (``Function.map``), one small plant Function per a
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -140,6 +140,8 @@ class Network:
         ``network_outputs(x, p) -> (tau, z1, z2, WS, F, eta_ref)``, each 3×N (one column per agent).
     n_params : int
         Length of p (N·N_n·3 in experience mode, else 0).
+    kernels : dict
+        The per-agent kernels the graph is composed of (:func:`kernel_functions`).
     """
 
     scenario: Scenario
@@ -148,6 +150,7 @@ class Network:
     rhs: ca.Function
     outputs: ca.Function
     n_params: int
+    kernels: dict = field(default_factory=dict, repr=False)
 
     def initial_state(self, weights: np.ndarray | None = None) -> np.ndarray:
         """x(0): agents' η(0), ν(0), zero observers, leader χ0(0), weights (default zero)."""
@@ -198,6 +201,89 @@ def nn_output_function(n_neurons: int) -> ca.Function:
     return ca.Function("nn_output", [W, S], [nn_output(W, S)], ["W", "S"], ["WS"])
 
 
+def observer_graph(scenario: Scenario, kern: dict[str, ca.Function], chi_hat, A_vec, chi0):
+    """The upper layer (3)(4) of all agents as an MX graph.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    kern : dict
+        Kernels of :func:`kernel_functions`.
+    chi_hat : MX (6×N)
+        χ̂_0^i, one column per agent.
+    A_vec : MX (36×N)
+        vec Â_0^i (column-major), one column per agent.
+    chi0 : MX (6)
+        The leader's state.
+
+    Returns
+    -------
+    chi_hat_dot (6×N), A_hat_dot (6×6N, [Â̇_1 | … | Â̇_N]), chi_hat_ddot (6×N)
+    """
+    N = scenario.n_agents
+    graph = Digraph(N, scenario.edges)
+    A0 = np.asarray(scenario.leader.A0, float)
+    A_hat = ca.reshape(A_vec, 6, 6 * N)  # [Â_1 | … | Â_N]
+    # messages are formed from estimates only (Remark 5). The observer's chi_hat_dot does
+    # not depend on the neighbours' derivative block, so a first pass forms the messages
+    # and a second pass, with them summed, gives chi_hat_ddot.
+    obs = kern["observer"].map(N)
+    adj = ca.sparsify(ca.DM(graph.adjacency[1:, :]))
+    deg = ca.DM(graph.adjacency[1:, :].sum(axis=1)).T  # 1×N
+    m0 = leader_message(A0, chi0)
+    base_msgs = ca.vertcat(chi_hat, A_vec, ca.MX.zeros(6, N))
+    nbr_partial = ca.mtimes(ca.horzcat(m0, base_msgs), adj.T)
+    chi_hat_dot, A_hat_dot, _, msgs = obs(chi_hat, A_hat, nbr_partial, deg)
+    nbr_full = ca.mtimes(ca.horzcat(m0, msgs), adj.T)
+    _, _, chi_hat_ddot, _ = obs(chi_hat, A_hat, nbr_full, deg)
+    return chi_hat_dot, A_hat_dot, chi_hat_ddot
+
+
+def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, ref, ref_dot,
+                ref_ddot) -> dict:
+    """The lower layer (15)(16) and plants (1) of all agents as an MX graph.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    kern : dict
+        Kernels of :func:`kernel_functions`.
+    eta, nu : MX (3×N)
+    W : MX (N_n×3N) or None
+        [Ŵ_1 | … | Ŵ_N]; None puts the true F_i in place of ŴᵀS (oracle mode).
+    ref, ref_dot, ref_ddot : MX (3×N)
+        η̂_0^i and its first two derivatives from the observer.
+
+    Returns
+    -------
+    dict
+        ``eta_dot``, ``nu_dot``, ``S``, ``tau``, ``z1``, ``z2``, ``WS``, ``F`` (MX,
+        one column per agent).
+    """
+    sc = scenario
+    N, nn = sc.n_agents, sc.lattice.size
+    g = sc.gains
+    S = kern["rbf"].map(N)(nu)
+    Fs = ca.horzcat(*[kern[f"F_{a.id}"](eta[:, k], nu[:, k]) for k, a in enumerate(sc.agents)])
+    WS = Fs if W is None else nn_output_function(nn).map(N)(W, S)
+    offsets = ca.DM(np.array([a.offset for a in sc.agents], float).T)
+    Ms = _repeat([a.hydro.mass_matrix() for a in sc.agents])
+    K1s = _repeat([g.K1] * N)
+    K2s = _repeat([g.K2] * N)
+    tau, z1, z2, _, _ = kern["controller_core"].map(N)(
+        eta, nu, ref, ref_dot, ref_ddot, offsets, WS, Ms, K1s, K2s)
+    eta_dots, nu_dots = [], []
+    for k, a in enumerate(sc.agents):
+        ed, nd = kern[f"plant_{a.id}"](eta[:, k], nu[:, k], tau[:, k])
+        eta_dots.append(ed)
+        nu_dots.append(nd)
+    return {"eta_dot": ca.horzcat(*eta_dots), "nu_dot": ca.horzcat(*nu_dots), "S": S,
+            "tau": tau, "z1": z1, "z2": z2, "WS": WS, "F": Fs}
+
+
+__all__ += ["observer_graph", "lower_graph"]
+
+
 def kernel_functions(scenario: Scenario, alpha_dot: str = "formula") -> dict[str, ca.Function]:
     """The per-agent SX kernels the network is composed of, by name.
 
@@ -245,7 +331,7 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     sc = scenario
     N, nn = sc.n_agents, sc.lattice.size
     kern = kernels if kernels is not None else kernel_functions(sc, alpha_dot)
-    graph = Digraph(N, sc.edges)
+    Digraph(N, sc.edges)  # validates the edges before anything is built
     lay = StateLayout(N, nn, with_weights=(mode == "learning"))
     g = sc.gains
 
@@ -258,48 +344,24 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     nu = agent_states[3:6, :]
     chi_hat = agent_states[6:12, :]
     A_vec = agent_states[12:48, :]
-    A_hat = ca.reshape(A_vec, 6, 6 * N)  # [Â_1 | … | Â_N]
     chi0 = x[lay.leader]
     A0 = np.asarray(sc.leader.A0, float)
 
-    # upper layer: messages are formed from estimates only (Remark 5). The observer's
-    # chi_hat_dot does not depend on the neighbours' derivative block, so a first pass
-    # forms the messages and a second pass, with them summed, gives chi_hat_ddot.
-    obs = kern["observer"].map(N)
-    adj = ca.sparsify(ca.DM(graph.adjacency[1:, :]))
-    deg = ca.DM(graph.adjacency[1:, :].sum(axis=1)).T  # 1×N
-    m0 = leader_message(A0, chi0)
-    base_msgs = ca.vertcat(chi_hat, A_vec, ca.MX.zeros(6, N))
-    nbr_partial = ca.mtimes(ca.horzcat(m0, base_msgs), adj.T)
-    chi_hat_dot, A_hat_dot, _, msgs = obs(chi_hat, A_hat, nbr_partial, deg)
-    nbr_full = ca.mtimes(ca.horzcat(m0, msgs), adj.T)
-    _, _, chi_hat_ddot, _ = obs(chi_hat, A_hat, nbr_full, deg)
+    chi_hat_dot, A_hat_dot, chi_hat_ddot = observer_graph(sc, kern, chi_hat, A_vec, chi0)
 
-    # lower layer: one generic kernel per block for all agents
     if mode == "learning":
         W = ca.reshape(x[: lay.n_weights], nn, 3 * N)
     elif mode == "experience":
         W = ca.reshape(p, nn, 3 * N)
     else:
         W = None
-    S = kern["rbf"].map(N)(nu)
-    Fs = ca.horzcat(*[kern[f"F_{a.id}"](eta[:, k], nu[:, k]) for k, a in enumerate(sc.agents)])
-    WS = Fs if W is None else nn_output_function(nn).map(N)(W, S)
-    offsets = ca.DM(np.array([a.offset for a in sc.agents], float).T)
-    Ms = _repeat([a.hydro.mass_matrix() for a in sc.agents])
-    K1s = _repeat([g.K1] * N)
-    K2s = _repeat([g.K2] * N)
-    ref, ref_dot, ref_ddot = chi_hat[0:3, :], chi_hat_dot[0:3, :], chi_hat_ddot[0:3, :]
-    tau, z1, z2, _, _ = kern["controller_core"].map(N)(
-        eta, nu, ref, ref_dot, ref_ddot, offsets, WS, Ms, K1s, K2s)
+    low = lower_graph(sc, kern, eta, nu, W, chi_hat[0:3, :], chi_hat_dot[0:3, :],
+                      chi_hat_ddot[0:3, :])
+    eta_dots, nu_dots = low["eta_dot"], low["nu_dot"]
+    S, z2, tau, z1, WS, Fs = low["S"], low["z2"], low["tau"], low["z1"], low["WS"], low["F"]
+    ref = chi_hat[0:3, :]
 
-    eta_dots, nu_dots = [], []
-    for k, a in enumerate(sc.agents):
-        ed, nd = kern[f"plant_{a.id}"](eta[:, k], nu[:, k], tau[:, k])
-        eta_dots.append(ed)
-        nu_dots.append(nd)
-
-    agent_dot = ca.vertcat(ca.horzcat(*eta_dots), ca.horzcat(*nu_dots), chi_hat_dot,
+    agent_dot = ca.vertcat(eta_dots, nu_dots, chi_hat_dot,
                            ca.reshape(A_hat_dot, 36, N))
     parts = []
     if mode == "learning":
@@ -315,4 +377,4 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
         "network_outputs", [x, p], [tau, z1, z2, WS, Fs, ref],
         ["x", "p"], ["tau", "z1", "z2", "WS", "F", "eta_ref"],
     )
-    return Network(sc, mode, lay, rhs, outputs, n_params)
+    return Network(sc, mode, lay, rhs, outputs, n_params, kern)

@@ -254,11 +254,14 @@ class SolverSettings:
 
     Attributes
     ----------
-    method : {"adams", "bdf"}
-        Linear multistep method. ``adams`` with functional iteration needs no
-        Jacobian and is the measured fastest on ``scaled``; ``bdf`` uses Newton with
-        unpreconditioned GMRES on AD Jacobian-vector products (measured slower than
-        adams on ``scaled``, docs/speed.md).
+    method : {"bdf", "adams"}
+        Linear multistep method (default ``bdf``). ``bdf``: Newton iteration with a
+        sparse LU of the Newton matrix built from the block Jacobian of
+        :mod:`formlearn_sym.newton`; it steps over the stiff error loops (eigenvalues
+        to −114 1/s on ``scaled``) and is the measured fastest with ``compile = true``
+        (1000 s of learning in 9.4 s vs 17.1 s, docs/speed.md). ``adams``: functional
+        iteration, no Jacobian, stability-limited to ~8 ms steps; the faster choice
+        on CasADi's virtual machine (``compile = false`` or no C compiler).
     rtol, atol : float
         Tolerances.
     output_dt : float
@@ -277,7 +280,7 @@ class SolverSettings:
         found (docs/speed.md).
     """
 
-    method: str = "adams"
+    method: str = "bdf"
     rtol: float = 1e-6
     atol: float = 1e-8
     output_dt: float = 0.1
@@ -701,7 +704,7 @@ def _build(data: Any) -> Scenario:
     so = root.sub("solver")
     ds = SolverSettings()
     solver = SolverSettings(
-        method=so.string("method", ds.method, choices=("adams", "bdf")),
+        method=so.string("method", ds.method, choices=("bdf", "adams")),
         rtol=so.number("rtol", ds.rtol),
         atol=so.number("atol", ds.atol),
         output_dt=so.number("output_dt", ds.output_dt),

@@ -27,6 +27,7 @@ import numpy as np
 from .compile import compiler_available
 from .io import atomic_savez
 from .network import AGENT_BLOCK, Network, unpack_weights
+from .newton import rhs_with_newton_jacobian
 
 __all__ = ["SimulationResult", "simulate", "integrator_options", "SIGNALS"]
 
@@ -140,9 +141,10 @@ class SimulationResult:
 def integrator_options(settings, max_num_steps: int | None = None) -> dict[str, Any]:
     """CVODES options for :class:`~formlearn_sym.scenario.SolverSettings`.
 
-    ``adams``: Adams–Moulton with functional (fixed-point) iteration, no Jacobian at
-    all. ``bdf``: BDF with Newton and unpreconditioned GMRES on AD Jacobian-vector
-    products, so no 7,926² Jacobian is ever formed or factorized.
+    ``bdf``: BDF with Newton iteration and a sparse direct solve (CSparse LU) of the
+    Newton matrix built from :func:`formlearn_sym.newton.newton_jacobian` (the right-hand
+    sides that :func:`simulate` uses carry it as their Jacobian). ``adams``:
+    Adams–Moulton with functional (fixed-point) iteration, no Jacobian at all.
     """
     opts: dict[str, Any] = {
         "abstol": settings.atol,
@@ -159,14 +161,56 @@ def integrator_options(settings, max_num_steps: int | None = None) -> dict[str, 
     if settings.method == "adams":
         opts.update({"linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"})
     elif settings.method == "bdf":
-        # no preconditioner: CasADi's would form and factorize the full Jacobian (1,126
-        # colours of AD sweeps per set-up); unpreconditioned GMRES needs about one Krylov
-        # iteration per Newton iteration here (measured, docs/speed.md)
-        opts.update({"linear_multistep_method": "bdf", "newton_scheme": "gmres",
-                     "max_krylov": 20, "use_preconditioner": False})
+        # the Newton Jacobian is block diagonal after the weights (weights first, see
+        # network.py): its LU has ~10 k nonzeros, a set-up costs ~0.4 ms (docs/speed.md)
+        opts.update({"linear_multistep_method": "bdf", "nonlinear_solver_iteration": "newton",
+                     "newton_scheme": "direct", "linear_solver": "csparse"})
     else:
         raise ValueError(f"solver.method must be 'adams' or 'bdf', got {settings.method!r}")
     return opts
+
+
+def _stats(call: "_Buffered") -> dict[str, Any]:
+    """Solver statistics of the last buffered call, or {} when CasADi has none."""
+    try:
+        return dict(call.buf.stats())
+    except RuntimeError:
+        return {}
+
+
+class _Buffered:
+    """Zero-copy numeric evaluation of a casadi.Function on numpy arrays.
+
+    ``Function.__call__`` converts every argument and result to a DM element by element:
+    for one 20 s chunk of the learning network (7,926 × 200 samples) that costs more
+    than integrating it (docs/speed.md). ``Function.buffer`` reads and writes numpy
+    memory directly. Arguments are taken column-major (CasADi's order); results are
+    fresh arrays of the output shapes, so they can be kept.
+    """
+
+    def __init__(self, f: ca.Function):
+        self.f = f
+        self.buf, self._eval = f.buffer()
+        self.shapes_in = [f.size_in(i) for i in range(f.n_in())]
+        self.shapes_out = [f.size_out(i) for i in range(f.n_out())]
+
+    def __call__(self, **kwargs: np.ndarray) -> dict[str, np.ndarray]:
+        keep = []
+        for name, val in kwargs.items():
+            i = self.f.index_in(name)
+            r, c = self.shapes_in[i]
+            a = np.asarray(val, float).reshape(r, c, order="F")
+            a = np.ascontiguousarray(a.T)  # row-major (c, r) is column-major (r, c)
+            keep.append(a)
+            self.buf.set_arg(i, memoryview(a))
+        outs = {}
+        for j, (r, c) in enumerate(self.shapes_out):
+            o = np.empty((c, r))
+            keep.append(o)
+            self.buf.set_res(j, memoryview(o))
+            outs[self.f.name_out(j)] = o
+        self._eval()
+        return {k: v.T for k, v in outs.items()}
 
 
 class _Window:
@@ -176,8 +220,9 @@ class _Window:
         self.a, self.b = a, b
         self.acc = np.zeros(size)
 
-    def add(self, t: np.ndarray, X: np.ndarray) -> None:
-        """t (m+1,), X (size, m+1): consecutive samples (first = previous chunk's last)."""
+    def add(self, t: np.ndarray, first: np.ndarray, X: np.ndarray) -> None:
+        """t (m+1,): sample times; ``first`` (size,): the sample at t[0] (the previous
+        chunk's last); X (size, m): the samples at t[1:]."""
         t0, t1 = t[:-1], t[1:]
         lo = np.clip(t0, self.a, self.b)
         hi = np.clip(t1, self.a, self.b)
@@ -188,7 +233,7 @@ class _Window:
         c = np.zeros(t.size)
         c[:-1] += length * (1 - theta)
         c[1:] += length * theta
-        self.acc += X @ c
+        self.acc += first * c[0] + X @ c[1:]
 
     def mean(self) -> np.ndarray:
         return self.acc / (self.b - self.a)
@@ -248,8 +293,9 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         import warnings
 
         warnings.warn("solver.compile = true but no C compiler ($CC or gcc) was found; "
-                      "using CasADi's virtual machine", RuntimeWarning, stacklevel=2)
-        f = network.rhs
+                      "using CasADi's virtual machine (there, solver.method = \"adams\" "
+                      "is the faster method, docs/speed.md)", RuntimeWarning, stacklevel=2)
+        f = rhs_with_newton_jacobian(network)
     elif getattr(so, "compile", False):
         # one compiled library for the whole composed graph, cached by the hash of its C
         from .compile import compile_network_rhs
@@ -258,22 +304,22 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
             network.__dict__["_compiled_rhs"] = compile_network_rhs(network)
         f, compile_info = network.__dict__["_compiled_rhs"]
     else:
-        f = network.rhs
+        f = rhs_with_newton_jacobian(network)
     # the network is autonomous, so one integrator serves every chunk and every later
-    # call with the same right-hand side, grid and options (creation builds CasADi's
-    # Jacobian Function: seconds on the virtual-machine path)
+    # call with the same right-hand side, grid and options
     opts = integrator_options(so)
     key = (id(f), tuple(np.round(grid, 12)), repr(sorted(opts.items())))
     cache = network.__dict__.setdefault("_integrators", {})
-    integ = cache.get(key, (None, None))[1]
+    integ = cache.get(key, (None, None, None))[1]
     if integ is None:
         xs = ca.MX.sym("x", lay.size)
         ps = ca.MX.sym("p", network.n_params)
         integ = ca.integrator("formation", "cvodes", {"x": xs, "p": ps, "ode": f(xs, ps)},
                               0.0, grid, opts)
         cache.clear()  # keep one: an integrator holds work memory of the state size
-        cache[key] = (f, integ)  # f kept alive so id(f) stays unique
-    outputs = network.outputs.map(n_out)
+        cache[key] = (f, integ, _Buffered(integ))  # f kept alive so id(f) stays unique
+    integ_call = cache[key][2]
+    outputs = _Buffered(network.outputs.map(n_out))
     create_s = time.perf_counter() - t_create
 
     T = sc.leader.period
@@ -290,23 +336,25 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
     A0 = np.asarray(sc.leader.A0, float)
 
     def record(ts: np.ndarray, X: np.ndarray, outs) -> None:
+        # X is (n, m) column-major, so X.T is C-contiguous; the stored pieces are copies,
+        # so a chunk's full state buffer (weights included) is freed after the chunk
         m = ts.size
-        agents = X[lay.n_weights: lay.leader.start].reshape(N, AGENT_BLOCK, m)
+        XT = X.T
+        agents = XT[:, lay.n_weights: lay.leader.start].reshape(m, N, AGENT_BLOCK)
         store["time"].append(ts)
-        store["eta"].append(agents[:, 0:3, :].transpose(2, 0, 1))
-        store["nu"].append(agents[:, 3:6, :].transpose(2, 0, 1))
-        store["chi_hat"].append(agents[:, 6:12, :].transpose(2, 0, 1))
-        Ahat = agents[:, 12:48, :]  # vec column-major
-        dA = Ahat - A0.ravel(order="F")[None, :, None]
-        store["A_hat_error"].append(np.linalg.norm(dA, axis=1).T)
-        store["chi0"].append(X[lay.leader, :].T)
+        store["eta"].append(agents[:, :, 0:3].copy())
+        store["nu"].append(agents[:, :, 3:6].copy())
+        store["chi_hat"].append(agents[:, :, 6:12].copy())
+        dA = agents[:, :, 12:48] - A0.ravel(order="F")[None, None, :]  # vec column-major
+        store["A_hat_error"].append(np.linalg.norm(dA, axis=2))
+        store["chi0"].append(XT[:, lay.leader].copy())
         for name, val in zip(("tau", "z1", "z2", "WS", "F", "eta_ref"), outs):
             # map concatenates the 3×N blocks of the samples horizontally
             v = np.asarray(val).reshape(3, N, m, order="F")
-            store[name].append(v.transpose(2, 1, 0))
+            store[name].append(v.transpose(2, 1, 0).copy())
         if lay.with_weights:
-            Wn = X[: lay.n_weights].reshape(N, 3, nn, m)
-            store["weight_norms"].append(np.linalg.norm(Wn, axis=2).transpose(2, 0, 1))
+            Wn = XT[:, : lay.n_weights].reshape(m, N, 3, nn)
+            store["weight_norms"].append(np.linalg.norm(Wn, axis=3))
         else:
             store["weight_norms"].append(np.zeros((m, N, 3)))
 
@@ -366,11 +414,11 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         while status == "ok" and k < n_chunks and not interrupted:
             t_start = k * chunk
             try:
-                res = integ(x0=x, p=p)
+                X = integ_call(x0=x, p=p)["xf"]
             except RuntimeError as exc:
                 if interrupted:  # a second Ctrl-C inside the RHS: CasADi reports CV_RHSFUNC_FAIL
                     raise KeyboardInterrupt from None
-                st = integ.stats()
+                st = _stats(integ_call)
                 diagnosis = _diagnose_failure(network, f, x, p, t_start, chunk, so, st, str(exc), check)
                 status = "failed" if diagnosis.get("state") is None else "diverged"
                 # CasADi's stats of a failed call are often empty: add the settings and the
@@ -381,11 +429,10 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
                     "max_num_steps": int(so.max_num_steps), "min_step": float(so.min_step),
                     "method": so.method, "completed_chunks": dict(totals)})
                 break
-            st = integ.stats()
+            st = _stats(integ_call)
             for key in ("nsteps", "nfevals", "nlinsetups", "netfails", "nncfails", "nniters"):
                 totals[key] = totals.get(key, 0) + int(st.get(key, 0))
             totals["rhs_wall_s"] = totals.get("rhs_wall_s", 0.0) + float(st.get("t_wall_daeF", 0.0))
-            X = np.asarray(res["xf"])
             ts = t_start + grid
             diag = check(ts, X)
             if diag is not None:
@@ -394,20 +441,20 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
                 diagnosis, status = diag, "diverged"
                 diagnosis["solver_stats"] = dict(totals)
             if ts.size:
-                omap = outputs if ts.size == n_out else network.outputs.map(ts.size)
-                outs = omap(X, np.tile(p[:, None], (1, ts.size)))
-                record(ts, X, [np.asarray(o) for o in outs])
+                omap = outputs if ts.size == n_out else _Buffered(network.outputs.map(ts.size))
+                outs = omap(x=X, p=np.tile(p[:, None], (1, ts.size)))
+                record(ts, X, [outs[k] for k in ("tau", "z1", "z2", "WS", "F", "eta_ref")])
                 if lay.with_weights:
                     tt = np.concatenate([[t_prev], ts])
-                    WW = np.concatenate([w_prev[:, None], X[: lay.n_weights]], axis=1)
+                    Xw = X[: lay.n_weights]
                     for b in period_bins:
                         if b.b > t_prev and b.a < ts[-1]:
-                            b.add(tt, WW)
+                            b.add(tt, w_prev, Xw)
                     if win is not None:
-                        win.add(tt, WW)
-                    w_prev = X[: lay.n_weights, -1]
+                        win.add(tt, w_prev, Xw)
+                    w_prev = X[: lay.n_weights, -1].copy()
                 t_prev = float(ts[-1])
-                x = X[:, -1]
+                x = X[:, -1].copy()
             if bar is not None:
                 bar.update(round(chunk, 6))
             k += 1

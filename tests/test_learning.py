@@ -24,8 +24,8 @@ def test_window_integral_is_exact_for_piecewise_linear():
     X = np.vstack([2 * t + 1, t**0 * 3.0])  # linear and constant signals
     w = _Window(2.3, 7.9, 2)
     # feed in two chunks that share their boundary sample, as simulate() does
-    w.add(t[:20], X[:, :20])
-    w.add(t[19:], X[:, 19:])
+    w.add(t[:20], X[:, 0], X[:, 1:20])
+    w.add(t[19:], X[:, 19], X[:, 20:])
     # mean of 2t+1 over [2.3, 7.9] is 2*5.1+1; exact for the linear interpolant
     assert_allclose(w.mean(), [2 * 5.1 + 1, 3.0], rtol=1e-14)
 

@@ -86,15 +86,6 @@ def test_compiled_path_same_trajectory(scaled, net, compiled):
     assert np.max(np.abs(a.eta - b.eta)) < 1e-6
 
 
-def test_bdf_gmres_close_to_default(scaled, net):
-    # two different methods at rtol 1e-6: each is ~6e-3 m from the rtol-1e-10 solution at
-    # 5 s (measured), so they must agree within a few times that
-    a = simulate(net, 5.0)
-    b = simulate(net, 5.0, settings=dataclasses.replace(scaled.solver, method="bdf"))
-    assert a.ok and b.ok
-    assert np.max(np.abs(a.eta - b.eta)) < 3e-2
-
-
 def test_integrator_reused_between_calls(net):
     simulate(net, 2.0)
     r = simulate(net, 2.0)

@@ -1,0 +1,137 @@
+"""The Newton-matrix Jacobian of BDF (formlearn_sym.newton) and the zero-copy calls.
+
+The Newton Jacobian is meant to equal the exact Jacobian on the whole non-weight block
+and to carry the weights only through their diagonal; both are checked against CasADi's
+AD of the network right-hand side at random states.
+"""
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from formlearn_sym.compile import compile_network_rhs, compiler_available
+from formlearn_sym.network import MODES, build_network
+from formlearn_sym.newton import (_index_sets, newton_jacobian_function, newton_sparsity,
+                                  rhs_with_newton_jacobian)
+from formlearn_sym.simulate import _Buffered, simulate
+
+
+@pytest.fixture(scope="module", params=MODES)
+def net(request, scaled):
+    return build_network(scaled, request.param)
+
+
+def _state(net, seed):
+    rng = np.random.default_rng(seed)
+    x = net.initial_state() + 0.2 * rng.normal(size=net.layout.size)
+    p = 0.5 * rng.normal(size=net.n_params)
+    return x, p
+
+
+def _exact_non_weight_block(net, x, p):
+    """AD Jacobian of the non-weight rows w.r.t. the non-weight states (the reference)."""
+    lay = net.layout
+    nw, n = lay.n_weights, lay.size
+    xa = ca.MX.sym("xa", n - nw)
+    xw = ca.MX.sym("xw", nw)
+    ps = ca.MX.sym("p", net.n_params)
+    f = ca.Function("ref", [xa, xw, ps], [ca.jacobian(net.rhs(ca.vertcat(xw, xa), ps)[nw:], xa)])
+    return np.asarray(f(x[nw:], x[:nw], p).full())
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_newton_jacobian_is_exact_on_the_non_weight_block(net, seed):
+    x, p = _state(net, seed)
+    J = ca.DM(newton_jacobian_function(net)(x, p))
+    nw, n = net.layout.n_weights, net.layout.size
+    ref = _exact_non_weight_block(net, x, p)
+    # both are AD of the same graph: they agree to round-off (measured 1e-13 at entries
+    # up to ~500)
+    np.testing.assert_allclose(J[nw:, nw:].full(), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+    if nw:
+        g = net.scenario.gains
+        Jw = J[:nw, :]
+        assert Jw.sparsity() == ca.Sparsity.diag(nw, n)
+        np.testing.assert_array_equal(np.asarray(Jw.nonzeros()), -g.Gamma * g.sigma)
+        assert ca.DM(J[nw:, :nw]).nnz() == 0  # ∂ν̇/∂Ŵ is the part that is left out
+
+
+def test_newton_sparsity_covers_the_values(net):
+    x, p = _state(net, 3)
+    J = ca.DM(newton_jacobian_function(net)(x, p))
+    sp = newton_sparsity(net)
+    assert J.sparsity() == sp
+    # small: block diagonal after the weights (the LU stays cheap)
+    assert sp.nnz() < net.layout.n_weights + 12_000
+
+
+def test_index_sets_partition_the_non_weight_states(net):
+    lower, obs = _index_sets(net)
+    lay = net.layout
+    assert sorted(lower + obs) == list(range(lay.n_weights, lay.size))
+    assert len(lower) == 6 * net.scenario.n_agents
+
+
+def _jac_of(f, net, x, p) -> ca.DM:
+    return ca.DM(f.jacobian()(x=x, p=p, out_x_dot=np.zeros(net.layout.size))["jac_x_dot_x"])
+
+
+def test_rhs_with_newton_jacobian_keeps_the_values(net):
+    f = rhs_with_newton_jacobian(net)
+    x, p = _state(net, 4)
+    np.testing.assert_array_equal(np.asarray(f(x, p)), np.asarray(net.rhs(x, p)))
+    J = _jac_of(f, net, x, p)
+    ref = ca.DM(newton_jacobian_function(net)(x, p))
+    assert J.sparsity() == ref.sparsity()
+    np.testing.assert_array_equal(np.asarray(J.nonzeros()), np.asarray(ref.nonzeros()))
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+def test_compiled_library_carries_the_newton_jacobian(scaled):
+    net = build_network(scaled, "learning")
+    f, _ = compile_network_rhs(net)
+    x, p = _state(net, 5)
+    J_c = _jac_of(f, net, x, p)
+    J_vm = ca.DM(newton_jacobian_function(net)(x, p))
+    assert J_c.sparsity() == J_vm.sparsity()
+    # generated C vs the virtual machine: same operations, round-off only
+    np.testing.assert_allclose(np.asarray(J_c.nonzeros()), np.asarray(J_vm.nonzeros()),
+                               rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("compile_", [True, False])
+def test_bdf_close_to_adams(scaled, compile_):
+    if compile_ and not compiler_available():
+        pytest.skip("no C compiler")
+    net = build_network(scaled, "learning")
+    so = dataclasses.replace(scaled.solver, compile=compile_)
+    a = simulate(net, 5.0, settings=dataclasses.replace(so, method="adams"))
+    b = simulate(net, 5.0, settings=dataclasses.replace(so, method="bdf"))
+    assert a.ok and b.ok
+    # two methods at rtol 1e-6, each ~1e-2 m from an rtol-1e-10 run within 20 s
+    # (docs/speed.md): they agree within that
+    assert np.max(np.abs(a.eta - b.eta)) < 3e-2
+    assert b.stats["nncfails"] == 0  # the Newton Jacobian is good enough to converge
+    assert b.stats["nlinsetups"] > 0
+
+
+@pytest.mark.parametrize("shapes", [[(3, 1), (2, 4)], [(5, 7)], [(1, 1), (0, 1)]])
+def test_buffered_call_equals_casadi_call(shapes):
+    syms = [ca.MX.sym(f"a{i}", *s) for i, s in enumerate(shapes)]
+    outs = [ca.sum1(ca.vec(s)) * 2 if s.numel() else ca.MX(1, 1) for s in syms]
+    outs.append(ca.mtimes(syms[0], syms[0].T) + 1)
+    f = ca.Function("f", syms, outs, [f"a{i}" for i in range(len(syms))],
+                    [f"o{j}" for j in range(len(outs))])
+    rng = np.random.default_rng(0)
+    args = {f"a{i}": rng.normal(size=s) for i, s in enumerate(shapes)}
+    call = _Buffered(f)
+    got = call(**args)
+    want = f(**args)
+    for k in want:
+        np.testing.assert_array_equal(got[k], np.asarray(want[k]))
+    first = {k: v.copy() for k, v in got.items()}
+    call(**{k: v + 1 for k, v in args.items()})
+    for k in first:  # results are fresh arrays: a later call does not overwrite them
+        np.testing.assert_array_equal(got[k], first[k])
