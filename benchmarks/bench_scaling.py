@@ -59,7 +59,7 @@ def main(argv=None):
             t0 = time.perf_counter()
             f, info = compile_network_rhs(net, directory=tmp)
             compile_total_s = time.perf_counter() - t0
-            vm = simulate(net, a.horizon)
+            vm = simulate(net, a.horizon, settings=dataclasses.replace(sc.solver, compile=False))
             so = dataclasses.replace(sc.solver, compile=True)
             net.__dict__["_compiled_rhs"] = (f, info)
             cp = simulate(net, a.horizon, settings=so)

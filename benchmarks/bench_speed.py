@@ -4,14 +4,16 @@ One run, same scenario and horizon for every path:
 
 (a) ``numpy``     the NumPy right-hand side (benchmarks/numpy_baseline.py) with SciPy
                   ``solve_ivp`` RK45, checked first against ``Network.rhs`` at random states;
-(b) ``default``   :func:`formlearn_sym.simulate.simulate` with the scenario's solver settings;
-(c) ``compiled``  the same with ``solver.compile = True`` (whole composed graph in C, cached);
-    ``bdf``       BDF + unpreconditioned GMRES on AD Jacobian-vector products (virtual machine);
-    ``bdf_compiled`` the same on the compiled right-hand side.
+(b) ``default``   :func:`formlearn_sym.simulate.simulate` with the scenario's solver settings
+                  (shipped presets: BDF with the block Newton Jacobian of
+                  formlearn_sym.newton, right-hand side and Jacobian compiled to C, cached);
+(c) ``adams``     Adams with functional iteration (no Jacobian), compiled;
+    ``bdf_vm``    the default method on CasADi's virtual machine (no C compiler);
+    ``adams_vm``  Adams on the virtual machine.
 
 Accuracy: every path is also run over the first ``--acc-s`` seconds (≤ 20 s, where
 trajectories still agree, see /work/shared/facts.md) and compared with a tight-tolerance
-run (CVODES Adams, rtol 1e-10, atol 1e-12) — max |η − η_tight| over all agents and samples.
+run (CVODES Adams, rtol 1e-10, atol 1e-12, compiled) — max |η − η_tight| over all agents and samples.
 
 Usage::
 
@@ -46,9 +48,9 @@ from formlearn_sym.simulate import simulate  # noqa: E402
 
 PATHS = {
     "default": {},
-    "compiled": {"compile": True},
-    "bdf": {"method": "bdf"},
-    "bdf_compiled": {"method": "bdf", "compile": True},
+    "adams": {"method": "adams", "compile": True},
+    "bdf_vm": {"method": "bdf", "compile": False},
+    "adams_vm": {"method": "adams", "compile": False},
 }
 
 
@@ -122,7 +124,7 @@ def main(argv=None) -> dict:
     horizon = a.horizon or (20.0 if a.quick else 300.0)
     repeats = a.repeats or (1 if a.quick else 3)
     acc_s = min(a.acc_s or (5.0 if a.quick else 20.0), horizon)
-    paths = (a.paths or ("default,compiled" if a.quick else ",".join(PATHS))).split(",")
+    paths = (a.paths or ("default,adams" if a.quick else ",".join(PATHS))).split(",")
     log = (lambda *m: print(*m, file=sys.stderr, flush=True)) if a.json else \
         (lambda *m: print(*m, flush=True))
 
@@ -160,7 +162,7 @@ def main(argv=None) -> dict:
             f"{r['rhs_us']:.0f} µs/eval, status {r['status']}")
 
     # accuracy against a tight run over the first acc_s seconds
-    tight = dataclasses.replace(sc.solver, rtol=1e-10, atol=1e-12)
+    tight = dataclasses.replace(sc.solver, method="adams", compile=True, rtol=1e-10, atol=1e-12)
     ref = simulate(net, acc_s, settings=tight)
     for name in paths:
         so = dataclasses.replace(sc.solver, **PATHS[name])

@@ -148,8 +148,8 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
     ``network_rhs(x, p) -> x_dot``
         The right-hand side.
     ``fwd1_network_rhs``
-        Its exact forward derivative (AD), for Jacobian-vector products (CVODES BDF
-        with GMRES).
+        Its exact forward derivative (AD), so the external can be differentiated
+        (directional derivatives, Krylov solvers).
     ``jac_network_rhs``
         **The Newton-matrix Jacobian, not the exact one**: :func:`formlearn_sym.newton.
         newton_jacobian` (exact observer and lower-layer blocks, weights only through

@@ -25,7 +25,7 @@ and the solution use the exact right-hand side, so the approximation changes the
 a step, never its accuracy.
 
 With weights first, the matrix is block diagonal after the weights, so its sparse LU is
-cheap (a few thousand nonzeros).
+cheap (3,078 nonzeros besides the 7,680 of the weights' diagonal on `scaled`).
 """
 
 from __future__ import annotations

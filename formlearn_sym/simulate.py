@@ -172,10 +172,7 @@ def integrator_options(settings, max_num_steps: int | None = None) -> dict[str, 
 
 def _stats(call: "_Buffered") -> dict[str, Any]:
     """Solver statistics of the last buffered call, or {} when CasADi has none."""
-    try:
-        return dict(call.buf.stats())
-    except RuntimeError:
-        return {}
+    return call.stats()
 
 
 class _Buffered:
@@ -193,6 +190,24 @@ class _Buffered:
         self.buf, self._eval = f.buffer()
         self.shapes_in = [f.size_in(i) for i in range(f.n_in())]
         self.shapes_out = [f.size_out(i) for i in range(f.n_out())]
+        self._cumulative: dict[str, float] = {}
+
+    def stats(self) -> dict[str, Any]:
+        """Statistics of the last call ({} if CasADi has none).
+
+        The buffer's memory keeps its timers and call counters (``t_wall_*``,
+        ``t_proc_*``, ``n_call_*``) running across calls, while the solver counters
+        (``nsteps``, …) are per call; the running ones are returned as differences.
+        """
+        try:
+            st = dict(self.buf.stats())
+        except RuntimeError:
+            return {}
+        for k, v in list(st.items()):
+            if k.startswith(("t_wall_", "t_proc_", "n_call_")) and isinstance(v, (int, float)):
+                st[k] = v - self._cumulative.get(k, 0)
+                self._cumulative[k] = v
+        return st
 
     def __call__(self, **kwargs: np.ndarray) -> dict[str, np.ndarray]:
         keep = []

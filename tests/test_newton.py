@@ -135,3 +135,18 @@ def test_buffered_call_equals_casadi_call(shapes):
     call(**{k: v + 1 for k, v in args.items()})
     for k in first:  # results are fresh arrays: a later call does not overwrite them
         np.testing.assert_array_equal(got[k], first[k])
+
+
+def test_buffered_stats_are_per_call():
+    x = ca.MX.sym("x", 20)
+    integ = ca.integrator("I", "cvodes", {"x": x, "ode": -x + ca.sin(x) ** 2}, 0, [1.0, 2.0])
+    call = _Buffered(integ)
+    counts = []
+    for _ in range(3):
+        call(x0=np.ones(20))
+        st = call.stats()
+        counts.append((st["nfevals"], st["n_call_daeF"]))
+    # the same problem three times: identical per-call counts (CasADi's own counter
+    # n_call_daeF keeps running across buffered calls; stats() returns differences)
+    assert counts[0] == counts[1] == counts[2]
+    assert counts[0][0] == counts[0][1] > 0
