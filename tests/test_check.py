@@ -310,10 +310,6 @@ class TestTheorem2:
 
 
 class TestNegative:
-    @pytest.fixture(scope="class")
-    def scaled(self):
-        return load_preset("scaled")
-
     def test_agent_4_hears_nobody(self, scaled):
         sc = dataclasses.replace(scaled, edges=tuple(e for e in scaled.edges if e[1] != 4))
         rep = run_check(sc)
@@ -394,7 +390,8 @@ def test_block_eigvals_equals_dense_on_random_matrices():
 
 class TestPartialPE:
     @pytest.fixture(scope="class")
-    def results_file(self, tmp_path_factory):
+    @classmethod
+    def results_file(cls, tmp_path_factory):
         """A results.npz of the scaled preset: ideal follower orbit + a real observer run."""
         sc = load_preset("scaled")
         t, chi_hat, chi0 = _simulate_observers(sc, t_end=70.0, dt=0.1, rtol=1e-10, atol=1e-12)
