@@ -191,6 +191,7 @@ class _Buffered:
         self.shapes_in = [f.size_in(i) for i in range(f.n_in())]
         self.shapes_out = [f.size_out(i) for i in range(f.n_out())]
         self._cumulative: dict[str, float] = {}
+        self._given: frozenset[str] | None = None
 
     def stats(self) -> dict[str, Any]:
         """Statistics of the last call ({} if CasADi has none).
@@ -210,6 +211,13 @@ class _Buffered:
         return st
 
     def __call__(self, **kwargs: np.ndarray) -> dict[str, np.ndarray]:
+        # the buffer keeps the pointers of earlier calls: an input given before must be
+        # given again, or CasADi would read freed memory
+        given = frozenset(kwargs)
+        if self._given is not None and given != self._given:
+            raise ValueError(f"{self.f.name()}: buffered calls must pass the same inputs "
+                             f"every time ({sorted(self._given)}), got {sorted(given)}")
+        self._given = given
         keep = []
         for name, val in kwargs.items():
             i = self.f.index_in(name)

@@ -150,3 +150,12 @@ def test_buffered_stats_are_per_call():
     # n_call_daeF keeps running across buffered calls; stats() returns differences)
     assert counts[0] == counts[1] == counts[2]
     assert counts[0][0] == counts[0][1] > 0
+
+
+def test_buffered_call_refuses_a_changed_input_set():
+    x = ca.MX.sym("x", 2)
+    y = ca.MX.sym("y", 2)
+    call = _Buffered(ca.Function("f", [x, y], [x + y], ["x", "y"], ["s"]))
+    np.testing.assert_array_equal(call(x=[1, 2], y=[3, 4])["s"].ravel(), [4, 6])
+    with pytest.raises(ValueError, match="same inputs"):
+        call(x=[1, 2])
