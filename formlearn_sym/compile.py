@@ -20,6 +20,8 @@ from typing import Sequence
 
 import casadi as ca
 
+from .newton import external_jacobian_function
+
 __all__ = ["CompileInfo", "cache_dir", "compile_functions", "compiler_available",
            "compile_network_rhs"]
 
@@ -166,18 +168,11 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
     -------
     casadi.Function, CompileInfo
     """
-    from .newton import newton_jacobian
-
-    f = network.rhs
-    lay = network.layout
-    n, npar = lay.size, network.n_params
-    x = ca.MX.sym("x", n)
-    p = ca.MX.sym("p", npar)
-    rhs = ca.Function("network_rhs", [x, p], [f(x, p)], ["x", "p"], ["x_dot"])
+    x = ca.MX.sym("x", network.layout.size)
+    p = ca.MX.sym("p", network.n_params)
+    rhs = ca.Function("network_rhs", [x, p], [network.rhs(x, p)], ["x", "p"], ["x_dot"])
     fwd = rhs.forward(1)
-    jac = ca.Function("jac_network_rhs", [x, p, ca.MX.sym("out_x_dot", n)],
-                      [newton_jacobian(network, x, p), ca.MX(n, npar)],
-                      ["x", "p", "out_x_dot"], ["jac_x_dot_x", "jac_x_dot_p"])
+    jac = external_jacobian_function(network)
     name = f"{network.scenario.name}_{network.mode}_rhs".replace("-", "_")
     info = _build_library([rhs, fwd, jac], name, flags, directory)
     return ca.external("network_rhs", str(info.library)), info

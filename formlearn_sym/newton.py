@@ -35,7 +35,8 @@ import numpy as np
 
 from .network import AGENT_BLOCK, Network, lower_graph, observer_graph
 
-__all__ = ["newton_jacobian", "newton_jacobian_function", "newton_sparsity", "rhs_with_newton_jacobian"]
+__all__ = ["newton_jacobian", "newton_jacobian_function", "newton_sparsity",
+           "external_jacobian_function", "rhs_with_newton_jacobian"]
 
 
 def _index_sets(network: Network) -> tuple[list[int], list[int]]:
@@ -55,6 +56,31 @@ def _selector(n: int, idx: list[int]) -> ca.DM:
     return ca.DM(ca.Sparsity.triplet(n, len(idx), idx, list(range(len(idx)))), 1.0)
 
 
+def _observer_jacobian(network: Network) -> ca.Function:
+    """``observer_jac(obs) -> (J_oo, J_ro, refs)`` on the stacked observer states; cached.
+
+    ``obs`` = [χ̂_i, vec Â_i for every agent, χ0]; J_oo = ∂(obs)˙/∂obs; ``refs`` = per agent
+    [η̂_0^i, η̂̇_0^i, η̂̈_0^i] (9 each) and J_ro = ∂refs/∂obs. The upper layer is small and
+    polynomial, so it is expanded to SX.
+    """
+    if "_observer_jac" in network.__dict__:
+        return network.__dict__["_observer_jac"]
+    sc = network.scenario
+    N = sc.n_agents
+    O = ca.MX.sym("obs", 42, N)
+    c0 = ca.MX.sym("chi0", 6)
+    chi_dot, A_dot, chi_ddot = observer_graph(sc, network.kernels, O[0:6, :], O[6:42, :], c0)
+    o_vec = ca.vertcat(ca.vec(O), c0)
+    o_dot = ca.vertcat(ca.vec(ca.vertcat(chi_dot, ca.reshape(A_dot, 36, N))),
+                       ca.mtimes(ca.DM(np.asarray(sc.leader.A0, float)), c0))
+    refs = ca.vec(ca.vertcat(O[0:3, :], chi_dot[0:3, :], chi_ddot[0:3, :]))
+    f = ca.Function("observer_jac", [o_vec],
+                    [ca.jacobian(o_dot, o_vec), ca.jacobian(refs, o_vec), refs],
+                    ["obs"], ["J_oo", "J_ro", "refs"]).expand()
+    network.__dict__["_observer_jac"] = f
+    return f
+
+
 def newton_jacobian(network: Network, x, p):
     """The Newton-matrix Jacobian of the module docstring at state ``x``, params ``p`` (MX).
 
@@ -67,56 +93,39 @@ def newton_jacobian(network: Network, x, p):
 
     Returns
     -------
-    MX (n×n), sparse
+    MX (n×n), sparse, with the pattern :func:`newton_sparsity`
     """
     sc, lay = network.scenario, network.layout
-    kern = network.kernels
     N, nn = sc.n_agents, sc.lattice.size
-    n = lay.size
+    nw = lay.n_weights
     lower_idx, obs_idx = _index_sets(network)
 
-    # upper layer on its own symbols: expanded to SX, it is small and polynomial
-    O = ca.MX.sym("obs", 42, N)
-    c0 = ca.MX.sym("chi0", 6)
-    chi_dot, A_dot, chi_ddot = observer_graph(sc, kern, O[0:6, :], O[6:42, :], c0)
-    o_vec = ca.vertcat(ca.vec(O), c0)
-    o_dot = ca.vertcat(ca.vec(ca.vertcat(chi_dot, ca.reshape(A_dot, 36, N))),
-                       ca.mtimes(ca.DM(np.asarray(sc.leader.A0, float)), c0))
-    refs = ca.vec(ca.vertcat(O[0:3, :], chi_dot[0:3, :], chi_ddot[0:3, :]))  # 9 per agent
-    obs_jac = ca.Function("observer_jac", [o_vec],
-                          [ca.jacobian(o_dot, o_vec), ca.jacobian(refs, o_vec)],
-                          ["obs"], ["J_oo", "J_ro"]).expand()
+    J_oo, J_ro, refs_now = _observer_jacobian(network)(x[obs_idx])
 
     # lower layer with the references as free symbols; its Jacobian is block diagonal
     # over agents (6×6 and 6×9 blocks), so AD needs 15 sweeps whatever N is
     L = ca.MX.sym("lower", 6, N)
     R = ca.MX.sym("refs", 9, N)
     if network.mode == "learning":
-        W = ca.reshape(x[: lay.n_weights], nn, 3 * N)
+        W = ca.reshape(x[:nw], nn, 3 * N)
     elif network.mode == "experience":
         W = ca.reshape(p, nn, 3 * N)
     else:
         W = None
     Wsym = None if W is None else ca.MX.sym("W", W.sparsity())
-    low = lower_graph(sc, kern, L[0:3, :], L[3:6, :], Wsym, R[0:3, :], R[3:6, :], R[6:9, :])
+    low = lower_graph(sc, network.kernels, L[0:3, :], L[3:6, :], Wsym,
+                      R[0:3, :], R[3:6, :], R[6:9, :])
     l_dot = ca.vec(ca.vertcat(low["eta_dot"], low["nu_dot"]))
     ins = [ca.vec(L), ca.vec(R)] + ([] if Wsym is None else [Wsym])
     low_jac = ca.Function("lower_jac", ins,
                           [ca.jacobian(l_dot, ins[0]), ca.jacobian(l_dot, ins[1])],
                           ["lower", "refs"] + ([] if Wsym is None else ["W"]),
                           ["J_ll", "J_lr"])
-
-    J_oo, J_ro = obs_jac(x[obs_idx])
-    xl = x[lower_idx]
-    o_now = x[obs_idx]
-    refs_now = ca.vec(ca.vertcat(
-        ca.reshape(o_now[: 42 * N], 42, N)[0:3, :], *_refs_from_obs(sc, kern, o_now, N)))
-    J_ll, J_lr = low_jac(xl, refs_now, *([] if W is None else [W]))
+    J_ll, J_lr = low_jac(x[lower_idx], refs_now, *([] if W is None else [W]))
 
     # the non-weight states are contiguous at the end of x: assemble their block with
     # small selectors, then put the weights' diagonal in front
-    nw = lay.n_weights
-    m = n - nw
+    m = lay.size - nw
     P_l = _selector(m, [k - nw for k in lower_idx])
     P_o = _selector(m, [k - nw for k in obs_idx])
     J_rest = (ca.mtimes([P_l, J_ll, P_l.T]) + ca.mtimes([P_l, ca.mtimes(J_lr, J_ro), P_o.T])
@@ -126,13 +135,6 @@ def newton_jacobian(network: Network, x, p):
         return J_rest
     g = sc.gains
     return ca.diagcat(ca.MX(ca.DM(ca.Sparsity.diag(nw), -g.Gamma * g.sigma)), J_rest)
-
-
-def _refs_from_obs(sc, kern, o_now, N):
-    """(η̂̇, η̂̈) of all agents (3×N each) from the stacked observer states."""
-    O = ca.reshape(o_now[: 42 * N], 42, N)
-    chi_dot, _, chi_ddot = observer_graph(sc, kern, O[0:6, :], O[6:42, :], o_now[42 * N:])
-    return chi_dot[0:3, :], chi_ddot[0:3, :]
 
 
 def newton_sparsity(network: Network) -> ca.Sparsity:
@@ -146,30 +148,18 @@ def _rest_sparsity(network: Network) -> ca.Sparsity:
     """Pattern of the non-weight block (x[n_weights:]), with its full diagonal; cached."""
     if "_newton_sparsity" in network.__dict__:
         return network.__dict__["_newton_sparsity"]
-    lay, sc = network.layout, network.scenario
-    N = sc.n_agents
-    nw = lay.n_weights
+    lay = network.layout
+    N, nw = network.scenario.n_agents, lay.n_weights
     m = lay.size - nw
     lower_idx, obs_idx = _index_sets(network)
     lower_idx = [k - nw for k in lower_idx]
     obs_idx = [k - nw for k in obs_idx]
-    O = ca.MX.sym("obs", 42, N)
-    c0 = ca.MX.sym("chi0", 6)
-    chi_dot, A_dot, chi_ddot = observer_graph(sc, network.kernels, O[0:6, :], O[6:42, :], c0)
-    o_vec = ca.vertcat(ca.vec(O), c0)
-    o_dot = ca.vertcat(ca.vec(ca.vertcat(chi_dot, ca.reshape(A_dot, 36, N))), ca.MX.zeros(6))
-    refs = ca.vec(ca.vertcat(O[0:3, :], chi_dot[0:3, :], chi_ddot[0:3, :]))
-    sp_oo = ca.jacobian_sparsity(o_dot, o_vec)
-    sp_ro = ca.jacobian_sparsity(refs, o_vec)
+    obs_jac = _observer_jacobian(network)
     rows, cols = list(range(m)), list(range(m))
-    r, c = sp_oo.get_triplet()
+    r, c = obs_jac.sparsity_out("J_oo").get_triplet()
     rows += [obs_idx[k] for k in r]
     cols += [obs_idx[k] for k in c]
-    # the leader's own 6×6 block (A0)
-    lead = obs_idx[42 * N:]
-    rows += [a for a in lead for _ in lead]
-    cols += [b for _ in lead for b in lead]
-    r, c = sp_ro.get_triplet()
+    r, c = obs_jac.sparsity_out("J_ro").get_triplet()
     for i in range(N):
         li = lower_idx[6 * i: 6 * i + 6]
         # each agent's lower rows see all of its own lower states ...
@@ -191,6 +181,21 @@ def newton_jacobian_function(network: Network, name: str = "newton_jacobian") ->
     return ca.Function(name, [x, p], [newton_jacobian(network, x, p)], ["x", "p"], ["J"])
 
 
+def external_jacobian_function(network: Network) -> ca.Function:
+    """:func:`newton_jacobian` in CasADi's Jacobian convention for ``network_rhs(x, p)``.
+
+    ``jac_network_rhs(x, p, out_x_dot) -> (jac_x_dot_x, jac_x_dot_p)``: the symbol a
+    ``casadi.external`` library exports, and the ``custom_jacobian`` of
+    :func:`rhs_with_newton_jacobian`. ∂/∂p is returned empty (CVODES does not use it).
+    """
+    n, npar = network.layout.size, network.n_params
+    x = ca.MX.sym("x", n)
+    p = ca.MX.sym("p", npar)
+    return ca.Function("jac_network_rhs", [x, p, ca.MX.sym("out_x_dot", n)],
+                       [newton_jacobian(network, x, p), ca.MX(n, npar)],
+                       ["x", "p", "out_x_dot"], ["jac_x_dot_x", "jac_x_dot_p"])
+
+
 def rhs_with_newton_jacobian(network: Network) -> ca.Function:
     """``network.rhs`` whose Jacobian (for CasADi and CVODES) is :func:`newton_jacobian`.
 
@@ -200,13 +205,9 @@ def rhs_with_newton_jacobian(network: Network) -> ca.Function:
     """
     if "_rhs_newton" in network.__dict__:
         return network.__dict__["_rhs_newton"]
-    n, npar = network.layout.size, network.n_params
-    x = ca.MX.sym("x", n)
-    p = ca.MX.sym("p", npar)
-    jac = ca.Function("jac_network_rhs", [x, p, ca.MX.sym("out_x_dot", n)],
-                      [newton_jacobian(network, x, p), ca.MX(n, npar)],
-                      ["x", "p", "out_x_dot"], ["jac_x_dot_x", "jac_x_dot_p"])
+    x = ca.MX.sym("x", network.layout.size)
+    p = ca.MX.sym("p", network.n_params)
     f = ca.Function("network_rhs", [x, p], [network.rhs(x, p)], ["x", "p"], ["x_dot"],
-                    {"custom_jacobian": jac, "jac_penalty": 0})
+                    {"custom_jacobian": external_jacobian_function(network), "jac_penalty": 0})
     network.__dict__["_rhs_newton"] = f
     return f

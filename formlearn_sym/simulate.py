@@ -170,11 +170,6 @@ def integrator_options(settings, max_num_steps: int | None = None) -> dict[str, 
     return opts
 
 
-def _stats(call: "_Buffered") -> dict[str, Any]:
-    """Solver statistics of the last buffered call, or {} when CasADi has none."""
-    return call.stats()
-
-
 class _Buffered:
     """Zero-copy numeric evaluation of a casadi.Function on numpy arrays.
 
@@ -358,7 +353,7 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
                                               "chi0", "weight_norms")}
     A0 = np.asarray(sc.leader.A0, float)
 
-    def record(ts: np.ndarray, X: np.ndarray, outs) -> None:
+    def record(ts: np.ndarray, X: np.ndarray, outs: dict) -> None:
         # X is (n, m) column-major, so X.T is C-contiguous; the stored pieces are copies,
         # so a chunk's full state buffer (weights included) is freed after the chunk
         m = ts.size
@@ -371,9 +366,9 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         dA = agents[:, :, 12:48] - A0.ravel(order="F")[None, None, :]  # vec column-major
         store["A_hat_error"].append(np.linalg.norm(dA, axis=2))
         store["chi0"].append(XT[:, lay.leader].copy())
-        for name, val in zip(("tau", "z1", "z2", "WS", "F", "eta_ref"), outs):
+        for name in ("tau", "z1", "z2", "WS", "F", "eta_ref"):
             # map concatenates the 3×N blocks of the samples horizontally
-            v = np.asarray(val).reshape(3, N, m, order="F")
+            v = np.asarray(outs[name]).reshape(3, N, m, order="F")
             store[name].append(v.transpose(2, 1, 0).copy())
         if lay.with_weights:
             Wn = XT[:, : lay.n_weights].reshape(m, N, 3, nn)
@@ -404,8 +399,7 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
 
     # t = 0 sample
     x = x_init
-    outs0 = network.outputs(x, p)
-    record(np.array([0.0]), x[:, None], [np.asarray(o) for o in outs0])
+    record(np.array([0.0]), x[:, None], network.outputs(x=x, p=p))
     diagnosis = check(np.array([0.0]), x[:, None])
     status = "ok" if diagnosis is None else "diverged"
     totals: dict[str, float] = {}
@@ -441,7 +435,7 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
             except RuntimeError as exc:
                 if interrupted:  # a second Ctrl-C inside the RHS: CasADi reports CV_RHSFUNC_FAIL
                     raise KeyboardInterrupt from None
-                st = _stats(integ_call)
+                st = integ_call.stats()
                 diagnosis = _diagnose_failure(network, f, x, p, t_start, chunk, so, st, str(exc), check)
                 status = "failed" if diagnosis.get("state") is None else "diverged"
                 # CasADi's stats of a failed call are often empty: add the settings and the
@@ -452,7 +446,7 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
                     "max_num_steps": int(so.max_num_steps), "min_step": float(so.min_step),
                     "method": so.method, "completed_chunks": dict(totals)})
                 break
-            st = _stats(integ_call)
+            st = integ_call.stats()
             for key in ("nsteps", "nfevals", "nlinsetups", "netfails", "nncfails", "nniters"):
                 totals[key] = totals.get(key, 0) + int(st.get(key, 0))
             totals["rhs_wall_s"] = totals.get("rhs_wall_s", 0.0) + float(st.get("t_wall_daeF", 0.0))
@@ -466,7 +460,7 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
             if ts.size:
                 omap = outputs if ts.size == n_out else _Buffered(network.outputs.map(ts.size))
                 outs = omap(x=X, p=np.tile(p[:, None], (1, ts.size)))
-                record(ts, X, [outs[k] for k in ("tau", "z1", "z2", "WS", "F", "eta_ref")])
+                record(ts, X, outs)
                 if lay.with_weights:
                     tt = np.concatenate([[t_prev], ts])
                     Xw = X[: lay.n_weights]
