@@ -141,8 +141,19 @@ class EigenGroup:
         return {"value": _cplx(self.value), "multiplicity": self.multiplicity}
 
 
+class _Conditions:
+    """Shared by the condition reports: ``ok`` iff nothing in ``failures``."""
+
+    failures: tuple  # a dataclass field of each report
+
+    @property
+    def ok(self) -> bool:
+        """No failed condition."""
+        return not self.failures
+
+
 @dataclass(frozen=True)
-class Assumption1Report:
+class Assumption1Report(_Conditions):
     """Assumption 1: A0 neutrally stable (imaginary-axis, semisimple eigenvalues).
 
     Attributes
@@ -168,11 +179,6 @@ class Assumption1Report:
     failures: tuple[Finding, ...] = ()
     warnings: tuple[Finding, ...] = ()
 
-    @property
-    def ok(self) -> bool:
-        """No failed condition."""
-        return not self.failures
-
     def to_dict(self) -> dict:
         """JSON-ready dict."""
         return {
@@ -189,7 +195,7 @@ class Assumption1Report:
 
 
 @dataclass(frozen=True)
-class Assumption2Report:
+class Assumption2Report(_Conditions):
     """Assumption 2: a directed spanning tree rooted at the leader.
 
     Attributes
@@ -212,11 +218,6 @@ class Assumption2Report:
     failures: tuple[Finding, ...] = ()
     warnings: tuple[Finding, ...] = ()
 
-    @property
-    def ok(self) -> bool:
-        """No failed condition."""
-        return not self.failures
-
     def to_dict(self) -> dict:
         """JSON-ready dict."""
         return {
@@ -230,7 +231,7 @@ class Assumption2Report:
 
 
 @dataclass(frozen=True)
-class Theorem1Report:
+class Theorem1Report(_Conditions):
     """Theorem 1 from the Jacobian of the observer error dynamics (5)(6) at the origin.
 
     Attributes
@@ -275,11 +276,6 @@ class Theorem1Report:
     n_states: int
     failures: tuple[Finding, ...] = ()
     warnings: tuple[Finding, ...] = ()
-
-    @property
-    def ok(self) -> bool:
-        """No failed condition."""
-        return not self.failures
 
     def to_dict(self) -> dict:
         """JSON-ready dict."""
@@ -343,7 +339,7 @@ class AgentGainReport:
 
 
 @dataclass(frozen=True)
-class Theorem2Report:
+class Theorem2Report(_Conditions):
     """Theorem 2 gain conditions.
 
     Attributes
@@ -374,11 +370,6 @@ class Theorem2Report:
     agents: tuple[AgentGainReport, ...]
     failures: tuple[Finding, ...] = ()
     warnings: tuple[Finding, ...] = ()
-
-    @property
-    def ok(self) -> bool:
-        """No failed condition."""
-        return not self.failures
 
     @property
     def nominal_max_real(self) -> float:
