@@ -16,15 +16,7 @@
 
 #include "flvec.h"
 
-#ifdef FL_F32
-#include "fl_registry_f32.h"
-#define REGISTRY fl_registry_f32
-#define REGISTRY_SIZE fl_registry_f32_size
-#else
-#include "fl_registry.h"
-#define REGISTRY fl_registry
-#define REGISTRY_SIZE fl_registry_size
-#endif
+#include "fl_registry_select.h"
 
 #define MAX_VALUES 8192
 #define MAX_WORK 32768
