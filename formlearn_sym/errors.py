@@ -7,13 +7,33 @@ without reading a traceback.
 
 from __future__ import annotations
 
+import enum
+
 __all__ = [
+    "ExitCode",
     "FormlearnError",
     "ScenarioError",
     "KnowledgeError",
     "DivergenceError",
     "ResultsFileError",
 ]
+
+
+class ExitCode(enum.IntEnum):
+    """Exit status of every ``formlearn`` subcommand.
+
+    A script can tell a failed condition (``FAILS``) from bad input (``BAD_INPUT``), a
+    diverged simulation (``DIVERGED``) and a bug in formlearn_sym itself (``BUG``). A run
+    ended by a signal exits ``128 + signal number`` (``INTERRUPTED`` = 130 for SIGINT,
+    143 for SIGTERM, 129 for SIGHUP).
+    """
+
+    OK = 0
+    FAILS = 1
+    BAD_INPUT = 2
+    DIVERGED = 3
+    BUG = 4
+    INTERRUPTED = 130
 
 
 class FormlearnError(Exception):
