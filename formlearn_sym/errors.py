@@ -16,6 +16,8 @@ __all__ = [
     "KnowledgeError",
     "DivergenceError",
     "ResultsFileError",
+    "OutputError",
+    "Interrupted",
 ]
 
 
@@ -80,3 +82,24 @@ class DivergenceError(FormlearnError, RuntimeError):
 
 class ResultsFileError(FormlearnError, ValueError):
     """A results file (``results.npz`` of ``formlearn run``) is missing or malformed."""
+
+
+class OutputError(FormlearnError, OSError):
+    """An output folder cannot be used: not a folder, not writable, full, in use, or foreign.
+
+    Nothing inside it has been changed when this is raised.
+    """
+
+
+class Interrupted(KeyboardInterrupt):
+    """A run ended by a signal (SIGINT, SIGTERM or SIGHUP).
+
+    Parameters
+    ----------
+    signum : int
+        The signal number; the command exits ``128 + signum``.
+    """
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        super().__init__(signum)

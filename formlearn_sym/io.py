@@ -2,14 +2,15 @@
 
 Every file is written to a temporary name in the same folder and renamed over the
 target (``os.replace`` is atomic on POSIX), so an interrupted run leaves either the
-previous complete file or the new complete one.
+previous complete file or the new complete one. Files get the mode the process umask
+gives (``0o666 & ~umask``), as ``open()`` would.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -22,7 +23,10 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    # os.open with 0o666 lets the kernel apply the umask (mkstemp would force 0o600);
+    # the temporary name stays short so a long target name cannot exceed NAME_MAX
+    tmp = path.parent / f".{path.name[:64]}.{secrets.token_hex(6)}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)

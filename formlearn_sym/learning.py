@@ -12,6 +12,10 @@ observer with τ = −Jᵀz1 − K2 z2 + W̄ᵀS(ν) + M α̇ and no adaptation.
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
+import warnings
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,14 +23,35 @@ from pathlib import Path
 import numpy as np
 
 from .errors import KnowledgeError
-from .io import atomic_savez
+from .io import atomic_write_bytes
 from .network import Network, build_network
-from .scenario import Lattice, Scenario
+from .scenario import Lattice, Scenario, scenario_to_dict
 from .simulate import SimulationResult, simulate
 
-__all__ = ["Knowledge", "LearningRun", "averaging_window", "average_weights", "learn", "reuse"]
+__all__ = ["Knowledge", "LearningRun", "plant_hash", "averaging_window", "average_weights", "learn", "reuse"]
 
-KNOWLEDGE_FORMAT = 1
+KNOWLEDGE_FORMAT = 2  # 2: plant_hash and source added; uncompressed, deterministic bytes
+
+
+#: Largest ``W_bar`` member read from a knowledge file when no scenario gives its exact size
+#: (an .npz can decompress to far more than its size on disk).
+MAX_WEIGHTS_BYTES = 256 * 2**20
+#: Largest of the small members (lattice, window, provenance).
+_MAX_SMALL_BYTES = 2**20
+_MEMBERS = ("format", "W_bar", "n_agents", "lattice_lower", "lattice_upper", "lattice_nodes",
+            "lattice_widths", "window", "scenario_name", "scenario_hash", "plant_hash", "source")
+
+
+def plant_hash(scenario: Scenario) -> str:
+    """Hash of what learned weights mean: the agents' plants (hydrodynamics, Δ) and the lattice.
+
+    Weights are knowledge of F_i = C_i ν + D_i ν + Δ_i on one lattice; gains, solver,
+    durations or initial conditions may differ without making them foreign.
+    """
+    d = scenario_to_dict(scenario)
+    blob = json.dumps({"rbf": d["rbf"], "agents": [{k: a[k] for k in ("id", "hydro", "delta")}
+                                                   for a in d["agents"]]}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -44,6 +69,11 @@ class Knowledge:
         [t_a, t_b] of the average.
     scenario_name : str
     scenario_hash : str
+        :meth:`Scenario.structure_hash` of the learning scenario.
+    plant_hash : str
+        :func:`plant_hash` of the learning scenario ("" if unknown: files of format 1).
+    source : str
+        Free text on where the weights came from.
     """
 
     W_bar: np.ndarray
@@ -51,72 +81,95 @@ class Knowledge:
     window: tuple[float, float]
     scenario_name: str = ""
     scenario_hash: str = ""
+    plant_hash: str = ""
+    source: str = ""
 
     @property
     def n_agents(self) -> int:
         return int(self.W_bar.shape[0])
 
     def save(self, path: str | Path) -> Path:
-        """Write an npz (atomically): ``W_bar``, the lattice fields, window and provenance."""
+        """Write the knowledge file atomically: W̄, lattice, window and provenance.
+
+        An uncompressed zip with fixed timestamps, members in sorted order, no pickles:
+        equal knowledge gives equal bytes.
+        """
         lat = self.lattice
-        return atomic_savez(path, {
+        arrays = {
             "format": np.array(KNOWLEDGE_FORMAT),
-            "W_bar": self.W_bar,
-            "n_agents": np.array(self.n_agents),
-            "lattice_lower": np.array(lat.lower),
-            "lattice_upper": np.array(lat.upper),
-            "lattice_nodes": np.array(lat.nodes),
-            "lattice_widths": np.array(lat.widths),
-            "window": np.array(self.window),
+            "W_bar": np.asarray(self.W_bar, float),
+            "n_agents": np.array(self.n_agents, np.int64),
+            "lattice_lower": np.array(lat.lower, float),
+            "lattice_upper": np.array(lat.upper, float),
+            "lattice_nodes": np.array(lat.nodes, np.int64),
+            "lattice_widths": np.array(lat.widths, float),
+            "window": np.array(self.window, float),
             "scenario_name": np.array(self.scenario_name),
             "scenario_hash": np.array(self.scenario_hash),
-        })
+            "plant_hash": np.array(self.plant_hash),
+            "source": np.array(self.source),
+        }
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+            for key in sorted(arrays):
+                member = io.BytesIO()
+                np.lib.format.write_array(member, arrays[key], allow_pickle=False)
+                zf.writestr(zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0)),
+                            member.getvalue())
+        return atomic_write_bytes(path, buf.getvalue())
 
     @classmethod
-    def load(cls, path: str | Path, scenario: Scenario | None = None) -> "Knowledge":
+    def load(cls, path: str | Path, scenario: Scenario | None = None,
+             accept_foreign: bool = False) -> "Knowledge":
         """Read a knowledge file; with ``scenario``, refuse one that does not fit it.
+
+        Only the known members are read, each after its uncompressed size is checked
+        (W̄ against the exact size the scenario implies, else :data:`MAX_WEIGHTS_BYTES`).
 
         Raises
         ------
         KnowledgeError
-            If the file is missing or unreadable, W̄ is malformed or non-finite, or its
-            lattice or agent count differs from the scenario's (the message says which
-            field and both values).
+            If the file is missing, unreadable or too large, W̄ is malformed (not a real
+            3-d array, complex, non-finite), the lattice fields are not integers/reals, or
+            it does not fit the scenario (lattice, agent count, or — unless
+            ``accept_foreign`` — a plant other than the scenario's).
         """
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except FileNotFoundError:
-            raise KnowledgeError(f"{path}: cannot read knowledge file: not found") from None
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            raise KnowledgeError(
-                f"{path}: cannot read knowledge file: not a readable .npz ({exc})") from None
+        cap = MAX_WEIGHTS_BYTES
+        if scenario is not None:
+            cap = min(cap, scenario.n_agents * scenario.lattice.size * 3 * 8 + 4096)
+        data = _read_members(Path(path), cap)
         need = ("W_bar", "lattice_lower", "lattice_upper", "lattice_nodes", "lattice_widths")
         missing = [k for k in need if k not in data]
         if missing:
             raise KnowledgeError(f"{path}: not a knowledge file (missing {', '.join(missing)})")
-        try:
-            lat = Lattice(
-                lower=tuple(float(v) for v in data["lattice_lower"]),
-                upper=tuple(float(v) for v in data["lattice_upper"]),
-                nodes=tuple(int(v) for v in data["lattice_nodes"]),
-                widths=tuple(float(v) for v in data["lattice_widths"]),
-            )
-        except (TypeError, ValueError) as exc:
-            raise KnowledgeError(f"{path}: malformed lattice fields: {exc}") from None
-        W = np.asarray(data["W_bar"], float)
-        if W.ndim != 3 or W.shape[1:] != (lat.size, 3):
+        lat = Lattice(lower=_reals(data, "lattice_lower", path, 3),
+                      upper=_reals(data, "lattice_upper", path, 3),
+                      nodes=tuple(int(v) for v in _ints(data, "lattice_nodes", path)),
+                      widths=_reals(data, "lattice_widths", path, 3))
+        W = data["W_bar"]
+        if W.dtype.kind not in "fiu":
+            raise KnowledgeError(f"{path}: W_bar must be an array of real numbers, got dtype {W.dtype}")
+        W = np.asarray(W, float)
+        if W.ndim != 3 or W.shape[1:] != (lat.size, 3) or W.shape[0] < 1:
             raise KnowledgeError(f"{path}: W_bar has shape {W.shape}, expected (N, {lat.size}, 3)")
         if not np.all(np.isfinite(W)):
             raise KnowledgeError(f"{path}: W_bar contains non-finite values")
-        k = cls(W, lat, tuple(float(v) for v in data.get("window", (np.nan, np.nan))),
-                str(data.get("scenario_name", "")), str(data.get("scenario_hash", "")))
+        window = _reals(data, "window", path, 2, finite=False) if "window" in data else (np.nan, np.nan)
+        k = cls(W, lat, window, *(_text(data, f, path) for f in
+                                  ("scenario_name", "scenario_hash", "plant_hash", "source")))
         if scenario is not None:
-            k.check(scenario, source=str(path))
+            k.check(scenario, source=str(path), accept_foreign=accept_foreign)
         return k
 
-    def check(self, scenario: Scenario, source: str = "knowledge") -> None:
-        """Raise :class:`KnowledgeError` unless lattice and agent count match ``scenario``."""
+    def check(self, scenario: Scenario, source: str = "knowledge",
+              accept_foreign: bool = False) -> None:
+        """Raise :class:`KnowledgeError` unless the weights fit ``scenario``.
+
+        Lattice and agent count must match always; the plant (:func:`plant_hash`) must
+        match unless ``accept_foreign`` (then a warning says so). Knowledge without a
+        plant hash (format 1) is checked by its scenario hash only, with a warning when
+        that differs.
+        """
         mine, theirs = self.lattice, scenario.lattice
         for fld in ("nodes", "lower", "upper", "widths"):
             a, b = np.asarray(getattr(mine, fld), float), np.asarray(getattr(theirs, fld), float)
@@ -129,6 +182,76 @@ class Knowledge:
             raise KnowledgeError(
                 f"{source}: has weights for {self.n_agents} agents, the scenario has {scenario.n_agents}"
             )
+        if self.plant_hash:
+            mine_h = plant_hash(scenario)
+            if self.plant_hash != mine_h:
+                msg = (f"{source}: weights learned on other plants (plant hash {self.plant_hash}, "
+                       f"scenario {self.scenario_name!r}) than this scenario's (plant hash {mine_h})")
+                if not accept_foreign:
+                    raise KnowledgeError(msg + "; pass --accept-foreign-weights to use them anyway")
+                warnings.warn(msg + "; used anyway (accept_foreign)", RuntimeWarning, stacklevel=2)
+        elif self.scenario_hash and self.scenario_hash != scenario.structure_hash():
+            warnings.warn(f"{source}: knowledge file without plant provenance (format 1), learned "
+                          f"under scenario hash {self.scenario_hash}, this scenario's is "
+                          f"{scenario.structure_hash()}: the plants cannot be verified",
+                          RuntimeWarning, stacklevel=2)
+
+
+def _read_members(path: Path, cap: int) -> dict[str, np.ndarray]:
+    try:
+        zf = zipfile.ZipFile(path)
+    except FileNotFoundError:
+        raise KnowledgeError(f"{path}: cannot read knowledge file: not found") from None
+    except IsADirectoryError:
+        raise KnowledgeError(f"{path}: cannot read knowledge file: is a folder") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise KnowledgeError(f"{path}: cannot read knowledge file: not a readable .npz ({exc})") from None
+    data: dict[str, np.ndarray] = {}
+    try:
+        with zf:
+            infos = {i.filename: i for i in zf.infolist()}
+            for key in _MEMBERS:
+                info = infos.get(f"{key}.npy")
+                if info is None:
+                    continue
+                limit = cap if key == "W_bar" else _MAX_SMALL_BYTES
+                if info.file_size > limit:
+                    raise KnowledgeError(f"{path}: member {key} is {info.file_size} bytes "
+                                         f"uncompressed, more than the {limit} it can be")
+                with zf.open(info) as fh:
+                    data[key] = np.lib.format.read_array(fh, allow_pickle=False)
+    except KnowledgeError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, RuntimeError) as exc:
+        raise KnowledgeError(f"{path}: cannot read knowledge file: not a readable .npz ({exc})") from None
+    return data
+
+
+def _reals(data: dict, key: str, path, n: int, finite: bool = True) -> tuple[float, ...]:
+    a = data[key]
+    if a.dtype.kind not in "fiu" or a.shape != (n,) or (finite and not np.all(np.isfinite(a))):
+        what = "lattice fields" if key.startswith("lattice") else "field"
+        raise KnowledgeError(f"{path}: malformed {what}: {key} must be {n} "
+                             f"{'finite ' if finite else ''}real numbers, got dtype {a.dtype}, "
+                             f"shape {a.shape}")
+    return tuple(float(v) for v in a)
+
+
+def _ints(data: dict, key: str, path) -> np.ndarray:
+    a = data[key]
+    if a.dtype.kind not in "iu" or a.shape != (3,) or np.any(a < 1):
+        raise KnowledgeError(f"{path}: malformed lattice fields: {key} must be 3 positive "
+                             f"integers, got dtype {a.dtype}, shape {a.shape}")
+    return a
+
+
+def _text(data: dict, key: str, path) -> str:
+    if key not in data:
+        return ""
+    a = data[key]
+    if a.ndim != 0 or a.dtype.kind not in "US":
+        raise KnowledgeError(f"{path}: {key} must be a string")
+    return str(a)[:1000]
 
 
 @dataclass
@@ -179,7 +302,7 @@ def learn(scenario: Scenario, duration: float | None = None, progress: bool = Fa
     know = None
     if res.ok:
         know = Knowledge(average_weights(res), scenario.lattice, window, scenario.name,
-                         scenario.structure_hash())
+                         scenario.structure_hash(), plant_hash(scenario), "formlearn learn (24)")
     return LearningRun(res, know)
 
 

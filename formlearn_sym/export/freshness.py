@@ -39,8 +39,9 @@ def stale_files(directory: str | Path = "generated") -> list[str]:
     problems = []
     with tempfile.TemporaryDirectory() as tmp:
         generate(scenario, tmp, weights=weights, source=src)
-        fresh = {p.name for p in Path(tmp).iterdir() if p.is_file()}
-        have = {p.name for p in d.iterdir() if p.is_file()}
+        # hidden files (the folder's lock) are bookkeeping, not generated output
+        fresh = {p.name for p in Path(tmp).iterdir() if p.is_file() and not p.name.startswith(".")}
+        have = {p.name for p in d.iterdir() if p.is_file() and not p.name.startswith(".")}
         for name in sorted(fresh | have):
             if name not in have:
                 problems.append(f"missing: {name}")

@@ -13,13 +13,11 @@ along the reference orbit) for when no learning run exists yet; it is not eq. (2
 from __future__ import annotations
 
 import hashlib
-import io
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from ..learning import Knowledge
+from ..learning import Knowledge, plant_hash
 from ..lower.plant import unknown_dynamics_function
 from ..lower.rbf import rbf_function
 from ..scenario import Scenario
@@ -33,7 +31,7 @@ def file_sha256(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def load_knowledge(path: str | Path, scenario: Scenario) -> np.ndarray:
+def load_knowledge(path: str | Path, scenario: Scenario, accept_foreign: bool = False) -> np.ndarray:
     """Read W̄ from a knowledge file and check it fits ``scenario``.
 
     Parameters
@@ -42,6 +40,8 @@ def load_knowledge(path: str | Path, scenario: Scenario) -> np.ndarray:
         The ``.npz`` file.
     scenario : Scenario
         The scenario the firmware is generated for.
+    accept_foreign : bool
+        Accept weights learned on other plants (same lattice and agent count).
 
     Returns
     -------
@@ -51,35 +51,16 @@ def load_knowledge(path: str | Path, scenario: Scenario) -> np.ndarray:
     Raises
     ------
     KnowledgeError
-        If the file is missing or unreadable, lacks ``W_bar``, has the wrong shape,
-        non-finite values, or was learned on a different lattice.
+        See :meth:`formlearn_sym.learning.Knowledge.load` (one reader for both).
     """
-    # the same file format and checks as formlearn run's own loader
-    return Knowledge.load(path, scenario).W_bar
+    return Knowledge.load(path, scenario, accept_foreign).W_bar
 
 
 def save_knowledge(path: str | Path, W_bar: np.ndarray, scenario: Scenario,
                    source: str = "") -> None:
-    """Write a knowledge file in the layout :func:`load_knowledge` reads.
-
-    The archive is written with fixed zip timestamps, so equal weights give equal bytes.
-    """
-    lat = scenario.lattice
-    arrays = {
-        "W_bar": np.asarray(W_bar, float),
-        "lattice_lower": np.asarray(lat.lower, float),
-        "lattice_upper": np.asarray(lat.upper, float),
-        "lattice_nodes": np.asarray(lat.nodes, np.int64),
-        "lattice_widths": np.asarray(lat.widths, float),
-        "n_agents": np.asarray(scenario.n_agents, np.int64),
-        "source": np.asarray(source),
-    }
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
-        for key in sorted(arrays):
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, arrays[key], allow_pickle=False)
-            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            zf.writestr(info, buf.getvalue())
+    """Write W̄ for ``scenario`` as a knowledge file (:meth:`Knowledge.save`; equal weights, equal bytes)."""
+    Knowledge(np.asarray(W_bar, float), scenario.lattice, (np.nan, np.nan), scenario.name,
+              scenario.structure_hash(), plant_hash(scenario), source).save(path)
 
 
 def orbit_fit_weights(scenario: Scenario, samples: int = 2000,
