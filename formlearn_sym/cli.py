@@ -1,29 +1,42 @@
-"""Command line: ``formlearn run | check | codegen | sweep | presets``.
+"""Command line: formlearn run | check | codegen | sweep | presets | cache.
 
-Exit codes: 0 success; 1 a checked condition fails (``check``); 2 bad input (the
-scenario or a weights file breaks a rule; the message names the field); 3 the
-simulation diverged or the integrator failed (the partial files are on disk).
+Exit codes (:class:`formlearn_sym.errors.ExitCode`): 0 success; 1 a checked condition
+fails (``check``); 2 bad input or an unusable environment (the scenario, a weights file
+or an output folder breaks a rule; the message names it); 3 the simulation diverged or
+the integrator failed (the partial files are on disk); 4 a bug in formlearn_sym (one line
+and the path of a log with the traceback); 128 + n a signal n ended the run (130 Ctrl-C,
+143 SIGTERM, 129 SIGHUP; the partial files are on disk).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+import time
+import traceback
 import warnings
 from pathlib import Path
 from typing import Sequence
 
+from .errors import ExitCode
+
 __all__ = ["main", "build_parser", "load_from_args", "add_scenario_arguments"]
 
-EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_DIVERGED = 0, 1, 2, 3
+EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_DIVERGED = (ExitCode.OK, ExitCode.FAILS, ExitCode.BAD_INPUT,
+                                                 ExitCode.DIVERGED)
 
 
 def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     """``--preset NAME | --scenario FILE`` (mutually exclusive; default preset ``scaled``)."""
+    from .scenario import PRESETS
+
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--preset", default=None, help="shipped preset: scaled (default) or paper")
-    g.add_argument("--scenario", type=Path, default=None, help="scenario TOML file")
+    g.add_argument("--preset", default=None, metavar="NAME",
+                   help=f"shipped preset: {', '.join(PRESETS)} (default scaled)")
+    g.add_argument("--scenario", type=Path, default=None, metavar="FILE",
+                   help="scenario TOML file")
 
 
 def load_from_args(args: argparse.Namespace):
@@ -36,14 +49,13 @@ def load_from_args(args: argparse.Namespace):
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .errors import DivergenceError, ScenarioError
-    from .pipeline import format_summary, run_pipeline
+    import dataclasses
 
-    try:
-        sc = load_from_args(args)
-    except ScenarioError as exc:
-        print(f"formlearn: invalid scenario: {exc}", file=sys.stderr)
-        return EXIT_INPUT
+    from .errors import DivergenceError, Interrupted
+    from .pipeline import format_summary, run_pipeline
+    from .signals import signal_name, signal_of
+
+    sc = load_from_args(args)
     for flag, val in (("--duration", args.duration), ("--experience-duration", args.experience_duration)):
         if val is not None and not (math.isfinite(val) and val > 0):
             print(f"formlearn: {flag} must be a positive, finite number of seconds, got {val:g}",
@@ -54,12 +66,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"(phases.window_periods = {sc.phases.window_periods:g} periods = "
               f"{sc.phases.window_periods * sc.leader.period:.4g} s)", file=sys.stderr)
         return EXIT_INPUT
+    if args.method is not None:
+        sc = dataclasses.replace(sc, solver=dataclasses.replace(sc.solver, method=args.method))
     out = args.out or Path("runs") / sc.name
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"formlearn: cannot create the output folder {out}: {exc.strerror or exc}", file=sys.stderr)
-        return EXIT_INPUT
     try:
         res = run_pipeline(sc, out, duration=args.duration, experience_duration=args.experience_duration,
                            progress=not args.no_progress and sys.stderr.isatty(),
@@ -69,10 +78,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"formlearn: partial results written to {out}/ (summary.json has the diagnosis)",
               file=sys.stderr)
         return EXIT_DIVERGED
-    except KeyboardInterrupt:
-        print(f"formlearn: interrupted; partial results in {out}/ (summary.json has "
-              f"\"status\": \"interrupted\")", file=sys.stderr)
-        return 130
+    except (KeyboardInterrupt, Interrupted) as exc:
+        signum = signal_of(exc)
+        print(f"formlearn: interrupted by {signal_name(signum)}; partial results in {out}/ "
+              f"(summary.json has \"status\": \"interrupted\")", file=sys.stderr)
+        return 128 + signum
     print(format_summary(res.summary))
     print(f"[formlearn] wrote {len(res.files)} files to {out}/")
     return EXIT_OK
@@ -81,15 +91,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_presets(args: argparse.Namespace) -> int:
     from .scenario import PRESETS, load_preset
 
+    width = max(len(n) for n in PRESETS)
     for name in PRESETS:
         sc = load_preset(name)
-        print(f"{name:8s} {sc.description}")
+        print(f"{name:{width}s}  {' '.join(str(sc.description).split())}")
     return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``formlearn`` argument parser."""
-    p = argparse.ArgumentParser(prog="formlearn", description=__doc__.splitlines()[0])
+    from . import __version__
+
+    p = argparse.ArgumentParser(
+        prog="formlearn",
+        description="Formation learning control of heterogeneous AUVs (Yuan, Licht & He): "
+                    "simulate, check and export the scheme. Exit codes: 0 ok, 1 a condition "
+                    "fails, 2 bad input, 3 diverged, 4 internal error, 128+n signal n.")
+    p.add_argument("--version", action="version", version=f"formlearn_sym {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="learn (16)(17), store (24), reuse (27); write summary, results, figures")
@@ -101,6 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="experience-phase length in seconds (default: phases.experience_s)")
     r.add_argument("--no-figures", action="store_true", help="skip figures/*.png")
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.add_argument("--method", default=None, choices=_methods(),
+                   help="integration method (overrides the scenario's solver.method)")
     r.set_defaults(func=_cmd_run)
 
     c = sub.add_parser("check", help="Assumptions 1-2, Theorems 1-2 (and partial PE from a run)")
@@ -132,6 +152,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _methods() -> tuple[str, ...]:
+    from . import scenario
+
+    return tuple(getattr(scenario, "SOLVER_METHODS", ("bdf", "adams")))
+
+
+def _crash_log(exc: BaseException) -> str:
+    """Write the traceback of an unexpected error to a log file; its path (or a note)."""
+    import tempfile
+
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    try:
+        fd, path = tempfile.mkstemp(prefix=f"formlearn-crash-{time.strftime('%Y%m%d-%H%M%S')}-",
+                                    suffix=".log")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(f"formlearn {' '.join(sys.argv[1:])}\n{text}")
+        return path
+    except OSError:
+        return "(no log: the temporary folder is not writable)"
+
+
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """Warnings as one line ``formlearn: warning: ...`` (no source line, no file name)."""
     print(f"formlearn: warning: {message}", file=file if file is not None else sys.stderr)
@@ -141,6 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``formlearn`` console script."""
     from .errors import DivergenceError, FormlearnError
     from .scenario import ScenarioWarning
+    from .signals import ending_signals, signal_name, signal_of
 
     warnings.simplefilter("always", ScenarioWarning)
     warnings.filterwarnings("ignore", category=FutureWarning, module="casadi")
@@ -148,16 +190,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     old_show = warnings.showwarning
     warnings.showwarning = _show_warning
     try:
-        return int(args.func(args) or 0)
+        with ending_signals():
+            return int(args.func(args) or 0)
     except DivergenceError as exc:
         print(f"formlearn: DIVERGED: {exc}", file=sys.stderr)
         return EXIT_DIVERGED
-    except FormlearnError as exc:  # ScenarioError, KnowledgeError from any command: bad input
+    except FormlearnError as exc:  # scenario, knowledge, results file, output folder: bad input
         print(f"formlearn: {exc}", file=sys.stderr)
         return EXIT_INPUT
-    except KeyboardInterrupt:
-        print("formlearn: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        signum = signal_of(exc)
+        print(f"formlearn: interrupted by {signal_name(signum)}", file=sys.stderr)
+        return 128 + signum
+    except BrokenPipeError:
+        # a reader that went away (`formlearn ... | head`): not an error of ours
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return EXIT_OK
+    except MemoryError:
+        print("formlearn: out of memory: the run needs more memory than this machine has; "
+              "shorten it or raise output_dt", file=sys.stderr)
+        return EXIT_INPUT
+    except OSError as exc:  # an environment fault no command anticipated (full disk, ...)
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        print(f"formlearn: {exc.strerror or exc}{where}", file=sys.stderr)
+        return EXIT_INPUT
+    except Exception as exc:  # a bug: one line, the traceback in a log, a distinct exit code
+        log = _crash_log(exc)
+        print(f"formlearn: internal error ({type(exc).__name__}: {str(exc)[:200]}); this is a "
+              f"bug in formlearn_sym; traceback in {log}", file=sys.stderr)
+        return ExitCode.BUG
     finally:
         warnings.showwarning = old_show
 

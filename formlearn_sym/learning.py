@@ -136,7 +136,8 @@ class Knowledge:
         """
         cap = MAX_WEIGHTS_BYTES
         if scenario is not None:
-            cap = min(cap, scenario.n_agents * scenario.lattice.size * 3 * 8 + 4096)
+            # room for complex128 of the right shape, so that case gets the clearer message
+            cap = min(cap, 2 * scenario.n_agents * scenario.lattice.size * 3 * 8 + 4096)
         data = _read_members(Path(path), cap)
         need = ("W_bar", "lattice_lower", "lattice_upper", "lattice_nodes", "lattice_widths")
         missing = [k for k in need if k not in data]

@@ -27,7 +27,7 @@ from typing import Iterable
 from .errors import OutputError
 
 __all__ = ["prepare_output_dir", "member", "new_staging_dir", "remove_stale_staging",
-           "OutputLock", "STAGING_PREFIX"]
+           "OutputLock", "STAGING_PREFIX", "commit_run_set", "resume_commit"]
 
 #: Name prefix of staging folders; a folder with this prefix found while holding the lock
 #: is left over from a killed process and is removed.
@@ -122,7 +122,7 @@ class OutputLock:
         self.out = Path(out)
         self.path = self.out / self.NAME
         self.command = command
-        self._lock = FileLock(str(self.path), timeout=0, mode=0o666)
+        self._lock = FileLock(str(self.path), timeout=0)
 
     def owner(self) -> str:
         """The holder as text (``"pid 1234 (formlearn run)"``), or ``"another process"``."""
@@ -155,3 +155,82 @@ class OutputLock:
         except OSError:
             pass
         self._lock.release()
+
+
+_JOURNAL = ".formlearn-commit.json"
+
+
+def commit_run_set(out: Path, stage: Path, names: Iterable[str], keep_previous: bool) -> None:
+    """Move the files ``names`` of ``stage`` over those of ``out``; idempotent, journalled.
+
+    With ``keep_previous`` the set now in ``out`` is first moved into ``out/previous/``
+    (replacing an older one), so a failed or interrupted re-run does not destroy the last
+    good results; without it the old set (and ``previous/``) is removed. Names of the set
+    that the new run did not produce (figures after ``--no-figures``) do not survive as
+    stale files. A process killed half-way leaves the journal ``.formlearn-commit.json``;
+    :func:`resume_commit` (called by the next owner) finishes the same commit.
+    """
+    names = [n for n in names if member(out, n) is not None]
+    journal = {"stage": stage.name, "names": names, "keep_previous": bool(keep_previous),
+               "produced": [n for n in names if (stage / n).exists()],
+               "phase": "previous" if keep_previous else "replace"}
+    _write_journal(out, journal)
+    _run_commit(out, journal)
+
+
+def resume_commit(out: Path) -> None:
+    """Finish a commit that a killed process left half-done (see :func:`commit_run_set`)."""
+    try:
+        journal = json.loads((out / _JOURNAL).read_text())
+        name = str(journal["stage"])
+        stage = out / name if (name.startswith(STAGING_PREFIX) and "/" not in name
+                               and member(out, name[1:]) is not None) else None
+    except FileNotFoundError:
+        return
+    except (OSError, ValueError, KeyError, TypeError):
+        stage = None
+    if stage is None or not stage.is_dir():
+        (out / _JOURNAL).unlink(missing_ok=True)  # nothing left to move: the commit was done
+        return
+    _run_commit(out, journal)
+
+
+def _write_journal(out: Path, journal: dict) -> None:
+    tmp = out / (_JOURNAL + ".tmp")
+    tmp.write_text(json.dumps(journal))
+    os.replace(tmp, out / _JOURNAL)
+
+
+def _remove(p: Path) -> None:
+    if p.is_dir() and not p.is_symlink():
+        shutil.rmtree(p)
+    elif p.exists() or p.is_symlink():
+        p.unlink()
+
+
+def _run_commit(out: Path, journal: dict) -> None:
+    stage = out / journal["stage"]
+    names = [n for n in journal["names"] if member(out, n) is not None]
+    if journal["phase"] == "previous":
+        # the old set moves into previous.new/, which becomes previous/ in one rename
+        pnew = out / ".formlearn-previous-new"
+        pnew.mkdir(exist_ok=True)
+        for n in names:
+            if (out / n).exists():
+                _remove(pnew / n)
+                os.replace(out / n, pnew / n)
+        _remove(out / "previous")
+        os.replace(pnew, out / "previous")
+        journal = dict(journal, phase="replace")
+        _write_journal(out, journal)
+    elif not journal["keep_previous"]:
+        _remove(out / "previous")
+    produced = set(journal.get("produced", ()))
+    for n in names:
+        if n not in produced:
+            _remove(out / n)  # stale: the new run did not write it
+        elif (stage / n).exists():  # not yet moved (a resumed commit skips the moved ones)
+            _remove(out / n)
+            os.replace(stage / n, out / n)
+    shutil.rmtree(stage, ignore_errors=True)
+    (out / _JOURNAL).unlink(missing_ok=True)

@@ -12,6 +12,8 @@ diverges, the partial ``results.npz`` and a ``summary.json`` with
 
 from __future__ import annotations
 
+import json
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,14 +22,22 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .errors import DivergenceError
+from .errors import DivergenceError, Interrupted, OutputError
 from .io import atomic_savez, atomic_write_json, atomic_write_text
 from .learning import Knowledge, learn, reuse
 from .metrics import approximation_rel_rms, observer_error_final, tracking_rms, weight_drift
+from .outdir import (OutputLock, commit_run_set, new_staging_dir, prepare_output_dir,
+                     remove_stale_staging, resume_commit)
 from .scenario import Scenario, scenario_to_dict
+from .signals import signal_name, signal_of
 from .simulate import SimulationResult
 
-__all__ = ["RunOutput", "run_pipeline", "phase_summary", "format_summary"]
+__all__ = ["RunOutput", "run_pipeline", "phase_summary", "format_summary", "RUN_FILES"]
+
+#: What a run writes into its folder; only these names are replaced (or moved to
+#: ``previous/``) by the next run, anything else in the folder is left alone.
+RUN_FILES = ("summary.json", "results.npz", "weights.npz", "scenario.json", "figures",
+             "report.html")
 
 
 @dataclass
@@ -89,7 +99,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     ----------
     scenario : Scenario
     out_dir : path
-        Created if needed.
+        Created if needed; owned by this run while it runs.
     duration : float, optional
         Learning-phase length (default ``phases.learning_s``).
     experience_duration : float, optional
@@ -111,9 +121,60 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     ------
     DivergenceError
         If the learning or experience phase diverges; the partial files are written first.
+    OutputError
+        If ``out_dir`` cannot be used (a file, read-only, full, or in use by another run).
+
+    Notes
+    -----
+    The run writes into a staging folder inside ``out_dir`` and moves its files
+    (:data:`RUN_FILES`) in when it ends, however it ends: killed outright, it leaves the
+    previous run untouched; diverged or interrupted, its partial files replace the
+    previous ones, and the previous run, if it was complete, is kept in
+    ``out_dir/previous/``. A second run into the same folder meanwhile is refused.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output_dir(out_dir)
+    with OutputLock(out, "formlearn run"):
+        resume_commit(out)
+        remove_stale_staging(out)
+        stage = new_staging_dir(out)
+        try:
+            result = _staged(scenario, stage, duration, experience_duration, progress, figures,
+                             baseline, log)
+        except OSError as exc:
+            # cannot even stage (full disk, quota): leave the folder as it was
+            shutil.rmtree(stage, ignore_errors=True)
+            if isinstance(exc, OutputError):
+                raise
+            raise OutputError(f"cannot write the run into {out}: {exc.strerror or exc}; "
+                              f"the folder is as it was") from None
+        except BaseException:
+            _commit(out, stage)
+            raise
+        _commit(out, stage)
+    result.out_dir = out
+    result.files = [out / p.relative_to(stage) for p in result.files]
+    return result
+
+
+def _commit(out: Path, stage: Path) -> None:
+    """Move the staged run into ``out``; keep the last good run in ``out/previous/`` on failure."""
+    try:
+        new_ok = json.loads((stage / "summary.json").read_text()).get("status") == "ok"
+    except (OSError, ValueError, AttributeError):
+        new_ok = False
+    try:
+        old_ok = json.loads((out / "summary.json").read_text()).get("status") == "ok"
+    except (OSError, ValueError, AttributeError):
+        old_ok = False
+    try:
+        commit_run_set(out, stage, RUN_FILES, keep_previous=old_ok and not new_ok)
+    except OSError as exc:
+        raise OutputError(f"cannot move the results into {out}: {exc.strerror or exc} "
+                          f"(they are in {stage})") from None
+
+
+def _staged(scenario: Scenario, out: Path, duration, experience_duration, progress, figures,
+            baseline, log) -> RunOutput:
     sc = scenario
     periods = sc.phases.metric_periods
     t_learn = float(duration if duration is not None else sc.phases.learning_s)
@@ -130,11 +191,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
         "status": "running",
     }
     files: list[Path] = []
-    # the folder now belongs to this run: no stale results of a previous one next to the
-    # new scenario.json; summary.json says "running" until the run ends
-    for stale in ("results.npz", "weights.npz"):
-        (out / stale).unlink(missing_ok=True)
-    atomic_write_text(out / "scenario.json", __import__("json").dumps(scenario_to_dict(sc), indent=2))
+    atomic_write_text(out / "scenario.json", json.dumps(scenario_to_dict(sc), indent=2))
     atomic_write_json(out / "summary.json", summary)
     phases: dict[str, SimulationResult] = {}
     try:
@@ -143,16 +200,18 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     except (KeyboardInterrupt, SystemError) as exc:
         if isinstance(exc, SystemError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
             raise  # a real SystemError; a Ctrl-C inside CasADi's SWIG layer surfaces as this one
-        # Ctrl-C: the phases that exist (the interrupted one up to its last sample) and a
+        # a signal: the phases that exist (the interrupted one up to its last sample) and a
         # summary marked "interrupted"; then the interrupt goes on to the caller
+        signum = signal_of(exc if isinstance(exc, KeyboardInterrupt) else exc.__cause__ or exc.__context__)
         summary["status"] = "interrupted"
         last = next((r for r in reversed(list(phases.values())) if r.status == "interrupted"), None)
-        summary["diagnosis"] = (last.diagnosis if last is not None and last.diagnosis else
-                                {"reason": "interrupted by the user (SIGINT)"})
+        summary["diagnosis"] = dict(last.diagnosis) if last is not None and last.diagnosis else {}
+        summary["diagnosis"].update({"signal": signum,
+                                     "reason": f"interrupted by {signal_name(signum)}"})
         if phases:
             _write_results(out / "results.npz", phases)
         atomic_write_json(out / "summary.json", summary)
-        raise KeyboardInterrupt from None
+        raise Interrupted(signum) from None
 
 
 def _interrupted(name: str, res: SimulationResult, summary: dict, phases: dict, periods: float) -> None:
