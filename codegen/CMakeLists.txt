@@ -1,9 +1,10 @@
 # formlearn_sym embedded C (the same targets as codegen/Makefile).
 #
 # Host:        cmake -S codegen -B build && cmake --build build && ctest --test-dir build
-#              (-DFL_VECTORS=<file> adds the C equality tests; write the file with
-#               python -m formlearn_sym.export.verify <file>; -DFL_SANITIZE=ON for
-#               AddressSanitizer + UBSan)
+#              (-DFL_GENERATED=<dir> builds another generation than ../generated;
+#               the C equality tests need test vectors: ctest writes them with
+#               python -m formlearn_sym.export.verify when a Python with formlearn_sym is
+#               found, or pass -DFL_VECTORS=<file>; -DFL_SANITIZE=ON for ASan + UBSan)
 # Cortex-M4F:  cmake -S codegen -B build-arm -DCMAKE_TOOLCHAIN_FILE=codegen/toolchain-arm-none-eabi.cmake
 #              cmake --build build-arm    (prints arm-none-eabi-size of every image)
 #
@@ -88,9 +89,30 @@ if(NOT CMAKE_CROSSCOMPILING)
 
   enable_testing()
   add_test(NAME example_agent COMMAND example_agent)
-  if(FL_VECTORS)
-    add_test(NAME equality_double COMMAND test_functions ${FL_VECTORS} 1e-12)
-    add_test(NAME equality_single COMMAND test_functions_f32 ${FL_VECTORS} 1e-5)
+  set(fl_vec "${FL_VECTORS}")
+  if(NOT fl_vec)
+    # no vectors given: write them from the generated folder's manifest before the tests
+    find_package(Python3 COMPONENTS Interpreter)
+    if(Python3_FOUND)
+      execute_process(COMMAND ${Python3_EXECUTABLE} -c "import formlearn_sym"
+                      RESULT_VARIABLE fl_py_rc OUTPUT_QUIET ERROR_QUIET)
+    endif()
+    if(Python3_FOUND AND fl_py_rc EQUAL 0)
+      set(fl_vec "${CMAKE_CURRENT_BINARY_DIR}/vectors.bin")
+      add_test(NAME write_vectors COMMAND ${Python3_EXECUTABLE} -m formlearn_sym.export.verify
+               --generated ${FL_GENERATED} ${fl_vec})
+      set_tests_properties(write_vectors PROPERTIES FIXTURES_SETUP fl_vectors)
+    else()
+      message(WARNING "no Python with formlearn_sym found and FL_VECTORS not set: ctest runs "
+                      "only example_agent, not the C equality tests")
+    endif()
+  endif()
+  if(fl_vec)
+    add_test(NAME equality_double COMMAND test_functions ${fl_vec} 1e-12)
+    add_test(NAME equality_single COMMAND test_functions_f32 ${fl_vec} 1e-5)
+    if(NOT FL_VECTORS)
+      set_tests_properties(equality_double equality_single PROPERTIES FIXTURES_REQUIRED fl_vectors)
+    endif()
   endif()
 else()
   # ---------------------------------------------------------------- Cortex-M4F images

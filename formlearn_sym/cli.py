@@ -66,6 +66,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"(phases.window_periods = {sc.phases.window_periods:g} periods = "
               f"{sc.phases.window_periods * sc.leader.period:.4g} s)", file=sys.stderr)
         return EXIT_INPUT
+    if args.max_memory_gb is not None:
+        if not (math.isfinite(args.max_memory_gb) and args.max_memory_gb > 0):
+            print(f"formlearn: --max-memory-gb must be a positive number, got {args.max_memory_gb:g}",
+                  file=sys.stderr)
+            return EXIT_INPUT
+        os.environ["FORMLEARN_MAX_MEMORY_GB"] = repr(args.max_memory_gb)
     if args.method is not None:
         sc = dataclasses.replace(sc, solver=dataclasses.replace(sc.solver, method=args.method))
     out = args.out or Path("runs") / sc.name
@@ -85,6 +91,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 128 + signum
     print(format_summary(res.summary))
     print(f"[formlearn] wrote {len(res.files)} files to {out}/")
+    return EXIT_OK
+
+
+def _cmd_cache(args: argparse.Namespace) -> int:
+    from .compile import cache_info, clear_cache
+
+    if args.action == "clear":
+        gone = clear_cache()
+        print(f"formlearn cache: removed {gone.n_libraries} libraries "
+              f"({gone.total_bytes / 1e6:.1f} MB) from {gone.path}")
+    else:
+        info = cache_info()
+        print(f"formlearn cache: {info.path}: {info.n_libraries} libraries, "
+              f"{info.total_bytes / 1e6:.1f} MB (FORMLEARN_CACHE, else $XDG_CACHE_HOME/"
+              f"formlearn_sym, else ~/.cache/formlearn_sym; `formlearn cache clear` frees it)")
     return EXIT_OK
 
 
@@ -121,6 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bars")
     r.add_argument("--method", default=None, choices=_methods(),
                    help="integration method (overrides the scenario's solver.method)")
+    r.add_argument("--max-memory-gb", type=float, default=None, metavar="GB",
+                   help="refuse a run whose estimated memory exceeds GB (default 8, or "
+                        "$FORMLEARN_MAX_MEMORY_GB)")
     r.set_defaults(func=_cmd_run)
 
     c = sub.add_parser("check", help="Assumptions 1-2, Theorems 1-2 (and partial PE from a run)")
@@ -149,6 +173,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     ps = sub.add_parser("presets", help="list the shipped presets")
     ps.set_defaults(func=_cmd_presets)
+
+    ca_ = sub.add_parser("cache", help="show or clear the compile cache (compiled right-hand sides)")
+    ca_.add_argument("action", nargs="?", choices=("info", "clear"), default="info",
+                     help="info (default): where it is and its size; clear: remove the "
+                          "libraries formlearn_sym built (nothing else in the folder)")
+    ca_.set_defaults(func=_cmd_cache)
     return p
 
 
