@@ -29,5 +29,13 @@ if not run.result.ok:
     sys.exit(f"learning diverged: {run.result.diagnosis}")
 exp = reuse(sc, run.knowledge, duration=40.0 if quick else None)
 periods = 0.5 if quick else sc.phases.metric_periods
-print("learning tracking RMS (m):  ", tracking_rms(run.result, periods).round(4))
-print("experience tracking RMS (m):", tracking_rms(exp, periods).round(4))
+lrms, erms = tracking_rms(run.result, periods), tracking_rms(exp, periods)
+print("learning tracking RMS (m):  ", lrms.round(4))
+print("experience tracking RMS (m):", erms.round(4))
+print("ratio (27)/(16) per AUV:    ", (erms / lrms).round(2))
+# This scenario learns for 400 s (about 6 leader periods) with Gamma = 15: the weights
+# have not converged the way the `scaled` preset's do after 1000 s with Gamma = 30, so
+# the constant-weight controller (27) tracks a few times worse than the adaptive one
+# (16). Lengthen phases.learning_s or raise gains.Gamma to close the gap; the ratio is
+# what to watch.
+print("note: short learning (phases.learning_s) leaves (27) behind (16); see the comment above")
