@@ -1,0 +1,86 @@
+"""The README's code blocks work as written.
+
+Every fenced block tagged ``toml`` must load as a scenario, every ``python`` block must
+run, and every command of a ``bash`` block must be one the CLI accepts (its options parsed
+by the real parser; cheap commands are also run). Synopses with ``[...]`` placeholders are
+kept in untagged blocks, which are not executed.
+"""
+
+from __future__ import annotations
+
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from formlearn_sym.cli import build_parser
+
+REPO = Path(__file__).resolve().parents[1]
+README = (REPO / "README.md").read_text()
+BLOCKS = re.findall(r"^```(\w*)\n(.*?)^```", README, flags=re.S | re.M)
+
+
+def _blocks(lang: str) -> list[str]:
+    return [body for tag, body in BLOCKS if tag == lang]
+
+
+def _commands() -> list[str]:
+    cmds = []
+    for body in _blocks("bash"):
+        for line in body.splitlines():
+            line = line.split(" #", 1)[0].strip()
+            if line and not line.startswith("#"):
+                cmds.append(line)
+    return cmds
+
+
+def test_readme_has_runnable_blocks():
+    assert _blocks("bash") and _blocks("toml") and _blocks("python")
+
+
+@pytest.mark.parametrize("body", _blocks("toml"), ids=lambda b: b.splitlines()[0][:30])
+def test_toml_block_loads(tmp_path, body):
+    from formlearn_sym.scenario import load_scenario
+
+    path = tmp_path / "readme.toml"
+    path.write_text(body)
+    sc = load_scenario(path)
+    assert sc.n_agents >= 1
+
+
+@pytest.mark.parametrize("cmd", _commands())
+def test_bash_command_is_valid(cmd):
+    argv = shlex.split(cmd)
+    if argv[0] == "formlearn":
+        args = build_parser().parse_args(argv[1:])  # SystemExit on an unknown option
+        assert callable(args.func)
+    elif argv[:3] == ["python", "-m", "pytest"]:
+        assert argv[3:] in ([ "-q"], ["-q", "-m", "slow"])
+    elif argv[0] == "python":
+        script = REPO / argv[1]
+        assert script.is_file(), f"README names {argv[1]}, which does not exist"
+    elif argv[:2] == ["pip", "install"]:
+        extra = re.search(r"\[(\w+)\]", cmd)
+        text = (REPO / "pyproject.toml").read_text()
+        assert extra is None or f"\n{extra.group(1)} = [" in text
+    else:
+        pytest.fail(f"unexpected command in a README bash block: {cmd}")
+
+
+@pytest.mark.parametrize("cmd", [c for c in _commands()
+                                 if re.match(r"formlearn (check|presets|cache info|--version)", c)])
+def test_cheap_commands_run(cmd):
+    argv = shlex.split(cmd)
+    r = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", *argv[1:]], cwd=REPO,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("body", _blocks("python"), ids=lambda b: b.splitlines()[0][:30])
+def test_python_block_runs(body):
+    exec(compile(body, "README.md", "exec"), {"__name__": "readme"})
