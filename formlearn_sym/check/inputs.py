@@ -1,0 +1,65 @@
+"""The parts of a scenario the checks analyse, validated just enough to analyse them.
+
+The checks run on any :class:`~formlearn_sym.scenario.Scenario` object, including ones the
+loader would reject (a broken condition is a finding, not an exception). Only a scenario too
+malformed to analyse at all raises :class:`~formlearn_sym.errors.ScenarioError` here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ScenarioError
+from ..scenario import Scenario
+from ..upper.graph import Digraph
+
+__all__ = ["DEFAULT_TOL", "MAX_A0_ENTRY", "scenario_graph", "leader_matrix", "leader_state"]
+
+#: Relative tolerance of every eigenvalue test (scaled by max(1, ‖matrix‖₂)).
+DEFAULT_TOL = 1e-9
+#: Largest |entry| of A0 the checks analyse: A0 and the Jacobians built from it are squared
+#: and multiplied by gains and by χ0, which must not overflow (1e150² = 1e300 < 1.8e308).
+MAX_A0_ENTRY = 1e150
+
+
+def scenario_graph(sc: Scenario) -> Digraph:
+    """The scenario's digraph; raises ScenarioError for edges naming absent nodes."""
+    n = sc.n_agents
+    for k, e in enumerate(sc.edges):
+        if len(e) != 3:
+            raise ScenarioError(f"graph.edges[{k}]", "must be (from, to, weight)")
+        j, i, _ = e
+        if not (0 <= int(j) <= n) or not (1 <= int(i) <= n) or int(i) == int(j):
+            raise ScenarioError(f"graph.edges[{k}]",
+                                f"edge {j}->{i} names a node outside leader 0 / agents 1..{n}")
+    return Digraph(n, sc.edges)
+
+
+def leader_matrix(sc: Scenario) -> np.ndarray:
+    """A0 as a float array; raises ScenarioError unless finite, 6×6 and of bounded size."""
+    try:
+        A0 = np.asarray(sc.leader.A0, float)
+    except (TypeError, ValueError):
+        raise ScenarioError("leader.A0", "must be a finite 6x6 matrix") from None
+    if A0.shape != (6, 6) or not np.all(np.isfinite(A0)):
+        raise ScenarioError("leader.A0", "must be a finite 6x6 matrix")
+    big = float(np.abs(A0).max())
+    if big > MAX_A0_ENTRY:
+        raise ScenarioError("leader.A0", f"entries must be at most {MAX_A0_ENTRY:g} in magnitude "
+                            f"for the check (got {big:.3g}): its powers and Jacobians overflow")
+    return A0
+
+
+def leader_state(sc: Scenario) -> np.ndarray:
+    """χ0(0) as a float array; raises ScenarioError unless 6 finite numbers of bounded size."""
+    try:
+        chi0 = np.asarray(sc.leader.chi0, float)
+    except (TypeError, ValueError):
+        raise ScenarioError("leader.chi0", "must be 6 finite numbers") from None
+    if chi0.shape != (6,) or not np.all(np.isfinite(chi0)):
+        raise ScenarioError("leader.chi0", "must be 6 finite numbers")
+    big = float(np.abs(chi0).max())
+    if big > MAX_A0_ENTRY:
+        raise ScenarioError("leader.chi0", f"entries must be at most {MAX_A0_ENTRY:g} in magnitude "
+                            f"for the check (got {big:.3g}): the Jacobians built from it overflow")
+    return chi0
