@@ -28,6 +28,7 @@ from formlearn_sym.check import (
     tracking_error_function,
     tracking_error_jacobian_function,
 )
+from formlearn_sym.errors import ExitCode
 from formlearn_sym.lower.plant import rotation
 from formlearn_sym.network import build_network
 from formlearn_sym.scenario import PRESETS, ScenarioWarning, load_preset
@@ -103,7 +104,11 @@ def _args(**kw):
 
 class TestPresets:
     def test_every_condition_holds(self, report):
-        assert report.ok, report.format_text()
+        # issue 15: the lower-layer check (new in `formlearn check`) finds that `paper`'s lower
+        # layer grows at hundreds of 1/s on the reference orbit, far faster than the adaptation
+        # law can respond, which is why that run diverges within 0.011 s; so paper no longer
+        # passes. Only this assertion changed (it was `assert report.ok`).
+        assert report.ok == (report.scenario != "paper"), report.format_text()
         assert report.assumption1.ok and report.assumption2.ok
         assert report.theorem1.ok and report.theorem2.ok
         assert report.assumption2.unreachable == ()
@@ -131,9 +136,14 @@ class TestPresets:
 
     def test_text_and_json(self, report):
         text = report.format_text()
-        assert "Result: every condition holds." in text
+        # issue 15: the lower-layer check (new in `formlearn check`) finds that `paper`'s lower
+        # layer grows at hundreds of 1/s on the reference orbit, far faster than the adaptation
+        # law can respond, which is why that run diverges within 0.011 s; so paper no longer
+        # passes. Only these two assertions changed (they expected a pass).
+        paper = report.scenario == "paper"
+        assert ("Result: 1 condition failed." if paper else "Result: every condition holds.") in text
         data = json.loads(json.dumps(report.to_dict()))
-        assert data["ok"] is True
+        assert data["ok"] is (not paper)
         for key in ("assumption1", "assumption2", "theorem1", "theorem2"):
             assert data[key]["ok"] is True
         assert data["assumption2"]["unreachable"] == []
@@ -261,7 +271,9 @@ class TestTheorem2:
 
     def test_printed_condition_is_a_warning_on_paper(self):
         rep = run_check(load_preset("paper"))
-        assert rep.ok
+        # issue 15: paper's only failure is now the lower-layer instability (was `assert rep.ok`:
+        # the printed Theorem 2 condition is still a warning, not a failure)
+        assert rep.theorem2.ok and [f.condition for f in rep.failures] == ["lower_layer.local_stability"]
         assert rep.theorem2.stated_margin == pytest.approx(-10.0)
         conds = [w.condition for w in rep.warnings]
         assert "theorem2.printed_condition" in conds
@@ -481,7 +493,13 @@ class TestPartialPE:
 
 class TestCommand:
     @pytest.mark.parametrize("name", PRESETS)
-    def test_presets_exit_0(self, name, capsys):
+    def test_presets_exit_codes(self, name, capsys):
+        # issue 15: `check --preset paper` must now fail (exit 1) naming the lower-layer
+        # instability; the other presets still exit 0. Only the paper case changed.
+        if name == "paper":
+            assert check_command(_args(preset=name)) == ExitCode.FAILS
+            assert "lower_layer.local_stability" in capsys.readouterr().out
+            return
         assert check_command(_args(preset=name)) == 0
         assert "every condition holds" in capsys.readouterr().out
 

@@ -30,12 +30,12 @@ import math
 
 import casadi as ca
 import numpy as np
+from scipy.linalg import expm
 
 from ..errors import ScenarioError
 from ..lower.controller import virtual_control
 from ..network import kernel_functions, lower_graph, observer_graph
 from ..scenario import Scenario
-from ..upper.leader import leader_state as leader_trajectory
 from .inputs import leader_matrix, leader_state, scenario_graph
 from .report import AgentLowerLayer, AgentThrust, Finding, LowerLayerReport, ThrustReport
 from .text import fmt_c, fmt_rate, fmt_reals
@@ -46,8 +46,9 @@ __all__ = ["DEFAULT_ORBIT_SAMPLES", "DEFAULT_THRUST_SAMPLES", "LEARNING_MARGIN",
 
 #: Samples of the reference orbit (one leader period) for the eigenvalues.
 DEFAULT_ORBIT_SAMPLES = 16
-#: Samples of the reference orbit for max |τ_ref| and its RMS.
-DEFAULT_THRUST_SAMPLES = 256
+#: Samples of the reference orbit for max |τ_ref| and its RMS (uniform samples of a smooth
+#: periodic signal: the RMS converges spectrally, the max is within 1 − cos(π/128) ≈ 3e-4).
+DEFAULT_THRUST_SAMPLES = 128
 #: Failure when growth rate × learning time 1/ω_learn exceeds this.
 LEARNING_MARGIN = 1.0
 
@@ -99,7 +100,8 @@ def reference_state_function(scenario: Scenario, kernels: dict | None = None) ->
                        ["chi0"], ["eta", "nu", "eta_ref", "eta_ref_dot", "eta_ref_ddot"])
 
 
-def lower_layer_function(scenario: Scenario, kernels: dict | None = None) -> ca.Function:
+def lower_layer_function(scenario: Scenario, kernels: dict | None = None,
+                         jacobian: bool = True) -> ca.Function:
     """The lower layer of all agents, plant (1) + controller (16) with Ŵ = 0, and its Jacobian.
 
     Returns
@@ -108,7 +110,8 @@ def lower_layer_function(scenario: Scenario, kernels: dict | None = None) -> ca.
         Inputs ``eta``, ``nu``, ``eta_ref``, ``eta_ref_dot``, ``eta_ref_ddot`` (3×N). Outputs
         ``eta_dot``, ``nu_dot``, ``tau`` (16) with Ŵ = 0, ``F`` (14) (3×N), ``S2`` = |S(ν_i)|²
         (1×N) and ``J`` (6N×6N), the Jacobian of (η̇, ν̇) in the states ordered agent by agent
-        [η_1; ν_1; η_2; …] (block diagonal: agents couple only through the observers).
+        [η_1; ν_1; η_2; …] (block diagonal: agents couple only through the observers);
+        without ``J`` when ``jacobian`` is false.
     """
     sc = scenario
     N, nn = sc.n_agents, sc.lattice.size
@@ -116,16 +119,21 @@ def lower_layer_function(scenario: Scenario, kernels: dict | None = None) -> ca.
     eta, nu = ca.MX.sym("eta", 3, N), ca.MX.sym("nu", 3, N)
     ref, rd, rdd = (ca.MX.sym(n, 3, N) for n in ("eta_ref", "eta_ref_dot", "eta_ref_ddot"))
     low = lower_graph(sc, kern, eta, nu, ca.MX.zeros(nn, 3 * N), ref, rd, rdd)
-    xdot = ca.vertcat(ca.vec(low["eta_dot"]), ca.vec(low["nu_dot"]))  # [vec η̇; vec ν̇]
-    J = ca.horzcat(ca.jacobian(xdot, eta), ca.jacobian(xdot, nu))
-    order = [s for k in range(N) for s in (*range(3 * k, 3 * k + 3),
-                                           *range(3 * N + 3 * k, 3 * N + 3 * k + 3))]
-    S2 = ca.sum1(low["S"] ** 2)
-    return ca.Function("lower_layer", [eta, nu, ref, rd, rdd],
-                       [low["eta_dot"], low["nu_dot"], low["tau"], low["F"], S2,
-                        J[order, order]],
-                       ["eta", "nu", "eta_ref", "eta_ref_dot", "eta_ref_ddot"],
-                       ["eta_dot", "nu_dot", "tau", "F", "S2", "J"])
+    outs = [low["eta_dot"], low["nu_dot"], low["tau"], low["F"], ca.sum1(low["S"] ** 2)]
+    names = ["eta_dot", "nu_dot", "tau", "F", "S2", "J"]
+    if jacobian:
+        xdot = ca.vertcat(ca.vec(low["eta_dot"]), ca.vec(low["nu_dot"]))  # [vec η̇; vec ν̇]
+        J = ca.horzcat(ca.jacobian(xdot, eta), ca.jacobian(xdot, nu))
+        order = [s for k in range(N) for s in (*range(3 * k, 3 * k + 3),
+                                               *range(3 * N + 3 * k, 3 * N + 3 * k + 3))]
+        outs.append(J[order, order])
+    return ca.Function("lower_layer", [eta, nu, ref, rd, rdd], outs,
+                       ["eta", "nu", "eta_ref", "eta_ref_dot", "eta_ref_ddot"], names[:len(outs)])
+
+
+def leader_step(A0: np.ndarray, dt: float) -> np.ndarray:
+    """exp(A0 dt): the leader's (2) transition matrix over one sample spacing."""
+    return expm(A0 * dt)
 
 
 def reference_orbit(scenario: Scenario, samples: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -143,7 +151,13 @@ def reference_orbit(scenario: Scenario, samples: int) -> tuple[np.ndarray, np.nd
         T = math.nan
     t = np.arange(samples) * (T / samples) if math.isfinite(T) else np.zeros(1)
     with np.errstate(all="ignore"):
-        return t, leader_trajectory(A0, chi0, t), T
+        # one exp(A0 T/n), applied n times: exact stepping of eq. (2), round-off ~n·ε
+        step = leader_step(A0, t[1] - t[0]) if t.size > 1 else np.eye(6)
+        chi = np.empty((t.size, 6))
+        chi[0] = chi0
+        for k in range(1, t.size):
+            chi[k] = step @ chi[k - 1]
+    return t, chi, T
 
 
 def _evaluate(sc: Scenario, kern: dict, t: np.ndarray, chi0: np.ndarray) -> dict:
@@ -277,7 +291,7 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
     t, chi0, T = reference_orbit(sc, samples)
     eta, nu, ref, rd, rdd = (np.asarray(v) for v in
                              reference_state_function(sc, kern).map(t.size)(chi0.T))
-    out = lower_layer_function(sc, kern).map(t.size)(eta, nu, ref, rd, rdd)
+    out = lower_layer_function(sc, kern, jacobian=False).map(t.size)(eta, nu, ref, rd, rdd)
     tau = (np.asarray(out[2]) + np.asarray(out[3])).reshape(3, t.size, N)  # 3 × samples × N
     limits = None
     if tau_max is not None:
@@ -285,8 +299,9 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
     agents, fails = [], []
     for k, a in enumerate(sc.agents):
         tk = tau[:, :, k]
-        mx = tuple(float(v) for v in np.abs(tk).max(axis=1))
-        rms = tuple(float(v) for v in np.sqrt(np.mean(tk ** 2, axis=1)))
+        with np.errstate(over="ignore", invalid="ignore"):  # a huge orbit: inf, then a verdict
+            mx = tuple(float(v) for v in np.abs(tk).max(axis=1))
+            rms = tuple(float(v) for v in np.sqrt(np.mean(tk ** 2, axis=1)))
         lim = margin = None
         if limits is not None:
             lim = tuple(float(v) for v in limits[k])
