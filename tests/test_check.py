@@ -18,21 +18,27 @@ from formlearn_sym.check import (
     add_check_arguments,
     block_eigvals,
     check_command,
+    check_lower_layer,
     load_results,
+    lower_layer_function,
     match_eigenvalues,
     observer_decay_rate,
     observer_error_jacobian_function,
     observer_network_function,
     partial_pe,
+    reference_state_function,
+    reference_thrust,
     run_check,
     tracking_error_function,
     tracking_error_jacobian_function,
 )
 from formlearn_sym.errors import ExitCode
 from formlearn_sym.lower.plant import rotation
+from formlearn_sym.lower.rbf import rbf_basis_direct
 from formlearn_sym.network import build_network
 from formlearn_sym.scenario import PRESETS, ScenarioWarning, load_preset
 from formlearn_sym.upper.graph import Digraph
+from formlearn_sym.upper.leader import leader_state
 
 EPS = np.finfo(float).eps
 
@@ -555,3 +561,253 @@ class TestCommand:
         add_check_arguments(parser)
         with pytest.raises(SystemExit):
             parser.parse_args(["--preset", "scaled", "--scenario", "x.toml"])
+
+
+# ----------------------------------------------------------------------------- lower layer (issue 15)
+
+
+def _one_agent(scaled, hydro, *, gains=None, A0=None, chi0=(0.0,) * 6, delta=("0", "0", "0")):
+    """A one-agent scenario hearing the leader, at rest at its offset 0 unless told otherwise."""
+    agent = dataclasses.replace(scaled.agents[0], hydro=hydro, delta=delta, eta0=(0.0, 0.0, 0.0),
+                                nu0=(0.0, 0.0, 0.0), offset=(0.0, 0.0, 0.0))
+    A0 = np.zeros((6, 6)) if A0 is None else A0
+    leader = dataclasses.replace(scaled.leader, A0=tuple(map(tuple, A0)), chi0=tuple(chi0),
+                                 period_s=10.0)
+    return dataclasses.replace(scaled, agents=(agent,), edges=((0, 1, 1.0),), leader=leader,
+                               gains=gains if gains is not None else scaled.gains)
+
+
+def _linear_agent(scaled, X_u=-1.0, Gamma=30.0):
+    """M = 2 I, D = diag(-X_u, 1, 1), no Coriolis at rest, K1 = I, K2 = 3 I."""
+    from formlearn_sym.scenario import Hydrodynamics
+
+    hydro = Hydrodynamics(m=2.0, I_z=2.0, X_u=X_u, Y_v=-1.0, N_r=-1.0)
+    gains = dataclasses.replace(scaled.gains, K1=((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0)),
+                                K2=((3.0, 0, 0), (0, 3.0, 0), (0, 0, 3.0)), Gamma=Gamma)
+    return _one_agent(scaled, hydro, gains=gains)
+
+
+class TestLowerLayer:
+    def test_paper_names_the_instability(self, paper):
+        rep = run_check(paper)
+        ll = rep.lower_layer
+        # figures of an independent model of the same equations, given to 3 digits (rtol 1 %):
+        # -1.34 1/s at the initial state, +252 1/s at the start of the reference orbit
+        assert_allclose(ll.initial_max_real, -1.34, rtol=1e-2)
+        assert_allclose(max(a.reference_start_max_real for a in ll.agents), 252.0, rtol=1e-2)
+        assert ll.reference_max_real >= 252.0 and not ll.ok
+        (f,) = ll.failures
+        assert f.condition == "lower_layer.local_stability"
+        assert "LOCAL" in f.message and "grows e-fold in" in f.message
+        assert all(a.growth_ratio > 10 for a in ll.agents)  # far beyond the margin, every agent
+        text = rep.format_text()
+        assert "[FAIL] Lower layer" in text and "Result: 1 condition failed." in text
+
+    def test_scaled_passes_although_locally_unstable(self, scaled):
+        ll = run_check(scaled).lower_layer
+        # independent model: -0.5 1/s initially, +0.18 1/s at the start of the reference
+        assert_allclose(ll.initial_max_real, -0.50, rtol=2e-2)
+        assert_allclose(max(a.reference_start_max_real for a in ll.agents), 0.18, rtol=5e-2)
+        assert ll.reference_max_real > 0 and ll.ok
+        assert all(a.growth_ratio < 0.5 for a in ll.agents)
+
+    def test_one_agent_linear_eigenvalues_by_hand(self, scaled):
+        # per axis, z = (z1, z2) at psi = 0: [[-k1, 1], [(d k1 - 1)/m, -(k2 + d)/m]], whose
+        # characteristic polynomial s^2 + (k1 + (k2 + d)/m) s + (k1 k2 + 1)/m is, for k1 = 1,
+        # k2 = 3, m = 2, d = 1: s^2 + 3 s + 2 = (s + 1)(s + 2); the (eta, nu) Jacobian is similar
+        sc = _linear_agent(scaled)
+        f = lower_layer_function(sc)
+        z = np.zeros((3, 1))
+        J = np.asarray(f(eta=z, nu=z, eta_ref=z, eta_ref_dot=z, eta_ref_ddot=z)["J"])
+        # a 6×6 eigenproblem with double roots but distinct axes: round-off (atol 1e-12)
+        assert_allclose(np.sort(np.linalg.eigvals(J).real), [-2, -2, -2, -1, -1, -1], atol=1e-12)
+        ll = check_lower_layer(sc)
+        assert_allclose([ll.initial_max_real, ll.reference_max_real], [-1.0, -1.0], atol=1e-12)
+        assert ll.ok
+
+    @pytest.mark.parametrize("Gamma_times_S2, fails", [(0.5, True), (8.0, False)])
+    def test_one_agent_unstable_surge_and_the_learning_rule(self, scaled, Gamma_times_S2, fails):
+        # d = -9 in surge: s^2 - 2 s + 2, eigenvalues 1 ± i; the learning rate is
+        # omega = sqrt(Gamma |S(0)|^2 / lambda_max(M)) with |S(0)|^2 from the textbook formula
+        S2 = float(np.sum(rbf_basis_direct(scaled.lattice, np.zeros(3)) ** 2))
+        sc = _linear_agent(scaled, X_u=9.0, Gamma=Gamma_times_S2 / S2)
+        ll = check_lower_layer(sc)
+        (a,) = ll.agents
+        assert_allclose(a.reference_slowest.real, 1.0, atol=1e-12)
+        assert_allclose(abs(a.reference_slowest.imag), 1.0, atol=1e-12)
+        omega = np.sqrt(Gamma_times_S2 / 2.0)
+        assert_allclose(a.learning_rate, omega, rtol=1e-12)
+        assert_allclose(a.growth_ratio, 1.0 / omega, rtol=1e-12)
+        assert (not ll.ok) is fails
+
+    def test_straight_line_thrust_is_the_damping_force(self, scaled):
+        # a constant-velocity straight line in x: nu_ref = (u0, 0, 0), nu_ref_dot = 0, so
+        # tau_ref = F = D(nu) nu = (-(X_u + X_uu |u0|) u0, 0, 0) (C(nu) nu = 0 for v = r = 0)
+        h = scaled.agents[0].hydro
+        u0 = 1.5
+        A0 = np.block([[np.zeros((3, 3)), np.eye(3)], [np.zeros((3, 3)), np.zeros((3, 3))]])
+        sc = _one_agent(scaled, h, A0=A0, chi0=(0.0, 0.0, 0.0, u0, 0.0, 0.0))
+        hand = np.array([-(h.X_u + h.X_uu * u0) * u0, 0.0, 0.0])
+        th = reference_thrust(sc)
+        (a,) = th.agents
+        # exact arithmetic on the same few numbers: round-off (atol 1e-12)
+        assert_allclose(a.max_abs, np.abs(hand), atol=1e-12)
+        assert_allclose(a.rms, np.abs(hand), atol=1e-12)
+        assert th.ok and a.margin is None
+        lim = reference_thrust(sc, tau_max=[hand[0] - 0.25, 1.0, 1.0])
+        assert not lim.ok and lim.agents[0].margin[0] == pytest.approx(-0.25)
+        assert "thrust.agent[1]" in lim.failures[0].condition
+        assert reference_thrust(sc, tau_max=[hand[0] + 0.25, 1.0, 1.0]).ok
+
+    def test_reference_thrust_holds_the_orbit(self, scaled):
+        # the plant (1) driven by tau_ref on the reference accelerates exactly as the reference:
+        # nu_ref = J(psi)^T eta0_dot, nu_ref_dot = r dJ^T/dpsi eta0_dot + J^T eta0_ddot (by hand)
+        from formlearn_sym.network import kernel_functions
+        kern = kernel_functions(scaled)
+        ref_fun = reference_state_function(scaled, kern)
+        low = lower_layer_function(scaled, kern, jacobian=False)
+        A0 = np.asarray(scaled.leader.A0)
+        for t in (0.0, 7.0, 40.0):
+            c = leader_state(A0, np.asarray(scaled.leader.chi0), [t])[0]
+            eta, nu, r, rd, rdd = (np.asarray(v) for v in ref_fun(c))
+            out = low(eta=eta, nu=nu, eta_ref=r, eta_ref_dot=rd, eta_ref_ddot=rdd)
+            tau = np.asarray(out["tau"]) + np.asarray(out["F"])
+            for k, a in enumerate(scaled.agents):
+                psi = eta[2, k]
+                R = np.asarray(ca.DM(rotation(psi)))
+                dR = np.array([[-np.sin(psi), -np.cos(psi), 0], [np.cos(psi), -np.sin(psi), 0],
+                               [0, 0, 0]])
+                ed, edd = (A0 @ c)[:3], (A0 @ A0 @ c)[:3]
+                assert_allclose(nu[:, k], R.T @ ed, atol=1e-14)
+                nu_dot = kern[f"plant_{a.id}"](eta[:, k], nu[:, k], tau[:, k])[1]
+                # tau_ref is O(100) N, M^-1 of it cancels F to round-off: atol 1e-10
+                assert_allclose(np.asarray(nu_dot).ravel(), ed[2] * dR.T @ ed + R.T @ edd,
+                                atol=1e-10)
+
+    def test_report_names_the_kinds(self, paper):
+        rep = run_check(paper)
+        data = json.loads(json.dumps(rep.to_dict()))
+        assert data["theorem1"]["kind"] == "sufficient"
+        assert data["lower_layer"]["kind"] == "local" and data["thrust"]["kind"] == "necessary"
+        assert data["lower_layer"]["ok"] is False and data["thrust"]["ok"] is True
+        assert data["lower_layer"]["reference_max_real"] == rep.lower_layer.reference_max_real
+        assert len(data["thrust"]["agents"][0]["max_abs"]) == 3
+        text = rep.format_text()
+        for word in ("SUFFICIENT", "NECESSARY", "LOCAL", "e-fold"):
+            assert word in text
+
+    def test_diverged_run_is_compared_with_the_growth_rate(self, paper, tmp_path):
+        # a run that stopped at 0.011 s: the report counts the e-folding times it lasted
+        t = np.linspace(0.0, 0.011, 12)
+        path = tmp_path / "results.npz"
+        np.savez(path, **{"learning/time": t, "learning/nu": np.zeros((12, 5, 3)),
+                          "learning/status": np.array("diverged")})
+        rep = run_check(paper, results_path=path)
+        n = 0.011 * rep.lower_layer.reference_max_real
+        assert f"= {n:.3g} e-folding times" in rep.format_text()
+
+
+# ----------------------------------------------------------------------------- bad input (issue 12)
+
+
+def _bad_results(tmp_path, name, **arrays):
+    path = tmp_path / f"{name}.npz"
+    np.savez(path, **arrays)
+    return path
+
+
+_T5 = np.arange(5.0)
+_NU = np.zeros((5, 5, 3))
+
+
+@pytest.mark.parametrize("name, arrays, fragment", [
+    ("str_time", dict(time=np.array(["a", "b"]), nu=np.zeros((2, 5, 3))), "'time' must hold real"),
+    ("str_nu", dict(time=_T5, nu=np.full((5, 5, 3), "a")), "'nu' must hold real"),
+    ("str_chi_hat", dict(time=_T5, nu=_NU, chi_hat=np.full((5, 5, 6), "a"), chi0=np.zeros((5, 6))),
+     "'chi_hat' must hold real"),
+    ("complex_time", dict(time=_T5 + 0j, nu=_NU), "'time' must hold real"),
+    ("bool_nu", dict(time=_T5, nu=np.zeros((5, 5, 3), bool)), "'nu' must hold real"),
+    ("nan_time", dict(time=np.array([0, 1, np.nan, 3, 4.0]), nu=_NU), "time must be finite"),
+    ("inf_time", dict(time=np.array([0, 1, 2, 3, np.inf]), nu=_NU), "time must be finite"),
+    ("0d", dict(time=np.array(3.0), nu=np.array(1.0)), "expected time (n,)"),
+    ("wrong_nu", dict(time=_T5, nu=np.zeros((5, 5, 2))), "expected time (n,)"),
+    ("0d_chi_hat", dict(time=_T5, nu=_NU, chi_hat=np.array(1.0), chi0=np.zeros((5, 6))),
+     "expected chi_hat"),
+    ("str_status", dict(time=_T5, nu=_NU, status=np.zeros(3)), "'status' must be one string"),
+    ("pickled", dict(time=_T5, nu=np.array([object()] * 75).reshape(5, 5, 3)), "cannot read array 'nu'"),
+])
+def test_bad_results_exit_2_in_one_line(tmp_path, capsys, name, arrays, fragment):
+    path = _bad_results(tmp_path, name, **arrays)
+    assert check_command(_args(results=path)) == ExitCode.BAD_INPUT
+    err = capsys.readouterr().err
+    assert fragment in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_results_reads_only_the_needed_arrays(tmp_path):
+    # an unrelated member that cannot be read without pickle (or is huge) is never loaded
+    path = _bad_results(tmp_path, "extra", time=_T5, nu=_NU,
+                        junk=np.array([object()], dtype=object))
+    data = load_results(path)
+    assert set(data) == {"time", "nu", "phase"}
+
+
+def test_results_size_cap(tmp_path, monkeypatch):
+    import formlearn_sym.check.excitation as pp
+
+    path = _bad_results(tmp_path, "big", time=_T5, nu=_NU)
+    monkeypatch.setattr(pp, "MAX_MEMBER_BYTES", 100)  # nu holds 600 bytes
+    with pytest.raises(ResultsFileError, match="'nu' holds 728 bytes, more than the limit of 100"):
+        load_results(path)
+
+
+@pytest.mark.parametrize("field, value", [("A0", "1e300"), ("chi0", "1e300")])
+def test_huge_leader_exits_2_in_one_line(tmp_path, capsys, field, value):
+    sc = load_preset("scaled")
+    A0 = [list(map(float, r)) for r in sc.leader.A0]
+    chi0 = list(map(float, sc.leader.chi0))
+    if field == "A0":
+        A0[0][3] = value
+    else:
+        chi0[1] = value
+    rows = ",\n  ".join("[" + ", ".join(str(v) for v in r) + "]" for r in A0)
+    f = tmp_path / "huge.toml"
+    f.write_text(f'preset = "scaled"\n[leader]\nchi0 = [{", ".join(str(v) for v in chi0)}]\n'
+                 f'A0 = [\n  {rows}\n]\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)
+        code = check_command(_args(scenario=f))
+    err = capsys.readouterr().err
+    assert code == ExitCode.BAD_INPUT, err
+    assert f"leader.{field}" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+# ----------------------------------------------------------------------------- report and helpers
+
+
+def test_report_serialiser():
+    from formlearn_sym.check import EigenGroup, to_data
+
+    assert to_data(EigenGroup(1 - 2j, 3)) == {"value": [1.0, -2.0], "multiplicity": 3}
+    assert to_data(EigenGroup(0j, 1, 1))["geometric_multiplicity"] == 1
+    assert to_data({"a": (np.float64(1.5), np.arange(2))}) == {"a": [1.5, [0, 1]]}
+    rep = run_check(load_preset("scaled"))
+    eig = rep.to_dict()["assumption1"]["eigenvalues"][0]
+    assert set(eig) == {"value", "multiplicity", "geometric_multiplicity"}
+    assert list(rep.assumption1.geometric_multiplicities) == [3, 3]
+
+
+@pytest.mark.parametrize("K, ok, symmetric", [
+    (np.diag([1.0, 2.0, 3.0]), True, True),
+    (np.array([[1.0, 2.0], [2.0, 1.0]]), False, True),  # eigenvalues 3 and -1
+    (np.array([[1.0, 0.1], [0.0, 1.0]]), False, False),
+    (np.array([[np.inf, 0.0], [0.0, 1.0]]), False, False),
+])
+def test_is_spd(K, ok, symmetric):
+    from formlearn_sym.linalg import is_spd
+
+    t = is_spd(K)
+    assert bool(t) is ok and t.ok is ok and t.symmetric is symmetric
+    if ok:
+        assert_allclose(t.eigenvalues, [1, 2, 3], rtol=1e-15)

@@ -15,7 +15,7 @@ condition:
 * :mod:`~formlearn_sym.check.lower_layer` — beyond the paper: the eigenvalues of the lower
   layer's (η, ν) Jacobian with Ŵ = 0 at the initial state and along the reference orbit (a
   LOCAL condition), and the thrust needed to hold the orbit (a NECESSARY condition).
-* :mod:`~formlearn_sym.check.partial_pe` — given a run, the partial persistent excitation of
+* :mod:`~formlearn_sym.check.excitation` — given a run, the partial persistent excitation of
   Theorem 4 (informational).
 
 :mod:`~formlearn_sym.check.eigen` holds the eigen-analysis helpers,
@@ -40,7 +40,7 @@ from .lower_layer import (
     reference_state_function,
     reference_thrust,
 )
-from .partial_pe import DEFAULT_PE_THRESHOLD, load_results, observer_decay_rate, partial_pe
+from .excitation import DEFAULT_PE_THRESHOLD, load_results, observer_decay_rate, partial_pe
 from .report import (
     AgentExcitation,
     AgentGainReport,

@@ -11,7 +11,7 @@ from typing import Any, Sequence
 from ..cli import add_scenario_arguments, load_from_args
 from ..errors import ExitCode, ResultsFileError, ScenarioError
 from ..scenario import ScenarioWarning
-from .partial_pe import DEFAULT_PE_THRESHOLD
+from .excitation import DEFAULT_PE_THRESHOLD
 from .run import run_check
 
 __all__ = ["add_check_arguments", "check_command", "main"]

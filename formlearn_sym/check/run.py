@@ -15,7 +15,7 @@ from .assumption1 import check_assumption1
 from .assumption2 import check_assumption2
 from .inputs import DEFAULT_TOL, leader_matrix, leader_state, scenario_graph
 from .lower_layer import DEFAULT_ORBIT_SAMPLES, check_lower_layer, reference_thrust
-from .partial_pe import DEFAULT_PE_THRESHOLD, load_results, partial_pe
+from .excitation import DEFAULT_PE_THRESHOLD, load_results, partial_pe
 from .report import CheckReport, Finding, LowerLayerReport, PartialPEReport, ThrustReport
 from .theorem1 import check_theorem1
 from .theorem2 import DEFAULT_HEADINGS, check_theorem2

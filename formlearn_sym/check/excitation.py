@@ -44,7 +44,8 @@ def _open(p: Path) -> tuple[zipfile.ZipFile, dict[str, str]]:
     return zf, names
 
 
-def _header(fh, where: str, key: str) -> tuple[tuple, np.dtype]:
+def _header(fh) -> tuple[tuple, np.dtype]:
+    """Shape and dtype from a .npy header, without reading the data."""
     fmt = np.lib.format
     version = fmt.read_magic(fh)
     if version == (1, 0):
@@ -60,11 +61,11 @@ def _read(zf: zipfile.ZipFile, member: str, where: str, key: str) -> np.ndarray:
     """One array, refused before anything is allocated when it exceeds the size cap."""
     try:
         with zf.open(member) as fh:
-            shape, dtype = _header(fh, where, key)
+            shape, dtype = _header(fh)
         size = max(zf.getinfo(member).file_size, math.prod(shape) * dtype.itemsize)
         if size > MAX_MEMBER_BYTES:
-            raise ResultsFileError(f"{where}: array {key!r} holds {size / 2**20:.0f} MiB, more "
-                                   f"than the limit of {MAX_MEMBER_BYTES / 2**20:.0f} MiB")
+            raise ResultsFileError(f"{where}: array {key!r} holds {size:,} bytes, more than "
+                                   f"the limit of {MAX_MEMBER_BYTES:,} bytes")
         with zf.open(member) as fh:
             return np.lib.format.read_array(fh, allow_pickle=False)
     except ResultsFileError:
