@@ -756,8 +756,8 @@ def test_results_size_cap(tmp_path, monkeypatch):
     import formlearn_sym.check.excitation as pp
 
     path = _bad_results(tmp_path, "big", time=_T5, nu=_NU)
-    monkeypatch.setattr(pp, "MAX_MEMBER_BYTES", 100)  # nu holds 600 bytes
-    with pytest.raises(ResultsFileError, match="'nu' holds 728 bytes, more than the limit of 100"):
+    monkeypatch.setattr(pp, "MAX_MEMBER_BYTES", 500)  # time: 168 bytes with its header, nu 728
+    with pytest.raises(ResultsFileError, match="'nu' holds 728 bytes, more than the limit of 500 bytes"):
         load_results(path)
 
 
