@@ -811,3 +811,9 @@ def test_is_spd(K, ok, symmetric):
     assert bool(t) is ok and t.ok is ok and t.symmetric is symmetric
     if ok:
         assert_allclose(t.eigenvalues, [1, 2, 3], rtol=1e-15)
+
+
+@pytest.mark.parametrize("tau_max, match", [([1.0, 2.0], "shape"), ([1.0, 0.0, 1.0], "positive")])
+def test_tau_max_is_validated(scaled, tau_max, match):
+    with pytest.raises(ValueError, match=match):
+        reference_thrust(scaled, tau_max=tau_max)

@@ -277,6 +277,7 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
     tau_max : array_like, optional
         Thrust limits |τ_k| ≤ tau_max (N, N, N·m): shape (3,) for every agent or (N, 3).
         With them each axis gets a margin tau_max − max|τ_ref| and a failure when negative.
+        ``ValueError`` for another shape or a limit that is not positive.
     samples : int
         Samples over one leader period (max and RMS).
     kernels : dict, optional
@@ -295,7 +296,13 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
     tau = (np.asarray(out[2]) + np.asarray(out[3])).reshape(3, t.size, N)  # 3 × samples × N
     limits = None
     if tau_max is not None:
-        limits = np.broadcast_to(np.asarray(tau_max, float), (N, 3))
+        try:
+            limits = np.broadcast_to(np.asarray(tau_max, float), (N, 3))
+        except ValueError:
+            raise ValueError(f"tau_max must have shape (3,) or ({N}, 3), got "
+                             f"{np.shape(tau_max)}") from None
+        if not np.all(limits > 0):
+            raise ValueError("tau_max must be positive (N, N, N m; inf for no limit)")
     agents, fails = [], []
     for k, a in enumerate(sc.agents):
         tk = tau[:, :, k]
