@@ -111,6 +111,11 @@ def _lower_layer(r: "CheckReport") -> list[str]:
                  f"(t = 0: {a.reference_start_max_real:+.4g}; mode {a.reference_mode}) 1/s; "
                  f"learning rate {a.learning_rate:.3g} 1/s, growth x learning time "
                  f"{a.growth_ratio:.3g}")
+    lam0 = max((a.reference_start_max_real for a in ll.agents), default=0.0)
+    if not ll.ok and lam0 > 0 and math.isfinite(lam0):
+        L.append(f"       at the start of the orbit a deviation grows 1e4-fold in "
+                 f"{math.log(1e4) / lam0:.3g} s (ln(1e4) / {lam0:.4g} 1/s): expect a run that "
+                 "learns from W^ = 0 to leave the orbit on this time scale (a LOCAL estimate)")
     pe = r.partial_pe
     lam = ll.reference_max_real
     if pe is not None and pe.status != "ok" and lam > 0:
