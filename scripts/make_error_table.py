@@ -15,6 +15,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "errors.md"
+sys.path.insert(0, str(ROOT))  # this checkout's formlearn_sym, not another installed one
 
 
 def _cases():

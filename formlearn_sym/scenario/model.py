@@ -1,0 +1,421 @@
+"""The scenario dataclasses, each field declared once (:mod:`.schema`).
+
+The declarations are the single source of the TOML layout, the per-field rules, the
+written dicts and ``docs/scenario.md``. ``Scenario(...)`` itself does not validate (the
+check module builds deliberately broken scenarios); :func:`~formlearn_sym.scenario.validate`
+does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..errors import ScenarioError
+from .schema import (POSITIVE, Rule, boolean, custom, expressions, gain_matrix, integer, integers,
+                     matrix, number, string, table, vector)
+
+__all__ = [
+    "Hydrodynamics",
+    "Agent",
+    "Leader",
+    "Gains",
+    "Lattice",
+    "Phases",
+    "SolverSettings",
+    "Envelope",
+    "Scenario",
+    "SOLVER_METHODS",
+]
+
+#: The linear multistep methods of CVODES that ``solver.method`` may name.
+SOLVER_METHODS: tuple[str, ...] = ("bdf", "adams")
+
+Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+Vec3 = tuple[float, float, float]
+
+_NAME_FORBIDDEN = set('/\\:*?"<>|')
+
+
+def _bad_name_chars(name: str) -> list[str]:
+    return sorted({c for c in name if c in _NAME_FORBIDDEN or not c.isprintable()})
+
+
+def _name_message(name: str) -> str:
+    bad = _bad_name_chars(name)
+    what = f" (contains {', '.join(map(repr, bad))})" if bad else ""
+    return f"must be a non-empty name usable as a folder name (it names runs/<name>){what}, got {name!r}"
+
+
+#: ``name`` names the output folder runs/<name>.
+FOLDER_NAME = Rule("a folder name (not empty, no / \\ : * ? \" < > | or control characters)",
+                   lambda s: bool(s.strip()) and s.strip(".") != "" and not _bad_name_chars(s),
+                   _name_message)
+
+#: At least two RBF centres per axis (both box corners are centres).
+TWO_OR_MORE = Rule(">= 2", lambda n: n >= 2, lambda n: f"must be >= 2 nodes per axis, got {n}")
+
+
+def _coefficient(unit: str, doc: str) -> Any:
+    return number(0.0, unit=unit, doc=doc)
+
+
+@dataclass(frozen=True)
+class Hydrodynamics:
+    """Hydrodynamic coefficients of one AUV, notation of Fossen / CyberShip II.
+
+    All default to zero except ``m`` and ``I_z``, which must be given. See eq. (1) and
+    ``docs/presets.md`` for how M, C(ν) and D(ν) are built from them.
+    """
+
+    m: float = number(unit="kg", doc="Mass.")
+    I_z: float = number(unit="kg m^2", doc="Moment of inertia about the z axis.")
+    x_g: float = number(0.0, unit="m", doc="Longitudinal position of the centre of gravity.")
+    X_udot: float = _coefficient("kg", "Added mass in surge.")
+    Y_vdot: float = _coefficient("kg", "Added mass in sway.")
+    Y_rdot: float = _coefficient("kg m", "Added mass, sway from yaw acceleration.")
+    N_rdot: float = _coefficient("kg m^2", "Added inertia in yaw.")
+    X_u: float = _coefficient("kg/s", "Linear surge damping.")
+    X_uu: float = _coefficient("kg/m", "Quadratic surge damping (|u| u).")
+    Y_v: float = _coefficient("kg/s", "Linear sway damping.")
+    Y_vv: float = _coefficient("kg/m", "Quadratic sway damping (|v| v).")
+    Y_rv: float = _coefficient("kg", "Sway damping from |r| v.")
+    Y_r: float = _coefficient("kg m/s", "Linear sway damping from yaw rate.")
+    Y_vr: float = _coefficient("kg", "Sway damping from |v| r.")
+    Y_rr: float = _coefficient("kg m", "Sway damping from |r| r.")
+    N_v: float = _coefficient("kg m/s", "Linear yaw damping from sway.")
+    N_vv: float = _coefficient("kg", "Yaw damping from |v| v.")
+    N_rv: float = _coefficient("kg m", "Yaw damping from |r| v.")
+    N_r: float = _coefficient("kg m^2/s", "Linear yaw damping.")
+    N_vr: float = _coefficient("kg m", "Yaw damping from |v| r.")
+    N_rr: float = _coefficient("kg m^2", "Quadratic yaw damping (|r| r).")
+
+    def mass_matrix(self) -> np.ndarray:
+        """Inertia matrix M = M_RB + M_A of eq. (1) (known to the controller)."""
+        m11 = self.m - self.X_udot
+        m22 = self.m - self.Y_vdot
+        m23 = self.m * self.x_g - self.Y_rdot
+        m33 = self.I_z - self.N_rdot
+        return np.array([[m11, 0.0, 0.0], [0.0, m22, m23], [0.0, m23, m33]])
+
+    def scaled(self, s: float) -> "Hydrodynamics":
+        """Every coefficient except ``x_g`` multiplied by ``s`` (presets' agent variation)."""
+        vals = {f.name: getattr(self, f.name) * (1.0 if f.name == "x_g" else s)
+                for f in dataclasses.fields(self)}
+        return Hydrodynamics(**vals)
+
+
+@dataclass(frozen=True)
+class Agent:
+    """One AUV of the formation.
+
+    Attributes
+    ----------
+    id : int
+        Node number in the digraph, 1..N (0 is the virtual leader).
+    hydro : Hydrodynamics
+        Its (unknown to the controller, except M) dynamics.
+    delta : tuple of 3 str
+        Unmodelled dynamics Δ_i(χ_i) of eq. (1), expressions over u, v, r, x, y, psi.
+    eta0 : Vec3
+        Initial pose η_i(0) = [x, y, ψ].
+    nu0 : Vec3
+        Initial body velocity ν_i(0) = [u, v, r]; default zero.
+    offset : Vec3
+        Formation offset d_i: η_d,i = η_0 + d_i.
+    """
+
+    id: int = integer(doc="Node number in the digraph, 1..N (0 is the virtual leader).", minimum=1,
+                      default_text="position in [[agents]], from 1")
+    hydro: Hydrodynamics = custom(
+        doc="Hydrodynamic coefficients; each absent one is the [vehicle] value times scale.",
+        type_text="table (the keys of [vehicle])",
+        rule_text="required when there is no [vehicle]; mass matrix M symmetric positive definite")
+    delta: tuple[str, str, str] = expressions(
+        3, ("0", "0", "0"), unit="N, N, N m",
+        doc="Unmodelled dynamics Δ_i of eq. (1), expressions over u, v, r, x, y, psi.")
+    eta0: Vec3 = vector(3, (0.0, 0.0, 0.0), unit="m, m, rad", doc="Initial pose η_i(0) = [x, y, ψ].")
+    nu0: Vec3 = vector(3, (0.0, 0.0, 0.0), unit="m/s, m/s, rad/s",
+                       doc="Initial body velocity ν_i(0) = [u, v, r].")
+    offset: Vec3 = vector(3, (0.0, 0.0, 0.0), unit="m, m, rad",
+                          doc="Formation offset d_i: the agent tracks η_0 + d_i.")
+
+
+@dataclass(frozen=True)
+class Leader:
+    """Virtual leader χ̇0 = A0 χ0 of eq. (2).
+
+    Attributes
+    ----------
+    A0 : tuple of 6 rows of 6 floats
+        System matrix acting on χ0 = col(η0, ν0).
+    chi0 : tuple of 6 floats
+        Initial state χ0(0).
+    period_s : float or None
+        Period of the reference orbit; ``None`` derives 2π / (smallest non-zero |Im λ(A0)|).
+    """
+
+    A0: tuple[tuple[float, ...], ...] = matrix(6, unit="1/s", doc="System matrix of eq. (2), on χ0 = col(η0, ν0).")
+    chi0: tuple[float, ...] = vector(6, unit="m, m, rad, m/s, m/s, rad/s", doc="Initial state χ0(0).")
+    period_s: float | None = number(None, unit="s", rule=POSITIVE, optional=True,
+                                    doc="Period of the reference orbit (default: 2π / smallest "
+                                        "non-zero |Im λ(A0)|).")
+
+    @property
+    def period(self) -> float:
+        """Leader period in seconds (explicit, else from the eigenvalues of A0)."""
+        if self.period_s is not None:
+            return float(self.period_s)
+        lam = np.linalg.eigvals(np.asarray(self.A0, dtype=float))
+        w = np.abs(lam.imag)
+        w = w[w > 1e-9]
+        if w.size == 0:
+            raise ScenarioError("leader.period_s", "A0 has no oscillatory mode; give period_s")
+        return float(2.0 * math.pi / w.min())
+
+
+_I30 = ((30.0, 0, 0), (0, 30.0, 0), (0, 0, 30.0))
+_I50 = ((50.0, 0, 0), (0, 50.0, 0), (0, 0, 50.0))
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Observer and controller gains (Theorems 1–2).
+
+    Attributes
+    ----------
+    beta1, beta2 : float
+        Observer gains of eqs. (3) and (4); default 5 (paper).
+    K1, K2 : 3×3 matrices
+        Backstepping gains of eqs. (10) and (16); symmetric positive definite.
+    Gamma : float
+        Adaptation gain Γ of eq. (17); default 10 (paper).
+    sigma : float
+        σ-modification of eq. (17); default 1e-4 (paper).
+    """
+
+    beta1: float = number(5.0, unit="1/s", rule=POSITIVE, doc="Observer gain β1 of eq. (3).")
+    beta2: float = number(5.0, unit="1/s", rule=POSITIVE, doc="Observer gain β2 of eq. (4).")
+    K1: Matrix3 = gain_matrix(_I30, unit="1/s", doc="Backstepping gain K1 of eq. (10); "
+                                                    "symmetric positive definite.")
+    K2: Matrix3 = gain_matrix(_I50, unit="kg/s", doc="Backstepping gain K2 of eq. (16); "
+                                                     "symmetric positive definite.")
+    Gamma: float = number(10.0, rule=POSITIVE, doc="Adaptation gain Γ of eq. (17).")
+    sigma: float = number(1e-4, rule=POSITIVE, doc="σ-modification of eq. (17).")
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """Regular lattice of Gaussian RBF centres over the NN input Z = ν (eq. 15).
+
+    Attributes
+    ----------
+    lower, upper : Vec3
+        Box corners; centres are evenly spaced including both ends.
+    nodes : tuple of 3 int
+        Centres per axis (paper: 8 × 8 × 8).
+    widths : Vec3
+        Per-axis widths γ_k of s_j(Z) = exp(−Σ_k ((Z_k − ξ_jk)/γ_k)²).
+    """
+
+    lower: Vec3 = vector(3, (-100.0, -100.0, -100.0), unit="m/s, m/s, rad/s",
+                         doc="Lower corner of the box of centres over Z = ν.")
+    upper: Vec3 = vector(3, (100.0, 100.0, 100.0), unit="m/s, m/s, rad/s",
+                         doc="Upper corner of the box (each entry above lower).")
+    nodes: tuple[int, int, int] = integers(3, (8, 8, 8), rule=TWO_OR_MORE,
+                                           doc="Centres per axis, both corners included.")
+    widths: Vec3 = vector(3, (60.0, 60.0, 60.0), unit="m/s, m/s, rad/s", rule=POSITIVE,
+                          doc="Widths γ_k of s_j(Z) = exp(−Σ_k ((Z_k − ξ_jk)/γ_k)²).")
+
+    @property
+    def size(self) -> int:
+        """Number of neurons N_n."""
+        return int(np.prod(self.nodes))
+
+    def axes(self) -> list[np.ndarray]:
+        """Centre coordinates along each axis."""
+        return [np.linspace(lo, hi, n) for lo, hi, n in zip(self.lower, self.upper, self.nodes)]
+
+    def centres(self) -> np.ndarray:
+        """All centres ξ_j, shape (N_n, 3), axis 0 slowest (C order of ``nodes``)."""
+        grids = np.meshgrid(*self.axes(), indexing="ij")
+        return np.stack([g.ravel() for g in grids], axis=1)
+
+
+@dataclass(frozen=True)
+class Phases:
+    """Durations of the learning (16)(17) and experience (27) phases.
+
+    Attributes
+    ----------
+    learning_s : float
+        Length of the learning phase.
+    window_periods : float
+        The averaging window of eq. (24) is the last ``window_periods`` leader periods
+        of the learning phase (default 2).
+    experience_s : float
+        Length of the experience phase (27), run from the same initial conditions.
+    metric_periods : float
+        Tracking RMS figures are taken over the last ``metric_periods`` periods of a phase.
+    """
+
+    learning_s: float = number(1000.0, unit="s", rule=POSITIVE, doc="Length of the learning phase (16)(17).")
+    window_periods: float = number(2.0, unit="periods", rule=POSITIVE,
+                                   doc="Averaging window of eq. (24): the last leader periods of learning.")
+    experience_s: float = number(260.0, unit="s", rule=POSITIVE,
+                                 doc="Length of the experience phase (27), same initial conditions.")
+    metric_periods: float = number(2.0, unit="periods", rule=POSITIVE,
+                                   doc="Tracking RMS figures use the last periods of a phase.")
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """CVODES settings (see :mod:`formlearn_sym.simulate`).
+
+    Attributes
+    ----------
+    method : {"bdf", "adams"}
+        Linear multistep method (default ``bdf``, one of :data:`SOLVER_METHODS`). ``bdf``:
+        Newton iteration with a sparse LU of the Newton matrix built from the block
+        Jacobian of :mod:`formlearn_sym.newton`; it steps over the stiff error loops
+        (eigenvalues to −114 1/s on ``scaled``) and is the measured fastest with
+        ``compile = true`` (1000 s of learning in 9.4 s vs 17.1 s, docs/speed.md).
+        ``adams``: functional iteration, no Jacobian, stability-limited to ~8 ms steps;
+        the faster choice on CasADi's virtual machine (``compile = false`` or no C
+        compiler).
+    rtol, atol : float
+        Tolerances.
+    output_dt : float
+        Spacing of the output grid.
+    chunk_s : float
+        The run is integrated in chunks of this length (progress, divergence checks).
+    max_num_steps : int
+        CVODES step limit per chunk.
+    min_step : float
+        Smallest step CVODES may take; a diverging run hits it at once instead of
+        grinding through ``max_num_steps`` ever smaller steps (default 1e-9 s).
+    compile : bool
+        Compile the composed network right-hand side to C with gcc, cached on disk by
+        the hash of the generated C; same trajectory as the virtual machine to
+        round-off; falls back to the virtual machine with a warning when no compiler is
+        found (docs/speed.md).
+    """
+
+    method: str = string("bdf", choices=SOLVER_METHODS,
+                         doc="CVODES linear multistep method (bdf: Newton with the block Jacobian).")
+    rtol: float = number(1e-6, rule=POSITIVE, doc="Relative tolerance.")
+    atol: float = number(1e-8, rule=POSITIVE, doc="Absolute tolerance (in the units of each state).")
+    output_dt: float = number(0.1, unit="s", rule=POSITIVE, doc="Spacing of the output grid.")
+    chunk_s: float = number(20.0, unit="s", rule=POSITIVE,
+                            doc="Integration chunk (progress, divergence checks); >= output_dt.")
+    max_num_steps: int = integer(100000, minimum=1, maximum=2**31 - 1, doc="CVODES step limit per chunk.")
+    min_step: float = number(1e-9, unit="s", rule=POSITIVE,
+                             doc="Smallest step CVODES may take; below output_dt.")
+    compile: bool = boolean(True, doc="Compile the right-hand side to C with gcc (cached; "
+                                      "falls back to the virtual machine).")
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Divergence envelope: a run stops cleanly when a state leaves it.
+
+    Attributes
+    ----------
+    nu_factor : float
+        |ν_k − centre_k| may not exceed ``nu_factor`` × the lattice half-width of axis k
+        (far beyond it the RBF network cannot represent F). The default, 1000, lets
+        through the violent but recovering start of ``scaled`` (|r| reaches 33 rad/s
+        at t = 0.2 s against a half-width of 0.1) and stops ``paper`` long before it
+        overflows.
+    max_abs : float
+        Any state with |x| above this counts as diverged.
+    """
+
+    nu_factor: float = number(1000.0, rule=POSITIVE,
+                              doc="|ν_k − centre_k| may not exceed this × the lattice half-width.")
+    max_abs: float = number(1e6, rule=POSITIVE, doc="Any state with |x| above this counts as diverged.")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete study: agents, digraph, leader, gains, lattice, phases, solver.
+
+    Attributes
+    ----------
+    name : str
+        Short name, used for output folders.
+    agents : tuple of Agent
+        Agents 1..N in id order.
+    edges : tuple of (int, int, float)
+        Digraph edges ``(j, i, a_ij)``: agent i hears node j with weight a_ij > 0;
+        node 0 is the leader.
+    leader, gains, lattice, phases, solver, envelope
+        See the respective classes.
+    description : str
+        Free text.
+    """
+
+    name: str = string(doc="Short name; names the output folder runs/<name>.", rule=FOLDER_NAME,
+                       toml_default="custom")
+    agents: tuple[Agent, ...] = custom(doc="The AUVs, one [[agents]] table each.",
+                                       type_text="array of tables", rule_text="not empty; ids 1..N")
+    edges: tuple[tuple[int, int, float], ...] = custom(
+        toml="graph", doc="Digraph edges [from, to] or [from, to, weight]: agent `to` hears node `from`.",
+        type_text="table with edges = array of [int, int] or [int, int, float]",
+        rule_text="required; nodes 0..N (0 the leader, never a `to`), no self-loops or duplicates, "
+                  "weight > 0; a spanning tree rooted at 0 (Assumption 2)")
+    leader: Leader = table(Leader, required=True, doc="The virtual leader of eq. (2).")
+    gains: Gains = table(Gains, doc="Observer and controller gains.")
+    lattice: Lattice = table(Lattice, toml="rbf", doc="RBF lattice of eq. (15).")
+    phases: Phases = table(Phases, doc="Phase durations.")
+    solver: SolverSettings = table(SolverSettings, doc="CVODES settings.")
+    envelope: Envelope = table(Envelope, doc="Divergence envelope.")
+    description: str = string("", doc="Free text.")
+
+    @property
+    def n_agents(self) -> int:
+        """Number of AUVs N."""
+        return len(self.agents)
+
+    def replace(self, **changes: Any) -> "Scenario":
+        """A copy with top-level fields replaced, re-validated."""
+        from .load import validate
+
+        new = dataclasses.replace(self, **changes)
+        validate(new)
+        return new
+
+    def with_updates(self, updates: Mapping[str, Any]) -> "Scenario":
+        """A copy with dotted TOML paths set, e.g. ``{"gains.Gamma": 50}``; re-validated."""
+        from .load import scenario_from_dict, scenario_to_dict
+
+        data = scenario_to_dict(self)
+        for key, value in updates.items():
+            node = data
+            parts = str(key).split(".")
+            try:
+                for p in parts[:-1]:
+                    node = node[int(p)] if isinstance(node, list) else node.setdefault(p, {})
+                last = parts[-1]
+                if isinstance(node, list):
+                    node[int(last)] = value
+                elif isinstance(node, dict):
+                    node[last] = value
+                else:
+                    raise TypeError
+            except (ValueError, IndexError, TypeError, AttributeError):
+                raise ScenarioError(str(key), "no such field to update") from None
+        return scenario_from_dict(data, source=f"{self.name} with updates")
+
+    def structure_hash(self) -> str:
+        """SHA-256 of the whole scenario as canonical JSON (16 hex digits)."""
+        from .load import scenario_to_dict
+
+        blob = json.dumps(scenario_to_dict(self), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
