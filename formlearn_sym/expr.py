@@ -8,11 +8,12 @@ translated node by node; nothing is evaluated as Python.
 from __future__ import annotations
 
 import ast
-import difflib
 import math
 from typing import Callable, Mapping
 
 import casadi as ca
+
+from .tomlio import did_you_mean
 
 __all__ = [
     "STATE_SYMBOLS",
@@ -68,11 +69,6 @@ def _show(text: str, n: int = 60) -> str:
     return repr(text) if len(text) <= n else repr(text[:n]) + f"... ({len(text)} characters)"
 
 
-def _suggest(name: str, known) -> str:
-    near = difflib.get_close_matches(name, list(known), n=1)
-    return f"; did you mean {near[0]!r}?" if near else ""
-
-
 def _translate(node: ast.AST, env: Mapping[str, ca.SX]):
     # numbers become casadi.DM, so that constant arithmetic (1/0, 2**1e10, (-8)**(1/3))
     # gives inf/nan like the symbolic case instead of raising Python exceptions
@@ -92,7 +88,7 @@ def _translate(node: ast.AST, env: Mapping[str, ca.SX]):
             return ca.DM(_CONSTANTS[node.id])
         allowed = (*STATE_SYMBOLS, *_CONSTANTS)
         raise ExpressionError(
-            f"unknown symbol {node.id!r}; allowed: {', '.join(allowed)}{_suggest(node.id, allowed)}"
+            f"unknown symbol {node.id!r}; allowed: {', '.join(allowed)}{did_you_mean(node.id, allowed)}"
         )
     if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
         return _BINOPS[type(node.op)](_translate(node.left, env), _translate(node.right, env))
@@ -104,7 +100,7 @@ def _translate(node: ast.AST, env: Mapping[str, ca.SX]):
             name = node.func.id if isinstance(node.func, ast.Name) else ast.unparse(node.func)
             raise ExpressionError(
                 f"unknown function {name!r}; allowed: {', '.join(sorted(FUNCTIONS))}"
-                f"{_suggest(name, FUNCTIONS)}"
+                f"{did_you_mean(name, FUNCTIONS)}"
             )
         fname = node.func.id
         if node.keywords:

@@ -36,11 +36,11 @@ def _edits(mod, case) -> str:
                        else _code(f"{path}") + " removed" for path, v in case.edits.items())
 
 
-def _file(case) -> str:
+def _file(mod, case) -> str:
     if case.text is None:
         return "(no such file)"
-    if case.text == "<dir>":
-        return "(a folder)"
+    if case.text in mod.SPECIAL_FILES:
+        return mod.SPECIAL_FILES[case.text]
     if isinstance(case.text, bytes):
         return _code(repr(case.text))
     return "<br>".join(_code(line) for line in case.text.strip().splitlines())
@@ -90,7 +90,7 @@ def render() -> str:
     for c in mod.FILE_CASES:
         with tempfile.TemporaryDirectory() as tmp:
             msg = str(mod.run_file_case(c, Path(tmp)))
-        out.append(f"| {c.id} | {c.what} | {_file(c)} | {_code(msg)} |")
+        out.append(f"| {c.id} | {c.what} | {_file(mod, c)} | {_code(msg)} |")
 
     out.append("\n## Scenarios built in Python (`validate(sc)`)\n")
     out.append("`sc` is `load_preset(\"scaled\")`; the changes are made with `dataclasses.replace` "

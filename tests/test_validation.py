@@ -12,13 +12,17 @@ path and contains a fragment of the rule.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import importlib.util
 import math
+import os
 import re
+import signal
 import subprocess
 import sys
+import threading
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -288,6 +292,13 @@ TOML_CASES: list[Case] = [
       {"rbf.upper[0]": -3.0}),
     T("lattice-too-large", "a lattice too large to simulate", "rbf.nodes",
       "lattice of 1000000 neurons is too large", {"rbf.nodes": [100, 100, 100]}),
+    T("lattice-too-large-agents", "a lattice small for one agent but too large for all five", "rbf.nodes",
+      "lattice of 27000 neurons is too large for 5 agents (135000 neurons in all, at most 100000",
+      {"rbf.nodes": [30, 30, 30]}),
+    T("lattice-nodes-float", "a non-integer node count (not truncated)", "rbf.nodes",
+      "must be an array of 3 integers", {"rbf.nodes": [8.9, 8, 8]}),
+    T("max-steps-float", "a non-integer step limit (not truncated)", "solver.max_num_steps",
+      "must be an integer, got float", {"solver.max_num_steps": 8.9}),
     # Δ expressions
     T("delta-syntax", "a Δ expression that does not parse", "agents[1].delta[0]",
       "does not parse: invalid syntax in '0.2*u**2 +'", {"agents[1].delta[0]": "0.2*u**2 +"}),
@@ -352,7 +363,18 @@ FILE_CASES: list[Case] = [
          text='preset = "scaled"\n[gains]\nK1 = nan\n'),
     Case("file-inf-literal", "TOML's inf literal in an offset", "agents[1].offset[0]", "must be finite, got inf",
          text='preset = "paper"\n[[agents]]\nid = 1\n[[agents]]\nid = 2\noffset = [inf, 0.0, 0.0]\n'),
+    Case("file-dev-zero", "a link to /dev/zero (endless bytes)", "",
+         "cannot read scenario file 'scenario.toml': not a regular file (a character device)", text="<devzero>"),
+    Case("file-fifo", "a FIFO (opening it would wait for a writer forever)", "",
+         "cannot read scenario file 'scenario.toml': not a regular file (a FIFO)", text="<fifo>"),
+    Case("file-too-large", "a valid scenario padded past the 1 MiB cap", "",
+         "cannot read scenario file 'scenario.toml': 1048596 bytes is larger than the limit of 1048576 bytes",
+         text="<big>"),
 ]
+
+#: Marker texts of FILE_CASES that stand for special files (see run_file_case).
+SPECIAL_FILES = {"<dir>": "(a folder)", "<devzero>": "(a symbolic link to /dev/zero)",
+                 "<fifo>": "(a FIFO)", "<big>": "(`preset = \"scaled\"` and a 1 MiB comment)"}
 
 
 def _replace_agent(sc: Scenario, k: int, **changes) -> Scenario:
@@ -389,6 +411,17 @@ PYTHON_CASES: list[Case] = [
          show='sc.with_updates({"gains.Gama": 1.0})'),
     Case("py-with-updates-path", "with_updates through a number", "gains.Gamma.x", "no such field to update",
          make=lambda sc: sc.with_updates({"gains.Gamma.x": 1.0}), show='sc.with_updates({"gains.Gamma.x": 1.0})'),
+    Case("py-complex-gain", "a complex gain", "gains.Gamma", "must be a number, got complex",
+         make=lambda sc: dataclasses.replace(sc, gains=dataclasses.replace(sc.gains, Gamma=10 + 0j)),
+         show="gains=dataclasses.replace(sc.gains, Gamma=10 + 0j)"),
+    Case("py-complex-array", "a complex numpy array as an initial pose", "agents[0].eta0[0]",
+         "must be a number, got complex",
+         make=lambda sc: _replace_agent(sc, 0, eta0=np.array([2.0, 18.0, 0.0], complex)),
+         show="eta0=np.array([2.0, 18.0, 0.0], complex)"),
+    Case("py-nodes-float", "a non-integer lattice size (not truncated)", "rbf.nodes",
+         "must be an array of 3 integers",
+         make=lambda sc: dataclasses.replace(sc, lattice=dataclasses.replace(sc.lattice, nodes=(8.9, 8, 8))),
+         show="lattice=dataclasses.replace(sc.lattice, nodes=(8.9, 8, 8))"),
 ]
 
 
@@ -467,6 +500,16 @@ def run_file_case(case: Case, folder: Path) -> ScenarioError:
     p = folder / "scenario.toml"
     if case.text == "<dir>":
         p.mkdir()
+    elif case.text == "<devzero>":
+        if not os.path.exists("/dev/zero"):
+            pytest.skip("no /dev/zero")
+        p.symlink_to("/dev/zero")
+    elif case.text == "<fifo>":
+        if not hasattr(os, "mkfifo"):
+            pytest.skip("no FIFOs here")
+        os.mkfifo(p)
+    elif case.text == "<big>":
+        p.write_text('preset = "scaled"\n#' + "x" * (1 << 20) + "\n", encoding="utf-8")
     elif isinstance(case.text, bytes):
         p.write_bytes(case.text)
     elif case.text is not None:
@@ -474,7 +517,7 @@ def run_file_case(case: Case, folder: Path) -> ScenarioError:
     old = os.getcwd()
     os.chdir(folder)
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _deadline(20):  # a loader that opens a FIFO blocks for ever
             warnings.simplefilter("ignore", ScenarioWarning)
             load_scenario("scenario.toml")
     except ScenarioError as exc:
@@ -482,6 +525,25 @@ def run_file_case(case: Case, folder: Path) -> ScenarioError:
     finally:
         os.chdir(old)
     raise AssertionError(f"{case.id}: accepted")
+
+
+@contextlib.contextmanager
+def _deadline(seconds: int):
+    """Raise TimeoutError in the block after ``seconds`` (SIGALRM; no-op where unavailable)."""
+    if not hasattr(signal, "SIGALRM") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expire(signum, frame):
+        raise TimeoutError(f"no answer within {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def run_python_case(case: Case) -> ScenarioError:
@@ -680,6 +742,26 @@ def test_cli_weights_mismatch_exits_2(tmp_path, capsys):
     assert rc == 2, err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in err and "weights.npz" in lines[0], err
+
+
+@pytest.mark.parametrize("kind", ["dev-zero", "fifo"])
+def test_cli_subprocess_refuses_special_files_quickly(kind, tmp_path):
+    """``--scenario /dev/zero`` or a FIFO: exit 2 and one line at once (a timeout guards a hang)."""
+    if kind == "dev-zero":
+        if not os.path.exists("/dev/zero"):
+            pytest.skip("no /dev/zero")
+        path, expect = "/dev/zero", "not a regular file (a character device)"
+    else:
+        if not hasattr(os, "mkfifo"):
+            pytest.skip("no FIFOs here")
+        path, expect = str(tmp_path / "s.toml"), "not a regular file (a FIFO)"
+        os.mkfifo(path)
+    r = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", "run", "--scenario", path],
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert lines[0] == f"formlearn: invalid scenario: cannot read scenario file {path!r}: {expect}"
 
 
 @pytest.mark.parametrize("content", [None, "name = \n"], ids=["missing", "syntax"])

@@ -135,7 +135,7 @@ class Agent:
                       default_text="position in [[agents]], from 1")
     hydro: Hydrodynamics = custom(
         doc="Hydrodynamic coefficients; each absent one is the [vehicle] value times scale.",
-        type_text="table (the keys of [vehicle])",
+        type_text="table (the keys of [vehicle])", default_text="the [vehicle] values × scale",
         rule_text="required when there is no [vehicle]; mass matrix M symmetric positive definite")
     delta: tuple[str, str, str] = expressions(
         3, ("0", "0", "0"), unit="N, N, N m",
@@ -367,8 +367,8 @@ class Scenario:
                                        type_text="array of tables", rule_text="not empty; ids 1..N")
     edges: tuple[tuple[int, int, float], ...] = custom(
         toml="graph", doc="Digraph edges [from, to] or [from, to, weight]: agent `to` hears node `from`.",
-        type_text="table with edges = array of [int, int] or [int, int, float]",
-        rule_text="required; nodes 0..N (0 the leader, never a `to`), no self-loops or duplicates, "
+        type_text="array of [int, int] or [int, int, float]",
+        rule_text="nodes 0..N (0 the leader, never a `to`), no self-loops or duplicates, "
                   "weight > 0; a spanning tree rooted at 0 (Assumption 2)")
     leader: Leader = table(Leader, required=True, doc="The virtual leader of eq. (2).")
     gains: Gains = table(Gains, doc="Observer and controller gains.")

@@ -123,7 +123,8 @@ def lattice_box_is_ordered(sc: Scenario) -> None:
 
 
 def neuron_count_is_bounded(sc: Scenario) -> None:
-    """N agents × the lattice size stays within :data:`MAX_NEURONS`."""
+    """N agents × the lattice size stays within MAX_NEURONS (the ODE state holds 3 weights per
+    neuron and agent)."""
     n_neurons = math.prod(sc.lattice.nodes)
     total = n_neurons * sc.n_agents
     if total > MAX_NEURONS:

@@ -213,9 +213,10 @@ def table(section: type, *, doc: str, required: bool = False, toml: str = "") ->
 
 
 def custom(default: Any = MISSING, *, doc: str, type_text: str, rule_text: str = "", unit: str = "",
-           toml: str = "", factory: Any = MISSING) -> Any:
+           toml: str = "", factory: Any = MISSING, default_text: str = "") -> Any:
     """A field the loader reads itself (agents, edges, hydrodynamics): only documented here."""
-    spec = FieldSpec("custom", doc, unit, toml, type_text=type_text, rule_text=rule_text)
+    spec = FieldSpec("custom", doc, unit, toml, type_text=type_text, rule_text=rule_text,
+                     default_text=default_text)
     return _field(spec, default, factory)
 
 
@@ -473,10 +474,11 @@ def _default_text(f: dataclasses.Field, s: FieldSpec) -> str:
     return repr(d)
 
 
-def field_rows(cls: type, prefix: str) -> list[tuple[str, str, str, str, str, str]]:
-    """``(TOML path, type, unit, default, rule, meaning)`` for every field of ``cls``."""
+def field_rows(cls: type, prefix: str, order: list | None = None) -> list[tuple[str, str, str, str, str, str]]:
+    """``(TOML path, type, unit, default, rule, meaning)`` for every field of ``cls``
+    (``order``: the ``(field, spec, key)`` triples to list, default all in declaration order)."""
     rows = []
-    for f, s, key in specs(cls):
+    for f, s, key in order if order is not None else specs(cls):
         rows.append((join_path(prefix, key), _type_text(s), s.unit, _default_text(f, s),
                      _rule_text(s), s.doc))
     return rows
