@@ -39,21 +39,21 @@ dimensionless), **default** (what an absent key means; "required" must be given)
 **rule** (checked when the scenario is loaded).
 """
 
-#: (title, dataclass, TOML prefix, note) of each table, in the order of a scenario file.
-SECTIONS = (
+#: (title, dataclass, TOML prefix, note) of the tables that are not plain sections.
+FIXED_SECTIONS = (
     ("Top level", model.Scenario, "", "The document's own keys (the tables follow below)."),
     ("`[[agents]]`", model.Agent, "agents[]", "One table per AUV, in any order (sorted by `id`)."),
     ("`[vehicle]` and `agents[].hydro`", model.Hydrodynamics, "agents[].hydro",
      "Fossen / CyberShip II notation (eq. 1). `[vehicle]` takes the same keys; an agent's "
      "absent coefficient is the `[vehicle]` value times the agent's `scale`, else 0 "
      "(`m` and `I_z` have no default)."),
-    ("`[leader]`", model.Leader, "leader", "The virtual leader χ̇0 = A0 χ0 of eq. (2)."),
-    ("`[gains]`", model.Gains, "gains", "Observer (3)(4), controller (10)(16), adaptation (17)."),
-    ("`[rbf]`", model.Lattice, "rbf", "Gaussian RBF lattice over Z = ν (eq. 15)."),
-    ("`[phases]`", model.Phases, "phases", "Learning (16)(17), averaging (24), experience (27)."),
-    ("`[solver]`", model.SolverSettings, "solver", "CVODES settings."),
-    ("`[envelope]`", model.Envelope, "envelope", "A run stops cleanly when a state leaves this envelope."),
 )
+
+
+def sections() -> list[tuple]:
+    """Every table of a scenario file: the fixed ones, then each table field of Scenario."""
+    tables = [(f"`[{key}]`", s.section, key, s.doc) for _, s, key in _root_order() if s.kind == "table"]
+    return list(FIXED_SECTIONS) + tables
 
 
 def _cell(text: str) -> str:
@@ -84,7 +84,7 @@ def _rows(cls, prefix: str) -> list[tuple]:
 def render() -> str:
     """The whole of docs/scenario.md."""
     lines = [HEADER]
-    for title, cls, prefix, note in SECTIONS:
+    for title, cls, prefix, note in sections():
         lines += [f"## {title}", "", note, ""] + _table(_rows(cls, prefix)) + [""]
     lines += ["## Rules across fields", "",
               "Checked in this order after every field passed its own rule "

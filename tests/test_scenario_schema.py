@@ -17,7 +17,7 @@ from formlearn_sym.scenario import (PRESETS, SOLVER_METHODS, Scenario, load_pres
                                     scenario_from_dict, scenario_to_dict)
 from formlearn_sym.scenario import model
 from formlearn_sym.scenario.schema import (POSITIVE, field_rows, integer, number, read_fields, spec_of,
-                                          vector, write_fields)
+                                          table, vector, write_fields)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -112,6 +112,27 @@ def test_a_declared_table_reads_writes_and_documents():
         assert (info.value.path, info.value.rule) == (path, rule)
     assert field_rows(_Thruster, "actuators")[0] == ("actuators.max_force", "float", "N", "50.0",
                                                      "finite; > 0", "Largest thrust.")
+
+
+@dataclass(frozen=True)
+class _Extended(Scenario):
+    """A scenario with a section added later, declared with omit_default."""
+
+    actuators: _Thruster = table(_Thruster, doc="Thrusters.", omit_default=True)
+
+
+def _extended(**changes) -> _Extended:
+    sc = load_preset("scaled")
+    return _Extended(**{f.name: getattr(sc, f.name) for f in dataclasses.fields(sc)}, **changes)
+
+
+def test_a_section_added_with_omit_default_keeps_the_hashes():
+    assert _extended().structure_hash() == HASHES["scaled"]
+    assert "actuators" not in scenario_to_dict(_extended())
+    changed = _extended(actuators=_Thruster(max_force=20.0))
+    d = scenario_to_dict(changed)
+    assert list(d)[-1] == "actuators" and d["actuators"]["max_force"] == 20.0
+    assert changed.structure_hash() != HASHES["scaled"]
 
 
 # ----------------------------------------------------------------------------- docs

@@ -43,10 +43,10 @@ TOML_ONLY_KEYS: tuple[tuple[str, str, str, str, str], ...] = (
 )
 
 
-def _root_order() -> list:
+def _root_order(cls: type = Scenario) -> list:
     """The scenario's fields, plain values first: a TOML document must give its keys
     before its tables (``name``, ``description``, then ``[[agents]]``, ``[graph]``...)."""
-    return sorted(specs(Scenario), key=lambda t: t[1].kind in ("table", "custom"))
+    return sorted(specs(cls), key=lambda t: t[1].kind in ("table", "custom"))
 
 
 # ----------------------------------------------------------------------------- reading
@@ -66,7 +66,7 @@ def _read_agent(table: Any, k: int, base: Hydrodynamics | None) -> Agent:
         defaults = base.scaled(scale) if base is not None else None
         return Hydrodynamics(**read_fields(Hydrodynamics, hyd, f"{path}.hydro", defaults=defaults))
 
-    return Agent(**read_fields(Agent, table, path, custom={"hydro": hydro}, extra_keys=("scale",),
+    return Agent(**read_fields(Agent, table, path, readers={"hydro": hydro}, extra_keys=("scale",),
                                fallback={"id": k + 1}))
 
 
@@ -132,9 +132,9 @@ def _build(data: Any) -> Scenario:
     if not isinstance(data, Mapping):
         raise ScenarioError("<root>", f"must be a table, got {type_name(data)}")
     root = copy.deepcopy(dict(data))
-    custom = {"agents": lambda vals: _read_agents(root),
-              "edges": lambda vals: _read_edges(root, len(vals["agents"]))}
-    return Scenario(**read_fields(Scenario, root, "", custom=custom, extra_keys=("vehicle",),
+    readers = {"agents": lambda vals: _read_agents(root),
+               "edges": lambda vals: _read_edges(root, len(vals["agents"]))}
+    return Scenario(**read_fields(Scenario, root, "", readers=readers, extra_keys=("vehicle",),
                                   order=_root_order()))
 
 
@@ -172,7 +172,7 @@ def _write_agents(agents: Any) -> list:
     for k, a in enumerate(agents):
         path = f"agents[{k}]"
         hydro = lambda h, p=f"{path}.hydro": write_fields(need(h, Hydrodynamics, p), p)  # noqa: E731
-        out.append(write_fields(need(a, Agent, path), path, custom={"hydro": hydro}))
+        out.append(write_fields(need(a, Agent, path), path, writers={"hydro": hydro}))
     return out
 
 
@@ -183,9 +183,9 @@ def scenario_to_dict(sc: Scenario) -> dict:
     in the order a TOML file gives them. A field of the wrong type raises
     :class:`~formlearn_sym.errors.ScenarioError` naming its TOML path.
     """
-    custom = {"agents": _write_agents, "edges": lambda e: {"edges": plain(e)}}
-    d = write_fields(sc, "", custom=custom)
-    return {key: d[key] for _, _, key in _root_order()}
+    writers = {"agents": _write_agents, "edges": lambda e: {"edges": plain(e)}}
+    d = write_fields(sc, "", writers=writers)
+    return {key: d[key] for _, _, key in _root_order(type(sc)) if key in d}
 
 
 #: The dict :func:`validate` checks is the one :func:`scenario_to_dict` writes.

@@ -370,12 +370,12 @@ class Scenario:
         type_text="array of [int, int] or [int, int, float]",
         rule_text="nodes 0..N (0 the leader, never a `to`), no self-loops or duplicates, "
                   "weight > 0; a spanning tree rooted at 0 (Assumption 2)")
-    leader: Leader = table(Leader, required=True, doc="The virtual leader of eq. (2).")
-    gains: Gains = table(Gains, doc="Observer and controller gains.")
-    lattice: Lattice = table(Lattice, toml="rbf", doc="RBF lattice of eq. (15).")
-    phases: Phases = table(Phases, doc="Phase durations.")
+    leader: Leader = table(Leader, required=True, doc="The virtual leader χ̇0 = A0 χ0 of eq. (2).")
+    gains: Gains = table(Gains, doc="Observer (3)(4), controller (10)(16) and adaptation (17) gains.")
+    lattice: Lattice = table(Lattice, toml="rbf", doc="Gaussian RBF lattice over Z = ν (eq. 15).")
+    phases: Phases = table(Phases, doc="Learning (16)(17), averaging (24) and experience (27) phases.")
     solver: SolverSettings = table(SolverSettings, doc="CVODES settings.")
-    envelope: Envelope = table(Envelope, doc="Divergence envelope.")
+    envelope: Envelope = table(Envelope, doc="A run stops cleanly when a state leaves this envelope.")
     description: str = string("", doc="Free text.")
 
     @property

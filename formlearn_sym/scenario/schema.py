@@ -47,9 +47,13 @@ __all__ = [
     "expressions",
     "table",
     "custom",
+    "UNSET",
     "spec_of",
     "specs",
+    "default_of",
     "plain",
+    "need",
+    "need_table",
     "read_fields",
     "read_value",
     "write_fields",
@@ -121,6 +125,11 @@ class FieldSpec:
         Allowed strings.
     optional : bool
         ``None`` means "not given": absent from the TOML and from the written dict.
+    omit_default : bool
+        Leave the field out of the written dict (and so out of
+        :meth:`~formlearn_sym.scenario.Scenario.structure_hash`) while it equals its
+        default: a field added later keeps the hashes of existing scenarios, and the
+        files generated from them, unchanged.
     section : type or None
         The dataclass of a ``table`` field.
     toml_default : object
@@ -144,6 +153,7 @@ class FieldSpec:
     maximum: int | None = None
     choices: tuple[str, ...] = ()
     optional: bool = False
+    omit_default: bool = False
     section: type | None = None
     toml_default: Any = UNSET
     default_text: str = ""
@@ -156,68 +166,75 @@ def _field(spec: FieldSpec, default: Any = MISSING, factory: Any = MISSING) -> A
 
 
 def number(default: Any = MISSING, *, doc: str, unit: str = "", rule: Rule | None = None,
-           optional: bool = False, toml: str = "") -> Any:
-    """A finite real number (``optional``: may be ``None``, meaning not given)."""
-    return _field(FieldSpec("number", doc, unit, toml, rule=rule, optional=optional), default)
+           optional: bool = False, toml: str = "", **options: Any) -> Any:
+    """A finite real number (``optional``: may be ``None``, meaning not given).
+
+    Every helper takes the other :class:`FieldSpec` attributes as keywords
+    (``omit_default=True``, ``default_text=...``).
+    """
+    return _field(FieldSpec("number", doc, unit, toml, rule=rule, optional=optional, **options), default)
 
 
 def integer(default: Any = MISSING, *, doc: str, unit: str = "", minimum: int | None = None,
-            maximum: int | None = None, toml: str = "", default_text: str = "") -> Any:
+            maximum: int | None = None, toml: str = "", **options: Any) -> Any:
     """An integer (a float such as ``8.9`` or ``8.0`` is refused) within the bounds."""
-    spec = FieldSpec("integer", doc, unit, toml, minimum=minimum, maximum=maximum, default_text=default_text)
-    return _field(spec, default)
+    return _field(FieldSpec("integer", doc, unit, toml, minimum=minimum, maximum=maximum, **options), default)
 
 
-def boolean(default: Any = MISSING, *, doc: str, toml: str = "") -> Any:
+def boolean(default: Any = MISSING, *, doc: str, toml: str = "", **options: Any) -> Any:
     """``true`` or ``false``."""
-    return _field(FieldSpec("boolean", doc, "", toml), default)
+    return _field(FieldSpec("boolean", doc, "", toml, **options), default)
 
 
 def string(default: Any = MISSING, *, doc: str, choices: tuple[str, ...] = (),
-           rule: Rule | None = None, toml: str = "", toml_default: Any = UNSET) -> Any:
+           rule: Rule | None = None, toml: str = "", **options: Any) -> Any:
     """A string, optionally one of ``choices``."""
-    spec = FieldSpec("string", doc, "", toml, rule=rule, choices=tuple(choices), toml_default=toml_default)
-    return _field(spec, default)
+    return _field(FieldSpec("string", doc, "", toml, rule=rule, choices=tuple(choices), **options), default)
 
 
 def vector(n: int, default: Any = MISSING, *, doc: str, unit: str = "", rule: Rule | None = None,
-           toml: str = "") -> Any:
+           toml: str = "", **options: Any) -> Any:
     """An array of ``n`` finite numbers; ``rule`` applies to each element."""
-    return _field(FieldSpec("vector", doc, unit, toml, n=n, rule=rule), default)
+    return _field(FieldSpec("vector", doc, unit, toml, n=n, rule=rule, **options), default)
 
 
-def integers(n: int, default: Any = MISSING, *, doc: str, rule: Rule | None = None, toml: str = "") -> Any:
+def integers(n: int, default: Any = MISSING, *, doc: str, rule: Rule | None = None, toml: str = "",
+             **options: Any) -> Any:
     """An array of ``n`` integers; ``rule`` applies to each element."""
-    return _field(FieldSpec("integers", doc, "", toml, n=n, rule=rule), default)
+    return _field(FieldSpec("integers", doc, "", toml, n=n, rule=rule, **options), default)
 
 
-def matrix(n: int, default: Any = MISSING, *, doc: str, unit: str = "", toml: str = "") -> Any:
+def matrix(n: int, default: Any = MISSING, *, doc: str, unit: str = "", toml: str = "", **options: Any) -> Any:
     """An ``n`` × ``n`` array of arrays of finite numbers."""
-    return _field(FieldSpec("matrix", doc, unit, toml, n=n), default)
+    return _field(FieldSpec("matrix", doc, unit, toml, n=n, **options), default)
 
 
-def gain_matrix(default: Any = MISSING, *, doc: str, unit: str = "", toml: str = "") -> Any:
+def gain_matrix(default: Any = MISSING, *, doc: str, unit: str = "", toml: str = "", **options: Any) -> Any:
     """A 3×3 matrix, also written as a scalar k (k·I) or 3 numbers (a diagonal)."""
-    return _field(FieldSpec("gain_matrix", doc, unit, toml, n=3), default)
+    return _field(FieldSpec("gain_matrix", doc, unit, toml, n=3, **options), default)
 
 
-def expressions(n: int, default: Any = MISSING, *, doc: str, unit: str = "", toml: str = "") -> Any:
+def expressions(n: int, default: Any = MISSING, *, doc: str, unit: str = "", toml: str = "",
+                **options: Any) -> Any:
     """An array of ``n`` expression strings (:mod:`formlearn_sym.expr`); numbers allowed."""
-    return _field(FieldSpec("expressions", doc, unit, toml, n=n), default)
+    return _field(FieldSpec("expressions", doc, unit, toml, n=n, **options), default)
 
 
-def table(section: type, *, doc: str, required: bool = False, toml: str = "") -> Any:
-    """A nested table read into the dataclass ``section`` (default: ``section()``)."""
-    spec = FieldSpec("table", doc, "", toml, section=section)
+def table(section: type, *, doc: str, required: bool = False, toml: str = "", **options: Any) -> Any:
+    """A nested table read into the dataclass ``section`` (default: ``section()``).
+
+    A section added after the presets' hashes were pinned should pass
+    ``omit_default=True`` (see :class:`FieldSpec`).
+    """
+    spec = FieldSpec("table", doc, "", toml, section=section, **options)
     return _field(spec) if required else _field(spec, factory=section)
 
 
-def custom(default: Any = MISSING, *, doc: str, type_text: str, rule_text: str = "", unit: str = "",
-           toml: str = "", factory: Any = MISSING, default_text: str = "") -> Any:
+def custom(default: Any = MISSING, *, doc: str, type_text: str, toml: str = "", factory: Any = MISSING,
+           **options: Any) -> Any:
     """A field the loader reads itself (agents, edges, hydrodynamics): only documented here."""
-    spec = FieldSpec("custom", doc, unit, toml, type_text=type_text, rule_text=rule_text,
-                     default_text=default_text)
-    return _field(spec, default, factory)
+    return _field(FieldSpec("custom", doc, options.pop("unit", ""), toml, type_text=type_text, **options),
+                  default, factory)
 
 
 # ----------------------------------------------------------------------------- introspection
@@ -343,7 +360,7 @@ def need_table(value: Any, path: str) -> dict:
 
 
 def read_fields(cls: type, table: Any, path: str, defaults: Any = None,
-                custom: Mapping[str, Callable[[dict], Any]] | None = None,
+                readers: Mapping[str, Callable[[dict], Any]] | None = None,
                 extra_keys: tuple[str, ...] = (), order: list | None = None,
                 fallback: Mapping[str, Any] | None = None) -> dict:
     """The values of the dataclass ``cls`` read from a TOML table, by its declarations.
@@ -359,7 +376,7 @@ def read_fields(cls: type, table: Any, path: str, defaults: Any = None,
     defaults : object, optional
         An instance whose values stand in for absent keys (used as they are); otherwise
         the dataclass defaults are used, read as if they had been written in the TOML.
-    custom : mapping, optional
+    readers : mapping, optional
         ``name -> reader(values_so_far)`` for the ``custom`` fields.
     extra_keys : tuple of str
         Keys the caller reads itself (allowed here).
@@ -380,7 +397,7 @@ def read_fields(cls: type, table: Any, path: str, defaults: Any = None,
     for f, s, key in triples:
         fpath = join_path(path, key)
         if s.kind == "custom":
-            vals[f.name] = custom[f.name](vals)
+            vals[f.name] = readers[f.name](vals)
         elif key in table:
             vals[f.name] = read_value(s, table[key], fpath)
         elif defaults is not None:
@@ -407,17 +424,20 @@ def need(obj: Any, cls: type, path: str) -> Any:
 
 
 def write_fields(obj: Any, path: str = "",
-                 custom: Mapping[str, Callable[[Any], Any]] | None = None) -> dict:
+                 writers: Mapping[str, Callable[[Any], Any]] | None = None) -> dict:
     """``obj`` as the TOML-shaped dict the loader reads (plain Python values, lists).
 
-    ``custom`` maps the names of ``custom`` fields to their writers ``writer(value)``.
-    ``None`` values of optional fields are left out.
+    ``writers`` maps the names of ``custom`` fields to their writers ``writer(value)``.
+    ``None`` values of optional fields are left out, and so are values equal to their
+    default of fields declared with ``omit_default``.
     """
     out: dict[str, Any] = {}
     for f, s, key in specs(obj):
         value = getattr(obj, f.name)
+        if s.omit_default and value == default_of(f):
+            continue
         if s.kind == "custom":
-            out[key] = custom[f.name](value)
+            out[key] = writers[f.name](value)
         elif s.kind == "table":
             out[key] = write_fields(need(value, s.section, join_path(path, key)), join_path(path, key))
         elif not (s.optional and value is None):
