@@ -210,7 +210,7 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``formlearn`` console script."""
-    from .errors import DivergenceError, FormlearnError
+    from .errors import DivergenceError, FormlearnError, ScenarioError
     from .scenario import ScenarioWarning
     from .signals import ending_signals, signal_name, signal_of
 
@@ -225,7 +225,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DivergenceError as exc:
         print(f"formlearn: DIVERGED: {exc}", file=sys.stderr)
         return EXIT_DIVERGED
-    except FormlearnError as exc:  # scenario, knowledge, results file, output folder: bad input
+    except ScenarioError as exc:
+        print(f"formlearn: invalid scenario: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except FormlearnError as exc:  # knowledge, results file, output folder: bad input
         print(f"formlearn: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt as exc:

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from ..expr import evaluate_expression
+from ..linalg import is_spd
 from .model import Scenario
 
 __all__ = [
@@ -51,14 +52,7 @@ class ScenarioWarning(UserWarning):
 
 
 def _is_spd(M: np.ndarray) -> bool:
-    if not np.all(np.isfinite(M)):
-        return False
-    if not np.allclose(M, M.T, rtol=0, atol=1e-12 * max(1.0, np.abs(M).max())):
-        return False
-    try:
-        return bool(np.linalg.eigvalsh(M).min() > 0)
-    except np.linalg.LinAlgError:
-        return False
+    return bool(is_spd(M))  # one SPD test for the loader and the checks
 
 
 def _eigs(M: np.ndarray, symmetric: bool) -> list:
