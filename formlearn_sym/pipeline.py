@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -24,10 +24,11 @@ from .errors import DivergenceError
 from .io import atomic_savez, atomic_write_json, atomic_write_text
 from .learning import Knowledge, learn, reuse
 from .metrics import approximation_rel_rms, observer_error_final, tracking_rms, weight_drift
+from .network import Network
 from .scenario import Scenario, scenario_to_dict
 from .simulate import SimulationResult
 
-__all__ = ["RunOutput", "run_pipeline", "phase_summary", "format_summary"]
+__all__ = ["STEPS", "RunOutput", "run_pipeline", "phase_summary", "format_summary"]
 
 
 @dataclass
@@ -80,9 +81,16 @@ def _write_results(path: Path, phases: dict[str, SimulationResult]) -> None:
     atomic_savez(path, arrays)
 
 
+#: The phases :func:`run_pipeline` can run, in this order: learning (16)(17) with the
+#: averaging (24), the experience controller (27) with W̄, the baseline (27) with W̄ = 0.
+STEPS: tuple[str, ...] = ("learn", "reuse", "baseline")
+
+
 def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None = None,
                  experience_duration: float | None = None, progress: bool = True,
-                 figures: bool = True, baseline: bool = True, log=print) -> RunOutput:
+                 figures: bool = True, baseline: bool = True, log=print,
+                 steps: Sequence[str] | None = None,
+                 networks: Mapping[str, Network] | None = None) -> RunOutput:
     """Learn, store and reuse; write all outputs into ``out_dir``.
 
     Parameters
@@ -99,9 +107,16 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     figures : bool
         Write ``figures/*.png``.
     baseline : bool
-        Also run (27) with W̄ = 0.
+        Also run (27) with W̄ = 0 (when ``steps`` is not given).
     log : callable
         Where progress lines go.
+    steps : sequence of str, optional
+        The phases to run, a prefix of :data:`STEPS`: ``("learn",)``, ``("learn", "reuse")``
+        or all three (the default, or the first two when ``baseline`` is false). Without
+        ``"reuse"`` no figures are written.
+    networks : mapping, optional
+        Prebuilt networks by mode (``"learning"``, ``"experience"``) to run the phases on
+        instead of building them; the experience network serves (27) and its baseline.
 
     Returns
     -------
@@ -112,6 +127,9 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     DivergenceError
         If the learning or experience phase diverges; the partial files are written first.
     """
+    steps = tuple(steps) if steps is not None else STEPS[:3 if baseline else 2]
+    if steps not in (STEPS[:1], STEPS[:2], STEPS):
+        raise ValueError(f"steps must be a prefix of {STEPS}, got {steps}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sc = scenario
@@ -129,6 +147,8 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
         "experience_s": t_exp,
         "status": "running",
     }
+    if "reuse" not in steps:
+        del summary["experience_s"]
     files: list[Path] = []
     # the folder now belongs to this run: no stale results of a previous one next to the
     # new scenario.json; summary.json says "running" until the run ends
@@ -138,8 +158,8 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     atomic_write_json(out / "summary.json", summary)
     phases: dict[str, SimulationResult] = {}
     try:
-        return _run(sc, out, t_learn, t_exp, periods, progress, figures, baseline, log, summary,
-                    files, phases)
+        return _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, dict(networks or {}),
+                    log, summary, files, phases)
     except (KeyboardInterrupt, SystemError) as exc:
         if isinstance(exc, SystemError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
             raise  # a real SystemError; a Ctrl-C inside CasADi's SWIG layer surfaces as this one
@@ -162,12 +182,12 @@ def _interrupted(name: str, res: SimulationResult, summary: dict, phases: dict, 
         raise KeyboardInterrupt
 
 
-def _run(sc, out, t_learn, t_exp, periods, progress, figures, baseline, log, summary, files,
+def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, summary, files,
          phases) -> RunOutput:
 
     log(f"[formlearn] {sc.name}: learning phase (16)(17), {t_learn:g} s simulated")
     t0 = time.perf_counter()
-    run = learn(sc, t_learn, progress=progress)
+    run = learn(sc, t_learn, progress=progress, network=nets.get("learning"))
     lres = run.result
     _interrupted("learning", lres, summary, phases, periods)
     summary["learning"] = phase_summary(lres, periods)
@@ -191,20 +211,27 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, baseline, log, sum
     summary["learning"]["window"] = list(know.window)
     summary["learning"]["W_bar_norm"] = np.linalg.norm(know.W_bar, axis=1).tolist()
     _write_results(out / "results.npz", phases)
+    if "reuse" not in steps:
+        summary["status"] = "ok"
+        summary["wall_s"] = {"learning": summary["learning"]["wall_s"]}
+        atomic_write_json(out / "summary.json", summary)
+        return RunOutput(summary, lres, None, None, know, out,
+                         files + [out / "results.npz", out / "summary.json"])
     atomic_write_json(out / "summary.json", summary)
 
     log(f"[formlearn] {sc.name}: experience phase (27) with W_bar, {t_exp:g} s simulated")
     t0 = time.perf_counter()
-    eres = reuse(sc, know, t_exp, progress=progress)
+    eres = reuse(sc, know, t_exp, progress=progress, network=nets.get("experience"))
     _interrupted("experience", eres, summary, phases, periods)
     summary["experience"] = phase_summary(eres, periods)
     summary["experience"]["wall_s"] = time.perf_counter() - t0
     phases["experience"] = eres
     zres = None
-    if baseline and eres.ok:
+    if "baseline" in steps and eres.ok:
         log(f"[formlearn] {sc.name}: baseline (27) with W_bar = 0, {t_exp:g} s simulated")
         t0 = time.perf_counter()
-        zres = reuse(sc, np.zeros_like(know.W_bar), t_exp, progress=progress)
+        zres = reuse(sc, np.zeros_like(know.W_bar), t_exp, progress=progress,
+                     network=nets.get("experience"))
         _interrupted("experience_zero", zres, summary, phases, periods)
         summary["experience_zero"] = phase_summary(zres, periods)
         summary["experience_zero"]["wall_s"] = time.perf_counter() - t0
