@@ -7,17 +7,24 @@ Dask tests skip when ``distributed`` is not installed.
 
 import argparse
 import json
+import math
 import os
 import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
-from formlearn_sym.errors import ScenarioError
-from formlearn_sym.sweep import (COMPLETE, add_sweep_arguments, expand_points, is_timing_column,
-                                 load_sweep_spec, read_table, run_sweep, sweep_command,
-                                 sweep_spec_from_dict)
+from formlearn_sym.errors import ExitCode, ScenarioError
+from formlearn_sym.sweep import (COMPLETE, DEFAULT_MAX_POINTS, add_sweep_arguments, expand_points,
+                                 is_timing_column, load_sweep_spec, read_table, run_sweep,
+                                 sweep_command, sweep_spec_from_dict)
+
+ROOT = Path(__file__).resolve().parents[1]
 
 BASE = {
     "preset": "scaled",
@@ -51,6 +58,63 @@ FAULTY = spec_dict(
 def figures(rows):
     """The table without the columns that measure time."""
     return [{k: v for k, v in r.items() if not is_timing_column(k)} for r in rows]
+
+
+def sweep_args(*argv):
+    p = argparse.ArgumentParser()
+    add_sweep_arguments(p)
+    return p.parse_args([str(a) for a in argv])
+
+
+def write_spec(path, **extra):
+    """A spec file for the command line (TOML written from a dict of plain values)."""
+    def value(v):
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, float) and math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(v)
+
+    d = spec_dict(**extra)
+    lines = [f'name = {value(d["name"])}', "[base]", f'preset = {value(d["base"]["preset"])}',
+             "[base.set]"] + [f'"{k}" = {value(v)}' for k, v in d["base"]["set"].items()]
+    for section in ("run", "random"):
+        if section in d:
+            lines += [f"[{section}]"] + [f"{k} = {value(v)}" for k, v in d[section].items()]
+    for section in ("grid", "graphs"):
+        for t in d.get(section, []):
+            lines += [f"[[{section}]]"] + [f"{k} = {value(v)}" for k, v in t.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def signal_when_running(out, signum, delay=1.0, timeout=120.0):
+    """A thread that sends ``signum`` to this process ``delay`` s after a point of the sweep
+    in ``out`` has started (its summary.json says "running")."""
+    def watch():
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            for f in Path(out).glob("points/*/summary.json"):
+                try:
+                    if json.loads(f.read_text())["status"] == "running":
+                        time.sleep(delay)
+                        os.kill(os.getpid(), signum)
+                        return
+                except (OSError, ValueError, KeyError):
+                    pass
+            time.sleep(0.02)
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    return t
+
+
+# learning only, long enough (about 3 s of CPU) for a signal to land inside the simulation
+LONG_LEARN = spec_dict(run={"steps": "learn", "duration": 400.0})
 
 
 class TestSpec:
@@ -131,6 +195,93 @@ class TestSpec:
         spec = load_sweep_spec(os.path.join(here, "..", "examples", "sweep_gamma.toml"))
         assert spec.n_points == len(expand_points(spec)) > 1
 
+    @pytest.mark.parametrize("extra, where, count", [
+        ({"grid": [{"path": "gains.Gamma", "linspace": [1.0, 2.0, 10**8]}]}, "grid[0].linspace[2]",
+         "100,000,000"),
+        ({"grid": [{"path": "gains.Gamma", "geomspace": [1.0, 2.0, 10**6]}]}, "grid[0].geomspace[2]",
+         "1,000,000"),
+        ({"random": {"samples": 10**6}}, "random.samples", "1,000,000"),
+        ({"grid": [{"path": "gains.Gamma", "linspace": [1.0, 2.0, 200]},
+                   {"path": "gains.sigma", "linspace": [1e-4, 1e-3, 200]}],
+          "random": {"samples": 30}}, "", "1,200,000"),
+    ])
+    def test_too_many_points_refused_before_expansion(self, extra, where, count):
+        t0 = time.perf_counter()
+        with pytest.raises(ScenarioError) as exc:
+            sweep_spec_from_dict(spec_dict(**extra))
+        # counted from the axis lengths: no array of n values, no point built
+        assert time.perf_counter() - t0 < 5.0
+        assert exc.value.path == where
+        assert count in str(exc.value) and f"{DEFAULT_MAX_POINTS:,}" in str(exc.value)
+        assert "--max-points" in str(exc.value)
+
+    def test_max_points_override(self):
+        d = spec_dict(grid=[{"path": "gains.Gamma", "linspace": [1.0, 2.0, DEFAULT_MAX_POINTS + 1]}])
+        with pytest.raises(ScenarioError):
+            sweep_spec_from_dict(d)
+        spec = sweep_spec_from_dict(d, max_points=DEFAULT_MAX_POINTS + 1)
+        assert spec.n_points == DEFAULT_MAX_POINTS + 1
+
+    def test_too_many_points_cli_exit_2(self, tmp_path, capsys):
+        spec = write_spec(tmp_path / "big.toml",
+                          grid=[{"path": "gains.Gamma", "linspace": [1.0, 2.0, 10**8]}])
+        t0 = time.perf_counter()
+        assert sweep_command(sweep_args(spec, "--dry-run")) == ExitCode.BAD_INPUT
+        assert time.perf_counter() - t0 < 10.0
+        err = capsys.readouterr().err
+        assert "100,000,000 points" in err and "--max-points" in err and err.count("\n") == 1
+        small = write_spec(tmp_path / "small.toml",
+                           grid=[{"path": "gains.Gamma", "values": [1.0, 2.0, 3.0]}])
+        assert sweep_command(sweep_args(small, "--dry-run", "--max-points", 2)) == ExitCode.BAD_INPUT
+        assert sweep_command(sweep_args(small, "--dry-run", "--max-points", 3)) == ExitCode.OK
+        assert sweep_command(sweep_args(small, "--dry-run", "--max-points", 0)) == ExitCode.BAD_INPUT
+
+    @pytest.mark.parametrize("edges, where", [
+        ([1, 2], "graphs[0].edges[0]"),
+        ([[0, 1], "x"], "graphs[0].edges[1]"),
+        ([[0, 1, 2, 3]], "graphs[0].edges[0]"),
+        ([], "graphs[0].edges"),
+        ("0-1", "graphs[0].edges"),
+    ])
+    def test_graph_edges_shape(self, edges, where, tmp_path, capsys):
+        with pytest.raises(ScenarioError) as exc:
+            sweep_spec_from_dict(spec_dict(graphs=[{"name": "g", "edges": edges}]))
+        assert exc.value.path == where
+        if edges == [1, 2]:  # and the command says so in one line, exit 2
+            spec = write_spec(tmp_path / "g.toml", graphs=[{"name": "g", "edges": edges}])
+            assert sweep_command(sweep_args(spec, "--dry-run")) == ExitCode.BAD_INPUT
+            err = capsys.readouterr().err
+            assert where in err and "Traceback" not in err and err.count("\n") == 1
+
+    @pytest.mark.parametrize("name", ["status", "learning_s", "index", "worker", "point_wall_s",
+                                      "learning.tracking_rms.max", "experience_zero", "wall_s"])
+    def test_axis_names_that_are_table_columns(self, name):
+        with pytest.raises(ScenarioError) as exc:
+            sweep_spec_from_dict(spec_dict(grid=[{"path": "gains.Gamma", "values": [1.0, 2.0],
+                                                  "name": name}]))
+        assert exc.value.path == "grid[0].name" and "column" in exc.value.rule
+
+    @pytest.mark.parametrize("run, where", [
+        ({"duration": math.inf}, "run.duration"),
+        ({"duration": math.nan}, "run.duration"),
+        ({"experience_duration": math.inf}, "run.experience_duration"),
+        ({"duration": -1.0}, "run.duration"),
+        ({"duration": True}, "run.duration"),
+    ])
+    def test_run_durations_finite_positive(self, run, where):
+        with pytest.raises(ScenarioError) as exc:
+            sweep_spec_from_dict(spec_dict(run=run))
+        assert exc.value.path == where
+
+    def test_run_duration_inf_in_toml(self, tmp_path, capsys):
+        spec = write_spec(tmp_path / "inf.toml", run={"duration": math.inf})
+        assert sweep_command(sweep_args(spec, "--dry-run")) == ExitCode.BAD_INPUT
+        assert "run.duration: must be finite" in capsys.readouterr().err
+
+    def test_spec_file_not_regular(self, tmp_path, capsys):
+        assert sweep_command(sweep_args(tmp_path, "--dry-run")) == ExitCode.BAD_INPUT
+        assert "cannot read sweep spec" in capsys.readouterr().err
+
 
 class TestSerial:
     def test_faults_recorded_and_resume(self, tmp_path):
@@ -165,6 +316,180 @@ class TestSerial:
         assert sweep_command(p.parse_args([str(spec), "--serial"])) == 2
         assert "did you mean 'Gamma'" in capsys.readouterr().err
 
+    @pytest.mark.parametrize("damage", ["point_list", "point_garbage", "point_other_key",
+                                        "summary_truncated", "summary_changed"])
+    def test_damaged_files_redo_the_point(self, tmp_path, capsys, damage):
+        spec = sweep_spec_from_dict(spec_dict(run={"steps": "learn"}))
+        first = run_sweep(spec, tmp_path, serial=True, progress=True, plots=False,
+                          log=lambda *a: None)
+        # not a terminal (pytest captures stderr): no progress bar, no carriage returns
+        assert "\r" not in capsys.readouterr().err
+        key = first.rows[0]["key"]
+        pdir = tmp_path / "points" / key
+        if damage == "point_list":
+            (pdir / "point.json").write_text("[]")
+        elif damage == "point_garbage":
+            (pdir / "point.json").write_text('{"status": "ok", ')
+        elif damage == "point_other_key":
+            rec = json.loads((pdir / "point.json").read_text())
+            (pdir / "point.json").write_text(json.dumps({**rec, "key": "0" * 16}))
+        elif damage == "summary_truncated":
+            text = (pdir / "summary.json").read_text()
+            (pdir / "summary.json").write_text(text[: len(text) // 2])
+        else:
+            summ = json.loads((pdir / "summary.json").read_text())
+            summ["learning"]["tracking_rms"][0] *= 0.5
+            (pdir / "summary.json").write_text(json.dumps(summ))
+        lines = []
+        again = run_sweep(spec, tmp_path, serial=True, progress=False, plots=False, log=lines.append)
+        assert again.n_run == 1 and again.counts == {"ok": 1}
+        warned = [m for m in lines if "warning" in m]
+        assert len(warned) == 1 and "runs again" in warned[0] and "\n" not in warned[0]
+        assert figures(again.rows) == figures(first.rows)
+        third = run_sweep(spec, tmp_path, serial=True, progress=False, plots=False,
+                          log=lambda *a: None)
+        assert third.n_run == 0
+
+
+class TestDryRun:
+    def test_estimate_by_hand(self):
+        from formlearn_sym.sweep.estimate import point_seconds
+
+        spec = sweep_spec_from_dict(spec_dict())
+        (p,) = expand_points(spec)
+        # 5 agents x 4^3 neurons, compiled: (5e-3 + 5.2e-6 * 320) s per simulated second;
+        # "all" simulates 32 s + 2 x 10 s; two networks, each 0.3 s (cached) or 7 s (compiled)
+        per_s = 5e-3 + 5.2e-6 * 5 * 64
+        lo, hi = point_seconds(p.scenario, spec.run)
+        assert lo == pytest.approx(2 * 0.3 + 52 * per_s, rel=1e-12)
+        assert hi == pytest.approx(2 * 7.0 + 52 * per_s, rel=1e-12)
+        learn = sweep_spec_from_dict(spec_dict(run={"steps": "learn", "duration": 100.0}))
+        lo, hi = point_seconds(expand_points(learn)[0].scenario, learn.run)
+        assert lo == pytest.approx(0.3 + 100 * per_s, rel=1e-12)
+
+    def test_dry_run_lists_points_and_estimate(self, tmp_path, capsys):
+        spec = write_spec(tmp_path / "s.toml", grid=[{"path": "gains.Gamma", "values": [1.0, 2.0]}])
+        assert sweep_command(sweep_args(spec, "--dry-run", "--workers", 2)) == ExitCode.OK
+        out = capsys.readouterr().out.splitlines()
+        assert out[0] == "t: 2 points over gains.Gamma"
+        assert len(out) == 4 and out[-1].startswith("estimated time: about ")
+        assert "on 2 workers for 2 points" in out[-1] and "docs/sweep.md" in out[-1]
+
+    def test_dry_run_into_a_closed_pipe(self, tmp_path):
+        # long lines, so that the output overflows the pipe after the reader has left
+        spec = write_spec(tmp_path / "s.toml", grid=[
+            {"path": "gains.Gamma", "linspace": [1.0, 2.0, 400], "name": "G" * 300}])
+        proc = subprocess.Popen([sys.executable, "-m", "formlearn_sym.cli", "sweep", str(spec),
+                                 "--dry-run"], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert proc.stdout.readline().startswith(b"t: 400 points")  # what `| head -1` reads
+        proc.stdout.close()
+        err = proc.stderr.read().decode()
+        assert proc.wait(120) == ExitCode.OK
+        assert "Traceback" not in err and "BrokenPipe" not in err
+
+
+class TestSignals:
+    @pytest.mark.parametrize("signum, code", [(signal.SIGINT, ExitCode.INTERRUPTED),
+                                              (signal.SIGTERM, 128 + signal.SIGTERM),
+                                              (signal.SIGHUP, 128 + signal.SIGHUP)])
+    def test_signal_during_a_learn_point(self, tmp_path, capsys, signum, code):
+        spec = write_spec(tmp_path / "s.toml", **LONG_LEARN)
+        out = tmp_path / "out"
+        watcher = signal_when_running(out, signum)
+        assert sweep_command(sweep_args(spec, "--serial", "--out", out, "--no-plots")) == code
+        watcher.join()
+        assert "resume" in capsys.readouterr().err
+        (row,) = read_table(out / "sweep.csv")
+        assert row["status"] == "interrupted"
+        rec = json.loads((out / "points" / row["key"] / "point.json").read_text())
+        assert rec["status"] == "interrupted"
+        summary = json.loads((out / "points" / row["key"] / "summary.json").read_text())
+        assert summary["status"] == "interrupted"
+        # the signal handlers are Python's again
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        if signum == signal.SIGINT:  # resuming runs the point again, to its end
+            assert sweep_command(sweep_args(spec, "--serial", "--out", out, "--no-plots")) == 0
+            (row,) = read_table(out / "sweep.csv")
+            assert row["status"] == "ok" and row["learning.duration_s"] == pytest.approx(400.0)
+
+
+def synthetic_rows():
+    """Rows as a Gamma (geomspace 2..50) x graph x seed sweep would give, ok except one."""
+    rows = []
+    for g in [2.0, 5.848035476425731, 17.09975946676697, 50.0]:
+        for graph in ("tree", "chain"):
+            for seed in range(4):
+                rows.append({"status": "ok", "Gamma": g, "graph": graph, "seed": seed,
+                             "learning.tracking_rms.max": 0.1 / g + 0.01 * seed,
+                             "experience.tracking_rms.max": 0.2 / g,
+                             "experience.ratio_to_learning.max": 1.5 + 0.1 * seed})
+    rows[-1]["status"] = "diverged"
+    return rows
+
+
+class TestPlots:
+    @staticmethod
+    def tick_labels(ax):
+        return [t for t in ax.get_xticklabels() if t.get_visible() and t.get_text()]
+
+    def assert_no_overlap(self, fig):
+        fig.canvas.draw()
+        renderer = fig.canvas.get_renderer()
+        for ax in fig.axes:
+            if not ax.axison:
+                continue
+            boxes = [t.get_window_extent(renderer) for t in self.tick_labels(ax)]
+            boxes += [t.get_window_extent(renderer) for t in ax.get_xticklabels(minor=True)
+                      if t.get_visible() and t.get_text()]
+            for i, a in enumerate(boxes):
+                for b in boxes[i + 1:]:
+                    assert not a.overlaps(b), (ax.get_title(), a, b)
+
+    def test_log_axis_ticks_are_the_values(self):
+        import matplotlib.pyplot as plt
+
+        from formlearn_sym.sweep.plots import sweep_figure
+
+        fig = sweep_figure(synthetic_rows(), "Gamma")
+        try:
+            self.assert_no_overlap(fig)
+            ax = fig.axes[0]
+            assert ax.get_xscale() == "log"
+            assert [t.get_text() for t in self.tick_labels(ax)] == ["2", "5.85", "17.1", "50"]
+            assert not [t for t in ax.get_xticklabels(minor=True) if t.get_text()]
+            assert ax.get_xlabel() == "Gamma (Γ, eq. 17)" and "RMS error (m)" == ax.get_ylabel()
+            assert "(1 not ok)" in ax.get_title()
+        finally:
+            plt.close(fig)
+
+    @pytest.mark.parametrize("axis, labels, xlabel", [
+        ("seed", ["0", "1", "2", "3"], "seed (Monte Carlo draw)"),
+        ("graph", ["tree", "chain"], "digraph"),
+    ])
+    def test_seeds_and_graphs_are_categories(self, axis, labels, xlabel):
+        import matplotlib.pyplot as plt
+
+        from formlearn_sym.sweep.plots import sweep_figure
+
+        fig = sweep_figure(synthetic_rows(), axis)
+        try:
+            self.assert_no_overlap(fig)
+            for ax in fig.axes[:3]:
+                assert [t.get_text() for t in self.tick_labels(ax)] == labels
+                assert list(ax.get_xticks()) == list(range(len(labels)))
+                assert ax.get_xlabel() == xlabel
+        finally:
+            plt.close(fig)
+
+    def test_axis_labels_name_units(self):
+        from formlearn_sym.sweep.plots import axis_label
+
+        assert axis_label("gains.Gamma") == "gains.Gamma (Γ, eq. 17)"
+        assert axis_label("phases.learning_s") == "phases.learning_s (s)"
+        assert axis_label("agents.*.hydro.m") == "agents.*.hydro.m (kg)"
+
 
 try:
     import distributed  # noqa: F401
@@ -176,12 +501,21 @@ except ImportError:  # pragma: no cover
 
 @pytest.mark.skipif(not HAVE_DASK, reason="formlearn sweep on Dask needs distributed (extra 'sweep')")
 class TestDask:
-    def test_two_workers_match_serial(self, tmp_path):
+    def test_two_workers_match_serial(self, tmp_path, recwarn):
         spec = sweep_spec_from_dict(GAMMA_SEEDS)
         ser = run_sweep(spec, tmp_path / "serial", serial=True, progress=False, plots=False,
                         log=lambda *a: None)
-        par = run_sweep(spec, tmp_path / "dask", workers=2, progress=False, plots=False,
-                        log=lambda *a: None)
+        # port 8787 taken (as by another Dask): the sweep's cluster must not reach for it
+        port = socket.socket()
+        with port:
+            try:
+                port.bind(("127.0.0.1", 8787))
+                port.listen()
+            except OSError:
+                pass  # someone else holds it already: the same test
+            par = run_sweep(spec, tmp_path / "dask", workers=2, progress=False, plots=False,
+                            log=lambda *a: None)
+        assert not [w for w in recwarn if "8787" in str(w.message)]
         assert par.n_run == 4 and par.counts == {"ok": 4}
         # (which worker ran which point is up to the scheduler: under load one worker
         # may take all four, so the worker count is not asserted)
@@ -206,8 +540,9 @@ class TestDask:
         from distributed import Client, LocalCluster
 
         spec = sweep_spec_from_dict(GAMMA_SEEDS)
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cluster, Client(cluster) as client:
+        from formlearn_sym.sweep.runner import LOCAL_CLUSTER_OPTIONS
+
+        with LocalCluster(n_workers=2, **LOCAL_CLUSTER_OPTIONS) as cluster, Client(cluster) as client:
             client.wait_for_workers(2)
             pids = client.run(os.getpid)
             box = {}

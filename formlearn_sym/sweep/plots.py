@@ -40,8 +40,8 @@ _Y_LABELS = {"tracking_rms": "RMS error (m)", "ratio_to_learning": "ratio (-)",
 
 # what a grid axis varies, by the last part of its path: its unit, or the symbol of the
 # paper for the gains (given as the paper writes them, in the units of its equations)
-_UNITS = {"Gamma": "Γ of (17)", "sigma": "σ of (17)", "K1": "K₁ of (10)", "K2": "K₂ of (16)",
-          "beta1": "β₁ of (3)", "beta2": "β₂ of (4)", "m": "kg", "eta0": "m, m, rad",
+_UNITS = {"Gamma": "Γ, eq. 17", "sigma": "σ, eq. 17", "K1": "K₁, eq. 10", "K2": "K₂, eq. 16",
+          "beta1": "β₁, eq. 3", "beta2": "β₂, eq. 4", "m": "kg", "eta0": "m, m, rad",
           "nu0": "m/s, m/s, rad/s", "nodes": "neurons per axis", "output_dt": "s",
           "window_periods": "leader periods", "metric_periods": "leader periods"}
 
@@ -103,14 +103,16 @@ def _format_x(a, xs: list[float], cats: list[str] | None) -> None:
     a.tick_params(axis="x", labelsize=8)
 
 
-def _panel(a, rows, xs, col: str, title: str, ax_name: str) -> None:
+def _panel(a, rows, xs, col: str, title: str, ax_name: str, categorical: bool) -> None:
     pts = [(x, r.get(col)) for x, r in zip(xs, rows)
            if r.get("status") == "ok" and isinstance(r.get(col), float)]
     if pts:
         x, y = np.array(pts).T
-        a.plot(x, y, "o", alpha=0.6, ms=4)
+        a.plot(x, y, "o", alpha=0.6, ms=4, label="ok points")
         ux = np.unique(x)
-        a.plot(ux, [y[x == u].mean() for u in ux], "-", lw=1.2)
+        # categories have no order between them: a mark per category, not a line
+        a.plot(ux, [y[x == u].mean() for u in ux], "_" if categorical else "-", ms=18, mew=2,
+               lw=1.2, label="mean over the other axes")
     bad = sum(1 for r in rows if r.get("status") != "ok")
     a.set_title(title + (f"  ({bad} not ok)" if bad else ""), fontsize=9)
     a.set_xlabel(axis_label(ax_name), fontsize=9)
@@ -138,10 +140,11 @@ def sweep_figure(rows: Sequence[Mapping], ax_name: str, foms: Sequence[tuple[str
     fig, axs = plt.subplots(nrow, ncol, figsize=(5.4 * ncol, 3.3 * nrow), squeeze=False)
     for k, (col, title) in enumerate(foms):
         a = axs[k // ncol][k % ncol]
-        _panel(a, rows, xs, col, title, ax_name)
+        _panel(a, rows, xs, col, title, ax_name, cats is not None)
         _format_x(a, xs, cats)
     for k in range(len(foms), nrow * ncol):
         axs[k // ncol][k % ncol].axis("off")
+    axs[0][0].legend(fontsize=7, loc="best")
     fig.tight_layout()
     return fig
 
