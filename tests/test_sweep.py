@@ -562,3 +562,20 @@ class TestDask:
         res = box["res"]
         assert res.counts == {"ok": 4}
         assert all(not r["worker"].endswith(f":{killed}") for r in res.rows)
+
+    def test_sigterm_on_dask_interrupts_and_resumes(self, tmp_path):
+        from formlearn_sym.sweep import SweepInterrupted
+
+        spec = sweep_spec_from_dict({**LONG_LEARN,
+                                     "grid": [{"path": "gains.Gamma", "values": [5.0, 20.0]}]})
+        watcher = signal_when_running(tmp_path, signal.SIGTERM)
+        with pytest.raises(SweepInterrupted) as exc:
+            run_sweep(spec, tmp_path, workers=2, progress=False, plots=False, log=lambda *a: None)
+        watcher.join()
+        assert exc.value.signum == signal.SIGTERM and exc.value.exit_code == 143
+        rows = read_table(tmp_path / "sweep.csv")
+        assert "interrupted" in [r["status"] for r in rows]
+        assert {r["status"] for r in rows} <= {"interrupted", "pending", "ok"}
+        again = run_sweep(spec, tmp_path, workers=2, progress=False, plots=False, log=lambda *a: None)
+        assert again.counts == {"ok": 2}
+        assert again.n_run == sum(r["status"] != "ok" for r in rows)
