@@ -86,6 +86,14 @@ def _write_results(path: Path, phases: dict[str, SimulationResult]) -> None:
 STEPS: tuple[str, ...] = ("learn", "reuse", "baseline")
 
 
+def _select_steps(steps: Sequence[str] | None, baseline: bool) -> tuple[str, ...]:
+    """The phases to run: ``steps`` (a prefix of :data:`STEPS`) or, without it, ``baseline``'s."""
+    chosen = tuple(steps) if steps is not None else STEPS[:3 if baseline else 2]
+    if chosen not in (STEPS[:1], STEPS[:2], STEPS):
+        raise ValueError(f"steps must be a prefix of {STEPS}, got {chosen}")
+    return chosen
+
+
 def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None = None,
                  experience_duration: float | None = None, progress: bool = True,
                  figures: bool = True, baseline: bool = True, log=print,
@@ -127,9 +135,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     DivergenceError
         If the learning or experience phase diverges; the partial files are written first.
     """
-    steps = tuple(steps) if steps is not None else STEPS[:3 if baseline else 2]
-    if steps not in (STEPS[:1], STEPS[:2], STEPS):
-        raise ValueError(f"steps must be a prefix of {STEPS}, got {steps}")
+    steps = _select_steps(steps, baseline)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sc = scenario

@@ -579,3 +579,12 @@ class TestDask:
         again = run_sweep(spec, tmp_path, workers=2, progress=False, plots=False, log=lambda *a: None)
         assert again.counts == {"ok": 2}
         assert again.n_run == sum(r["status"] != "ok" for r in rows)
+
+
+@pytest.mark.parametrize("steps", [("reuse",), ("learn", "baseline"), ("baseline", "reuse", "learn"), ()])
+def test_pipeline_steps_are_a_prefix(scaled, tmp_path, steps):
+    from formlearn_sym.pipeline import run_pipeline
+
+    with pytest.raises(ValueError, match="prefix"):
+        run_pipeline(scaled, tmp_path, steps=steps)
+    assert not any(tmp_path.iterdir())  # refused before anything is written
