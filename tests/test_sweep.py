@@ -424,7 +424,8 @@ def synthetic_rows():
                 rows.append({"status": "ok", "Gamma": g, "graph": graph, "seed": seed,
                              "learning.tracking_rms.max": 0.1 / g + 0.01 * seed,
                              "experience.tracking_rms.max": 0.2 / g,
-                             "experience.ratio_to_learning.max": 1.5 + 0.1 * seed})
+                             "experience.ratio_to_learning.max": 1.5 + 0.1 * seed,
+                             "learning.approx_rel_rms.max": 0.9999995 - 1e-7 * seed})
     rows[-1]["status"] = "diverged"
     return rows
 
@@ -461,6 +462,8 @@ class TestPlots:
             assert not [t for t in ax.get_xticklabels(minor=True) if t.get_text()]
             assert ax.get_xlabel() == "Gamma (Γ, eq. 17)" and "RMS error (m)" == ax.get_ylabel()
             assert "(1 not ok)" in ax.get_title()
+            # values near 1 (approx_rel_rms): no "1e-7+9.99999e-1" offset text over the title
+            assert all(a.yaxis.get_offset_text().get_text() == "" for a in fig.axes)
         finally:
             plt.close(fig)
 

@@ -117,6 +117,8 @@ def _panel(a, rows, xs, col: str, title: str, ax_name: str, categorical: bool) -
     a.set_title(title + (f"  ({bad} not ok)" if bad else ""), fontsize=9)
     a.set_xlabel(axis_label(ax_name), fontsize=9)
     a.set_ylabel(next((v for k, v in _Y_LABELS.items() if k in col), ""), fontsize=9)
+    # no "1e-6+9.9999e-1" offset above the panel (it collides with the title): full values
+    a.ticklabel_format(axis="y", useOffset=False)
     a.grid(alpha=0.3)
 
 

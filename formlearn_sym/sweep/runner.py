@@ -56,6 +56,8 @@ LOCAL_CLUSTER_OPTIONS: dict[str, Any] = {
     "scheduler_kwargs": {"dashboard": False, "dashboard_address": "127.0.0.1:0"},
 }
 
+_INTERRUPTED_MESSAGE = "interrupted before the point ended; it runs again when the sweep resumes"
+
 _STOP_SIGNALS = tuple(getattr(signal, s) for s in ("SIGTERM", "SIGHUP") if hasattr(signal, s))
 
 
@@ -180,7 +182,7 @@ def run_point(payload: Mapping[str, Any]) -> dict:
         rec["status"] = "ok"
     except KeyboardInterrupt:
         rec["status"] = "interrupted"
-        rec["message"] = "interrupted before the point ended; it runs again when the sweep resumes"
+        rec["message"] = _INTERRUPTED_MESSAGE
     except DivergenceError as exc:
         rec["status"] = "diverged"
         rec["message"] = str(exc)
@@ -240,19 +242,18 @@ def read_record(pdir: Path, key: str, warn: Callable[[str], None]) -> dict | Non
 
 # ----------------------------------------------------------------------------- runners
 
-def _run_serial(payloads, on_result, on_ready) -> None:
-    on_ready()
+def _run_serial(payloads, progress: "_Progress") -> None:
+    progress.start()
     for p in payloads:
         rec = run_point(p)
-        on_result(rec)
+        progress(rec)
         if rec["status"] == "interrupted":
             raise KeyboardInterrupt
 
 
 def _failed_record(key: str, exc: BaseException | None, status: str | None = None) -> dict:
     status = status or ("killed" if type(exc).__name__ == "KilledWorker" else "error")
-    msg = f"{type(exc).__name__}: {exc}" if exc is not None else \
-        "interrupted before the point ended; it runs again when the sweep resumes"
+    msg = f"{type(exc).__name__}: {exc}" if exc is not None else _INTERRUPTED_MESSAGE
     return {"key": key, "status": status, "message": msg, "diagnosis": None, "summary": {},
             "wall_s": None, "cpu_s": None, "worker": ""}
 
@@ -306,14 +307,15 @@ def _gather(client, payloads, on_result) -> None:
         raise
 
 
-def _run_dask(payloads, on_result, on_ready, scheduler, workers, client, log) -> None:
+def _run_dask(payloads, progress: "_Progress", scheduler, workers, client, log) -> None:
     own: list = []
     try:
         if client is None:
             client, own = _connect(scheduler, workers, log)
-        on_ready()  # the progress bar starts below the cluster's line
-        _gather(client, payloads, on_result)
+        progress.start()  # below the cluster's line
+        _gather(client, payloads, progress)
     finally:
+        progress.close()  # before the cluster closes and its workers log their exit
         for obj in own:
             with contextlib.suppress(Exception):
                 obj.close()
@@ -402,6 +404,7 @@ class _Progress:
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+            self.bar = None
 
 
 def _write_sweep_json(spec: SweepSpec, points: list[SweepPoint], out: Path) -> None:
@@ -481,9 +484,9 @@ def _sweep(spec, out, scheduler, workers, client, serial, force, progress, plots
     rows: list[dict] = []
     try:
         if payloads and serial:
-            _run_serial(payloads, prog, prog.start)
+            _run_serial(payloads, prog)
         elif payloads:
-            _run_dask(payloads, prog, prog.start, scheduler, workers, client, log)
+            _run_dask(payloads, prog, scheduler, workers, client, log)
     finally:
         prog.close()
         empty = {"status": "pending", "message": "", "summary": {}}

@@ -19,7 +19,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import ScenarioError
-from ..scenario import PRESETS, Hydrodynamics, load_preset, load_scenario, scenario_from_dict, scenario_to_dict
+from ..scenario import (PRESETS, Hydrodynamics, load_preset, load_scenario, scenario_from_dict,
+                        scenario_to_dict)
 from ..tomlio import (check_keys, did_you_mean, load_toml_file, read_bool, read_integer, read_number,
                       read_string)
 from .paths import resolve_path, set_path
