@@ -17,7 +17,7 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -26,13 +26,14 @@ from .errors import DivergenceError, Interrupted, OutputError
 from .io import atomic_savez, atomic_write_json, atomic_write_text
 from .learning import Knowledge, learn, reuse
 from .metrics import approximation_rel_rms, observer_error_final, tracking_rms, weight_drift
+from .network import Network
 from .outdir import (OutputLock, commit_run_set, new_staging_dir, prepare_output_dir,
                      remove_stale_staging, resume_commit)
 from .scenario import Scenario, scenario_to_dict
 from .signals import signal_name, signal_of
 from .simulate import SimulationResult
 
-__all__ = ["RunOutput", "run_pipeline", "phase_summary", "format_summary", "RUN_FILES"]
+__all__ = ["STEPS", "RunOutput", "run_pipeline", "phase_summary", "format_summary", "RUN_FILES"]
 
 #: What a run writes into its folder; only these names are replaced (or moved to
 #: ``previous/``) by the next run, anything else in the folder is left alone.
@@ -90,9 +91,24 @@ def _write_results(path: Path, phases: dict[str, SimulationResult]) -> None:
     atomic_savez(path, arrays)
 
 
+#: The phases :func:`run_pipeline` can run, in this order: learning (16)(17) with the
+#: averaging (24), the experience controller (27) with W̄, the baseline (27) with W̄ = 0.
+STEPS: tuple[str, ...] = ("learn", "reuse", "baseline")
+
+
+def _select_steps(steps: Sequence[str] | None, baseline: bool) -> tuple[str, ...]:
+    """The phases to run: ``steps`` (a prefix of :data:`STEPS`) or, without it, ``baseline``'s."""
+    chosen = tuple(steps) if steps is not None else STEPS[:3 if baseline else 2]
+    if chosen not in (STEPS[:1], STEPS[:2], STEPS):
+        raise ValueError(f"steps must be a prefix of {STEPS}, got {chosen}")
+    return chosen
+
+
 def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None = None,
                  experience_duration: float | None = None, progress: bool = True,
-                 figures: bool = True, baseline: bool = True, log=print) -> RunOutput:
+                 figures: bool = True, baseline: bool = True, log=print,
+                 steps: Sequence[str] | None = None,
+                 networks: Mapping[str, Network] | None = None) -> RunOutput:
     """Learn, store and reuse; write all outputs into ``out_dir``.
 
     Parameters
@@ -109,9 +125,16 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     figures : bool
         Write ``figures/*.png``.
     baseline : bool
-        Also run (27) with W̄ = 0.
+        Also run (27) with W̄ = 0 (when ``steps`` is not given).
     log : callable
         Where progress lines go.
+    steps : sequence of str, optional
+        The phases to run, a prefix of :data:`STEPS`: ``("learn",)``, ``("learn", "reuse")``
+        or all three (the default, or the first two when ``baseline`` is false). Without
+        ``"reuse"`` no figures are written.
+    networks : mapping, optional
+        Prebuilt networks by mode (``"learning"``, ``"experience"``) to run the phases on
+        instead of building them; the experience network serves (27) and its baseline.
 
     Returns
     -------
@@ -132,6 +155,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     previous ones, and the previous run, if it was complete, is kept in
     ``out_dir/previous/``. A second run into the same folder meanwhile is refused.
     """
+    steps = _select_steps(steps, baseline)
     out = prepare_output_dir(out_dir)
     with OutputLock(out, "formlearn run"):
         resume_commit(out)
@@ -139,7 +163,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
         stage = new_staging_dir(out)
         try:
             result = _staged(scenario, stage, duration, experience_duration, progress, figures,
-                             baseline, log)
+                             steps, networks or {}, log)
         except OSError as exc:
             # cannot even stage (full disk, quota): leave the folder as it was
             shutil.rmtree(stage, ignore_errors=True)
@@ -174,7 +198,7 @@ def _commit(out: Path, stage: Path) -> None:
 
 
 def _staged(scenario: Scenario, out: Path, duration, experience_duration, progress, figures,
-            baseline, log) -> RunOutput:
+            steps, nets, log) -> RunOutput:
     sc = scenario
     periods = sc.phases.metric_periods
     t_learn = float(duration if duration is not None else sc.phases.learning_s)
@@ -190,13 +214,15 @@ def _staged(scenario: Scenario, out: Path, duration, experience_duration, progre
         "experience_s": t_exp,
         "status": "running",
     }
+    if "reuse" not in steps:
+        del summary["experience_s"]
     files: list[Path] = []
     atomic_write_text(out / "scenario.json", json.dumps(scenario_to_dict(sc), indent=2))
     atomic_write_json(out / "summary.json", summary)
     phases: dict[str, SimulationResult] = {}
     try:
-        return _run(sc, out, t_learn, t_exp, periods, progress, figures, baseline, log, summary,
-                    files, phases)
+        return _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, dict(nets),
+                    log, summary, files, phases)
     except (KeyboardInterrupt, SystemError) as exc:
         if isinstance(exc, SystemError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
             raise  # a real SystemError; a Ctrl-C inside CasADi's SWIG layer surfaces as this one
@@ -221,12 +247,12 @@ def _interrupted(name: str, res: SimulationResult, summary: dict, phases: dict, 
         raise KeyboardInterrupt
 
 
-def _run(sc, out, t_learn, t_exp, periods, progress, figures, baseline, log, summary, files,
+def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, summary, files,
          phases) -> RunOutput:
 
     log(f"[formlearn] {sc.name}: learning phase (16)(17), {t_learn:g} s simulated")
     t0 = time.perf_counter()
-    run = learn(sc, t_learn, progress=progress)
+    run = learn(sc, t_learn, progress=progress, network=nets.get("learning"))
     lres = run.result
     _interrupted("learning", lres, summary, phases, periods)
     summary["learning"] = phase_summary(lres, periods)
@@ -250,20 +276,27 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, baseline, log, sum
     summary["learning"]["window"] = list(know.window)
     summary["learning"]["W_bar_norm"] = np.linalg.norm(know.W_bar, axis=1).tolist()
     _write_results(out / "results.npz", phases)
+    if "reuse" not in steps:
+        summary["status"] = "ok"
+        summary["wall_s"] = {"learning": summary["learning"]["wall_s"]}
+        atomic_write_json(out / "summary.json", summary)
+        return RunOutput(summary, lres, None, None, know, out,
+                         files + [out / "results.npz", out / "summary.json"])
     atomic_write_json(out / "summary.json", summary)
 
     log(f"[formlearn] {sc.name}: experience phase (27) with W_bar, {t_exp:g} s simulated")
     t0 = time.perf_counter()
-    eres = reuse(sc, know, t_exp, progress=progress)
+    eres = reuse(sc, know, t_exp, progress=progress, network=nets.get("experience"))
     _interrupted("experience", eres, summary, phases, periods)
     summary["experience"] = phase_summary(eres, periods)
     summary["experience"]["wall_s"] = time.perf_counter() - t0
     phases["experience"] = eres
     zres = None
-    if baseline and eres.ok:
+    if "baseline" in steps and eres.ok:
         log(f"[formlearn] {sc.name}: baseline (27) with W_bar = 0, {t_exp:g} s simulated")
         t0 = time.perf_counter()
-        zres = reuse(sc, np.zeros_like(know.W_bar), t_exp, progress=progress)
+        zres = reuse(sc, np.zeros_like(know.W_bar), t_exp, progress=progress,
+                     network=nets.get("experience"))
         _interrupted("experience_zero", zres, summary, phases, periods)
         summary["experience_zero"] = phase_summary(zres, periods)
         summary["experience_zero"]["wall_s"] = time.perf_counter() - t0
