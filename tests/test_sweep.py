@@ -94,11 +94,11 @@ def write_spec(path, **extra):
 
 def signal_when_running(out, signum, delay=1.0, timeout=120.0):
     """A thread that sends ``signum`` to this process ``delay`` s after a point of the sweep
-    in ``out`` has started (its summary.json says "running")."""
+    in ``out`` has started (its summary.json, in the run's staging folder, says "running")."""
     def watch():
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            for f in Path(out).glob("points/*/summary.json"):
+            for f in Path(out).glob("points/*/.formlearn-staging-*/summary.json"):
                 try:
                     if json.loads(f.read_text())["status"] == "running":
                         time.sleep(delay)
