@@ -1,0 +1,61 @@
+"""At sea, beyond the paper: thrust limits, ocean current, waves and navigation noise.
+
+Self-contained building blocks (named CasADi Functions and seeded signal generators) with
+their settings; every option is off by default. ``docs/at_sea.md`` gives the physics and
+how the blocks enter the network, the firmware step and the SIL.
+"""
+
+from .actuators import (
+    SMOOTH_MAX_ERROR,
+    actuator_function,
+    actuator_rate,
+    anti_windup_function,
+    anti_windup_rates,
+    saturate,
+    saturation_fraction,
+    saturation_function,
+    smooth_saturate,
+)
+from .current import (
+    CurrentSignal,
+    current_body,
+    current_body_rate,
+    current_signal,
+    plant_with_current_function,
+    relative_velocity,
+)
+from .gauss_markov import ar1_coefficient, gauss_markov_sequence, stream
+from .navigation import CHANNELS, NoiseTable, hold_index, noise_table, sampled_signal_function
+from .settings import (
+    INTERPOLATIONS,
+    SPECTRA,
+    TOML_FIELDS,
+    Actuators,
+    Current,
+    NavigationNoise,
+    SeaSettings,
+    Waves,
+)
+from .waves import (
+    WaveTrain,
+    jonswap,
+    pierson_moskowitz,
+    pierson_moskowitz_variance,
+    wave_force,
+    wave_force_function,
+    wave_train,
+)
+
+__all__ = [
+    "SMOOTH_MAX_ERROR", "actuator_function", "actuator_rate", "anti_windup_function",
+    "anti_windup_rates", "saturate", "saturation_fraction", "saturation_function",
+    "smooth_saturate",
+    "CurrentSignal", "current_body", "current_body_rate", "current_signal",
+    "plant_with_current_function", "relative_velocity",
+    "ar1_coefficient", "gauss_markov_sequence", "stream",
+    "CHANNELS", "NoiseTable", "hold_index", "noise_table", "sampled_signal_function",
+    "INTERPOLATIONS", "SPECTRA", "TOML_FIELDS", "Actuators", "Current", "NavigationNoise",
+    "SeaSettings", "Waves",
+    "WaveTrain", "jonswap", "pierson_moskowitz", "pierson_moskowitz_variance", "wave_force",
+    "wave_force_function", "wave_train",
+]

@@ -1,0 +1,194 @@
+"""Wave force: a time-varying generalized force τ_w(t) per axis, a sum of sinusoids.
+
+    τ_w,k(t) = Σ_j a_kj cos(ω_j t + φ_kj),      k = X (N), Y (N), N (N·m)
+
+with amplitudes a_kj, angular frequencies ω_j (rad/s) and seeded phases φ_kj. It enters
+the plant (1) as an external force: M ν̇ + C ν + D ν + Δ = τ + τ_w.
+
+From a spectrum
+---------------
+A wave-elevation spectrum S(ω) (m²·s/rad) sampled on K bins of width Δω_j gives the
+elevation ζ(t) = Σ_j A_j cos(ω_j t + φ_j) with A_j = √(2 S(ω_j) Δω_j), so that
+Var ζ = Σ_j A_j²/2 → ∫ S dω as Δω → 0. The force is a **simple linear force model**,
+not a seakeeping RAO: τ_w,k = G_k ζ(t) with a stated gain G_k per axis (N/m, N/m,
+N·m/m), the same phase on every axis (one wave train drives all three). Two spectra on
+significant wave height H_s (m) and peak period T_p (s), ω_p = 2π/T_p:
+
+* Pierson–Moskowitz (two-parameter, ITTC form):
+  S(ω) = (5/16) H_s² ω_p⁴ ω⁻⁵ exp(−(5/4)(ω_p/ω)⁴); ∫_a^b S dω =
+  (H_s²/16)[exp(−(5/4)(ω_p/b)⁴) − exp(−(5/4)(ω_p/a)⁴)], in total H_s²/16.
+* JONSWAP: S_J(ω) = (1 − 0.287 ln γ) S_PM(ω) γ^{exp(−(ω − ω_p)²/(2 s² ω_p²))},
+  s = 0.07 for ω ≤ ω_p, 0.09 above; the factor keeps the variance ≈ H_s²/16.
+
+Bins are equal on [ω_lo, ω_hi] = ``omega_range`` × ω_p with ω_j the bin midpoint. Equal
+spacing makes the sum periodic with period 2π/Δω; choose K so that exceeds the run.
+
+The CasADi Function takes the parameters as inputs (``amplitude``, ``omega``, ``phase``),
+not baked in: the network can carry them in its parameter vector p, so one integrator
+(and one compiled library) serves every chunk, every seed and every sea state of a
+sweep; only the time t must be absolute (chunk start + integrator time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .gauss_markov import stream
+from .settings import Waves
+
+__all__ = [
+    "wave_force",
+    "wave_force_function",
+    "pierson_moskowitz",
+    "jonswap",
+    "pierson_moskowitz_variance",
+    "WaveTrain",
+    "wave_train",
+]
+
+
+def wave_force(t, amplitude, omega, phase):
+    """τ_w(t) = Σ_j a_kj cos(ω_j t + φ_kj), per axis k (CasADi or NumPy scalars/arrays).
+
+    Parameters
+    ----------
+    t : scalar
+        Time (s).
+    amplitude : (3, K)
+        Force amplitudes a_kj (N, N, N·m).
+    omega : (K) or (1, K)
+        Angular frequencies ω_j (rad/s).
+    phase : (3, K)
+        Phases φ_kj (rad).
+    """
+    if isinstance(amplitude, np.ndarray):
+        om = np.asarray(omega, float).reshape(1, -1)
+        return np.sum(amplitude * np.cos(om * t + phase), axis=1)
+    om = ca.reshape(omega, 1, omega.numel())
+    arg = ca.repmat(om * t, 3, 1) + phase
+    return ca.sum2(amplitude * ca.cos(arg))
+
+
+def wave_force_function(n_components: int, name: str = "wave_force") -> ca.Function:
+    """``wave_force(t, amplitude[3×K], omega[K], phase[3×K]) -> (tau_w[3])``.
+
+    Parameters as inputs keep one integrator reusable across chunks and sea states.
+
+    Parameters
+    ----------
+    n_components : int
+        K, the number of sinusoids.
+    name : str
+        Function name.
+    """
+    K = int(n_components)
+    t = ca.SX.sym("t")
+    A, w, ph = ca.SX.sym("amplitude", 3, K), ca.SX.sym("omega", K), ca.SX.sym("phase", 3, K)
+    return ca.Function(name, [t, A, w, ph], [wave_force(t, A, w, ph)],
+                       ["t", "amplitude", "omega", "phase"], ["tau_w"])
+
+
+def pierson_moskowitz(omega, Hs: float, Tp: float):
+    """Pierson–Moskowitz elevation spectrum S(ω) (m²·s/rad) on H_s (m), T_p (s)."""
+    w = np.asarray(omega, float)
+    wp = 2 * np.pi / Tp
+    return 5.0 / 16.0 * Hs**2 * wp**4 * w**-5.0 * np.exp(-1.25 * (wp / w) ** 4)
+
+
+def pierson_moskowitz_variance(a: float, b: float, Hs: float, Tp: float) -> float:
+    """Exact ∫_a^b S_PM(ω) dω (m²), for checking a sampled spectrum."""
+    wp = 2 * np.pi / Tp
+    return Hs**2 / 16.0 * (np.exp(-1.25 * (wp / b) ** 4) - np.exp(-1.25 * (wp / a) ** 4))
+
+
+def jonswap(omega, Hs: float, Tp: float, gamma: float = 3.3):
+    """JONSWAP elevation spectrum (m²·s/rad): S_PM times the peak enhancement γ^r."""
+    w = np.asarray(omega, float)
+    wp = 2 * np.pi / Tp
+    s = np.where(w <= wp, 0.07, 0.09)
+    r = np.exp(-((w - wp) ** 2) / (2 * s**2 * wp**2))
+    return (1 - 0.287 * np.log(gamma)) * pierson_moskowitz(w, Hs, Tp) * gamma**r
+
+
+@dataclass(frozen=True)
+class WaveTrain:
+    """One seeded realisation of τ_w(t): the parameters of :func:`wave_force_function`.
+
+    Attributes
+    ----------
+    amplitude : (3, K) array
+        a_kj (N, N, N·m).
+    omega : (K,) array
+        ω_j (rad/s).
+    phase : (3, K) array
+        φ_kj (rad).
+    elevation_amplitude : (K,) array or None
+        A_j (m) when sampled from a spectrum.
+    """
+
+    amplitude: np.ndarray
+    omega: np.ndarray
+    phase: np.ndarray
+    elevation_amplitude: np.ndarray | None = None
+
+    @property
+    def n_components(self) -> int:
+        """K."""
+        return int(self.omega.size)
+
+    def force(self, t) -> np.ndarray:
+        """τ_w at times ``t`` (NumPy), shape (n, 3)."""
+        tt = np.atleast_1d(np.asarray(t, float))
+        return np.stack([wave_force(x, self.amplitude, self.omega, self.phase) for x in tt])
+
+    def variance(self) -> np.ndarray:
+        """Σ_j a_kj²/2 per axis: the time-average of τ_w,k² (N², N², N²·m²)."""
+        return 0.5 * np.sum(self.amplitude**2, axis=1)
+
+    def params(self) -> dict[str, np.ndarray]:
+        """Keyword inputs for the Function of :func:`wave_force_function`."""
+        return {"amplitude": self.amplitude, "omega": self.omega, "phase": self.phase}
+
+    def function(self, name: str = "wave_force") -> ca.Function:
+        """``wave_force(t) -> (tau_w[3])`` with this realisation baked in (SIL, plots)."""
+        t = ca.SX.sym("t")
+        expr = wave_force(t, ca.DM(self.amplitude), ca.DM(self.omega), ca.DM(self.phase))
+        return ca.Function(name, [t], [expr], ["t"], ["tau_w"])
+
+
+def wave_train(settings: Waves) -> WaveTrain:
+    """Draw the seeded realisation of ``settings``.
+
+    Given sinusoids: phases φ_kj uniform in [0, 2π), independent per axis
+    (``stream(seed, 0)``). Spectrum: K equal bins on ``omega_range`` × ω_p, A_j from the
+    spectrum at the midpoints, one phase per component shared by the axes
+    (``stream(seed, 0)``), a_kj = G_k A_j.
+
+    Returns
+    -------
+    WaveTrain
+        Empty (K = 0) when the option is off.
+    """
+    rng = stream(settings.seed, 0)
+    if settings.spectrum is None:
+        A = np.asarray(settings.amplitude, float).reshape(-1, 3).T
+        w = np.asarray(settings.frequency, float)
+        ph = rng.uniform(0, 2 * np.pi, A.shape)
+        return WaveTrain(A, w, ph)
+    wp = 2 * np.pi / settings.Tp
+    lo, hi = settings.omega_range
+    K = settings.n_components
+    edges = np.linspace(lo * wp, hi * wp, K + 1)
+    w = 0.5 * (edges[:-1] + edges[1:])
+    dw = np.diff(edges)
+    if settings.spectrum == "pierson-moskowitz":
+        S = pierson_moskowitz(w, settings.Hs, settings.Tp)
+    else:
+        S = jonswap(w, settings.Hs, settings.Tp, settings.gamma)
+    elev = np.sqrt(2 * S * dw)
+    ph1 = rng.uniform(0, 2 * np.pi, K)
+    A = np.asarray(settings.gain, float)[:, None] * elev[None, :]
+    return WaveTrain(A, w, np.tile(ph1, (3, 1)), elev)
