@@ -1,0 +1,215 @@
+"""What CVODES needs from a sampled signal: stop at the hold edges, or integrate a smooth one.
+
+A sample-and-hold signal jumps at every sample time t_k. A multistep method that does not
+know where the jumps are treats each as a sudden change of the solution's derivatives:
+it rejects steps until the step is small enough to pass the jump within the tolerance,
+and then restarts with a low order — or, with a step longer than the sample period, it
+samples the signal at a few points and steps over edges without noticing. This module
+measures the options on a problem with an exact answer, the first-order system
+
+    ẋ = −a x + c + σ n(t),      x(0) = 0,
+
+driven by seeded white samples n_k ~ N(0, 1) at f_s (the navigation noise's structure)
+on top of a constant forcing c (a large smooth state, against which the tolerance is
+measured, carrying a small noise response). With u_k = c + σ n_k the exact solution at
+the sample times is the recursion x_{k+1} = φ x_k + (1 − φ) u_k / a (hold),
+φ = e^{−a/f_s}, or x_{k+1} = φ x_k + [(1 − φ) u_k + s_k (h − (1 − φ)/a)]/a with
+s_k = (u_{k+1} − u_k) f_s (linear interpolation, h = 1/f_s). Strategies:
+
+``hold_stop``
+    The held value is a parameter and the integration stops at every edge: one
+    integrator over [0, h] called once per sample (the run's chunk boundaries placed at
+    the sample times). Exact signal; every interval starts CVODES afresh.
+``hold_through``
+    One integration over the whole span with the held table inside the right-hand side
+    (zero-order lookup); CVODES is not told where the edges are.
+``hold_u``
+    CasADi's piecewise-constant integrator input ``u`` on the sample grid.
+``linear_through``
+    The samples interpolated linearly (a continuous signal, kinks at t_k), one
+    integration over the whole span.
+
+:func:`measure_edges` returns, per strategy, the largest error at the sample times against
+the exact recursion relative to the RMS of the noise response (the exact solution minus
+its noise-free part c (1 − e^{−at})/a), CVODES' step count, right-hand
+side evaluations, error-test failures and wall time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .gauss_markov import stream
+from .navigation import sampled_signal_function
+
+__all__ = ["STRATEGIES", "EdgeRow", "EdgeMeasurement", "measure_edges"]
+
+#: The strategies of the module docstring, in report order.
+STRATEGIES = ("hold_stop", "hold_through", "hold_u", "linear_through")
+
+
+@dataclass(frozen=True)
+class EdgeRow:
+    """One strategy's result.
+
+    Attributes
+    ----------
+    strategy : str
+    ok : bool
+        False when CVODES failed (``message`` says how).
+    rel_error : float
+        max_k |x(t_k) − x_exact(t_k)| / RMS(x_exact) (nan if failed).
+    nsteps, nfevals, netfails : int
+        CVODES steps, right-hand side evaluations and error-test failures, summed over calls.
+    wall_s : float
+        Wall time of the integration calls (s).
+    message : str
+    """
+
+    strategy: str
+    ok: bool
+    rel_error: float
+    nsteps: int
+    nfevals: int
+    netfails: int
+    wall_s: float
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class EdgeMeasurement:
+    """The measurement of :func:`measure_edges` and its settings."""
+
+    a: float
+    forcing: float
+    sigma: float
+    rate_hz: float
+    duration: float
+    rtol: float
+    atol: float
+    method: str
+    rows: tuple[EdgeRow, ...]
+
+    def row(self, strategy: str) -> EdgeRow:
+        """The row of ``strategy``."""
+        for r in self.rows:
+            if r.strategy == strategy:
+                return r
+        raise KeyError(strategy)
+
+    def table(self) -> str:
+        """A Markdown table of the rows."""
+        head = (f"a = {self.a:g} 1/s, c = {self.forcing:g}, σ = {self.sigma:g}, f_s = {self.rate_hz:g} Hz, {self.duration:g} s, "
+                f"{self.method}, rtol {self.rtol:g}, atol {self.atol:g}\n\n"
+                "| strategy | rel. error | steps | RHS evals | error-test fails | wall (ms) |\n"
+                "|---|---|---|---|---|---|\n")
+        lines = []
+        for r in self.rows:
+            err = f"{r.rel_error:.1e}" if r.ok else f"failed ({r.message})"
+            lines.append(f"| {r.strategy} | {err} | {r.nsteps} | {r.nfevals} | {r.netfails} | "
+                         f"{1e3 * r.wall_s:.0f} |")
+        return head + "\n".join(lines) + "\n"
+
+
+def _options(rtol, atol, method):
+    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000,
+            "disable_internal_warnings": True, "show_eval_warnings": False}
+    if method == "bdf":
+        opts.update({"linear_multistep_method": "bdf", "nonlinear_solver_iteration": "newton"})
+    else:
+        opts.update({"linear_multistep_method": "adams",
+                     "nonlinear_solver_iteration": "functional"})
+    return opts
+
+
+def _stats(integ) -> tuple[int, int, int]:
+    st = integ.stats()
+    return int(st.get("nsteps", 0)), int(st.get("nfevals", 0)), int(st.get("netfails", 0))
+
+
+def measure_edges(a: float = 1.0, rate_hz: float = 10.0, duration: float = 20.0, seed: int = 0,
+                  rtol: float = 1e-6, atol: float = 1e-8, method: str = "bdf",
+                  forcing: float = 0.0, sigma: float = 1.0,
+                  strategies=STRATEGIES) -> EdgeMeasurement:
+    """Run the strategies of the module docstring on ẋ = −a x + n(t).
+
+    Parameters
+    ----------
+    a : float
+        Decay rate (1/s): 1 is slower than the sampling, 50 is the stiffness of the
+        lower layer's K2 loop.
+    rate_hz : float
+        Sample rate f_s (Hz).
+    duration : float
+        Span (s); duration·f_s edges.
+    seed : int
+        Seed of the samples (unit-variance white).
+    forcing, sigma : float
+        c and σ of the problem: c ≫ σ makes the noise response small against the state
+        that sets CVODES' tolerance.
+    rtol, atol : float
+        CVODES tolerances (the project's defaults).
+    method : {"bdf", "adams"}
+    strategies : sequence of str
+
+    Returns
+    -------
+    EdgeMeasurement
+    """
+    h = 1.0 / rate_hz
+    n = int(round(duration * rate_hz))
+    w = forcing + sigma * stream(seed, 0).standard_normal(n + 1)
+    times = h * np.arange(n + 1)
+    grid = times[1:]
+    phi = np.exp(-a * h)
+    exact_hold = np.zeros(n + 1)
+    exact_lin = np.zeros(n + 1)
+    for k in range(n):
+        exact_hold[k + 1] = phi * exact_hold[k] + (1 - phi) / a * w[k]
+        s = (w[k + 1] - w[k]) / h
+        exact_lin[k + 1] = phi * exact_lin[k] + ((1 - phi) * w[k] + s * (h - (1 - phi) / a)) / a
+    opts = _options(rtol, atol, method)
+    x = ca.MX.sym("x")
+    rows = []
+    for strat in strategies:
+        exact = exact_lin if strat == "linear_through" else exact_hold
+        smooth = forcing / a * (1 - np.exp(-a * times[1:]))
+        scale = float(np.sqrt(np.mean((exact[1:] - smooth) ** 2)))
+        t0 = time.perf_counter()
+        try:
+            if strat == "hold_stop":
+                p = ca.MX.sym("p")
+                integ = ca.integrator("edge_stop", "cvodes", {"x": x, "p": p, "ode": -a * x + p},
+                                      0.0, [h], opts)
+                xs, tot = [0.0], np.zeros(3, int)
+                for k in range(n):
+                    xs.append(float(integ(x0=xs[-1], p=w[k])["xf"]))
+                    tot += _stats(integ)
+                got, (ns, nf, ne) = np.array(xs[1:]), tot
+            elif strat == "hold_u":
+                u = ca.MX.sym("u")
+                integ = ca.integrator("edge_u", "cvodes", {"x": x, "u": u, "ode": -a * x + u},
+                                      0.0, grid, opts)
+                got = np.array(integ(x0=0.0, u=w[None, :n])["xf"]).ravel()
+                ns, nf, ne = _stats(integ)
+            else:
+                interp = "hold" if strat == "hold_through" else "linear"
+                sig = sampled_signal_function(times, w[:, None], rate_hz, interp)
+                t = ca.MX.sym("t")
+                integ = ca.integrator("edge_through", "cvodes",
+                                      {"x": x, "t": t, "ode": -a * x + sig(t)}, 0.0, grid, opts)
+                got = np.array(integ(x0=0.0)["xf"]).ravel()
+                ns, nf, ne = _stats(integ)
+        except RuntimeError as exc:
+            msg = "CV_ERR_FAILURE" if "CV_ERR_FAILURE" in str(exc) else str(exc).splitlines()[-1][:60]
+            rows.append(EdgeRow(strat, False, float("nan"), *_stats(integ),
+                                time.perf_counter() - t0, msg))
+            continue
+        wall = time.perf_counter() - t0
+        err = float(np.max(np.abs(got - exact[1:])) / scale)
+        rows.append(EdgeRow(strat, True, err, int(ns), int(nf), int(ne), wall))
+    return EdgeMeasurement(a, forcing, sigma, rate_hz, duration, rtol, atol, method, tuple(rows))
