@@ -37,6 +37,7 @@ side evaluations, error-test failures and wall time.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -103,7 +104,9 @@ class EdgeMeasurement:
 
     def table(self) -> str:
         """A Markdown table of the rows."""
-        head = (f"a = {self.a:g} 1/s, c = {self.forcing:g}, σ = {self.sigma:g}, f_s = {self.rate_hz:g} Hz, {self.duration:g} s, "
+        what = (f"one agent's loop, |λ|max = {self.a:.3g} 1/s" if math.isnan(self.forcing)
+                else f"a = {self.a:g} 1/s, c = {self.forcing:g}, σ = {self.sigma:g}")
+        head = (f"{what}, f_s = {self.rate_hz:g} Hz, {self.duration:g} s, "
                 f"{self.method}, rtol {self.rtol:g}, atol {self.atol:g}\n\n"
                 "| strategy | rel. error | steps | RHS evals | error-test fails | wall (ms) |\n"
                 "|---|---|---|---|---|---|\n")
@@ -213,3 +216,154 @@ def measure_edges(a: float = 1.0, rate_hz: float = 10.0, duration: float = 20.0,
         err = float(np.max(np.abs(got - exact[1:])) / scale)
         rows.append(EdgeRow(strat, True, err, int(ns), int(nf), int(ne), wall))
     return EdgeMeasurement(a, forcing, sigma, rate_hz, duration, rtol, atol, method, tuple(rows))
+
+
+def measure_edges_agent(scenario, agent_id: int = 2, noise=None, duration: float = 20.0,
+                        rtol: float = 1e-6, atol: float = 1e-8, method: str = "bdf",
+                        strategies=("hold_stop", "hold_through", "linear_through")
+                        ) -> EdgeMeasurement:
+    """The same comparison on one agent's closed lower layer (plant (1) + controller (16)).
+
+    The agent tracks the leader's exact orbit (η_0(t) = first three entries of
+    exp(A0 t) χ0, its derivatives from A0; no observer), with ŴᵀS = 0, starting on the
+    reference; its controller reads η + n_η, ν + n_ν from :func:`noise_table`. There is
+    no closed form, so the reference solution is ``hold_stop`` at rtol 1e-11, atol 1e-12,
+    and the error is taken relative to the RMS of the noise response (that reference
+    minus the noise-free run at the same tight tolerance), over all 6 states.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    agent_id : int
+    noise : NavigationNoise, optional
+        Default: σ_η = (0.05 m, 0.05 m, 0.005 rad), σ_ν = (0.02 m/s, 0.02 m/s,
+        0.002 rad/s), white, held at 10 Hz.
+    duration, rtol, atol, method, strategies
+        As :func:`measure_edges` (``hold_u`` is not offered).
+
+    Returns
+    -------
+    EdgeMeasurement
+        ``a`` is the stiffest closed-loop rate |λ|max of the noise-free loop at t = 0
+        (1/s); ``forcing`` and ``sigma`` are nan.
+    """
+    from ..lower.controller import controller_core_function
+    from ..lower.plant import plant_function
+    from .navigation import noise_table
+    from .settings import NavigationNoise
+
+    noise = noise or NavigationNoise(sigma_eta=(0.05, 0.05, 0.005), sigma_nu=(0.02, 0.02, 0.002))
+    agent = next(a for a in scenario.agents if a.id == agent_id)
+    g = scenario.gains
+    A0 = np.asarray(scenario.leader.A0, float)
+    chi0 = np.asarray(scenario.leader.chi0, float)
+    plant = plant_function(agent)
+    ctrl = controller_core_function(constants={
+        "M": agent.hydro.mass_matrix(), "K1": g.K1, "K2": g.K2, "offset": agent.offset,
+        "WS": np.zeros(3)})
+    tab = noise_table(noise, [agent_id], duration)
+    h = 1.0 / noise.rate_hz
+    n = tab.time.size - 1
+    grid = tab.time[1:]
+
+    # the leader's exact orbit as an expression of t: exp(A0 t) chi0 by eigen-decomposition
+    t = ca.MX.sym("t")
+    lam, V = np.linalg.eig(A0)
+    c = np.linalg.solve(V, chi0)
+    re_parts = []
+    for k in range(6):
+        expr = 0
+        for j in range(6):
+            coef = V[k, j] * c[j]
+            expr = expr + coef.real * ca.exp(lam[j].real * t) * ca.cos(lam[j].imag * t) \
+                - coef.imag * ca.exp(lam[j].real * t) * ca.sin(lam[j].imag * t)
+        re_parts.append(expr)
+    chi_t = ca.vertcat(*re_parts)
+    ref = chi_t[0:3]
+    ref_dot = ca.mtimes(ca.DM(A0), chi_t)[0:3]
+    ref_ddot = ca.mtimes(ca.DM(A0 @ A0), chi_t)[0:3]
+
+    x = ca.MX.sym("x", 6)
+    nz = ca.MX.sym("noise", 6)
+
+    def ode(noise_expr):
+        eta, nu = x[0:3], x[3:6]
+        meas = noise_expr
+        tau = ctrl(eta=eta + meas[0:3], nu=nu + meas[3:6], eta_ref=ref, eta_ref_dot=ref_dot,
+                   eta_ref_ddot=ref_ddot)["tau"]
+        ed, nd = plant(eta, nu, tau)
+        return ca.vertcat(ed, nd)
+
+    chi_ref0 = chi0
+    x0 = np.r_[chi_ref0[0:3] + np.asarray(agent.offset), chi_ref0[3:6]]
+    # x0 starts on the reference: eta = eta_0 + d, nu = alpha(0) = J^T eta_0_dot
+    psi0 = x0[2]
+    Jt = np.array([[np.cos(psi0), np.sin(psi0), 0], [-np.sin(psi0), np.cos(psi0), 0], [0, 0, 1]])
+    x0[3:6] = Jt @ (A0 @ chi0)[0:3]
+
+    def run(strategy, rt, at, values):
+        opts = _options(rt, at, method)
+        total = np.zeros(3, int)
+        if strategy == "hold_stop":
+            tl = ca.MX.sym("tl")
+            t0p = ca.MX.sym("t0")
+            f = ca.Function("f", [x, t, nz], [ode(nz)])
+            integ = ca.integrator("agent_stop", "cvodes",
+                                  {"x": x, "t": tl, "p": ca.vertcat(t0p, nz),
+                                   "ode": f(x, t0p + tl, nz)}, 0.0, [h], opts)
+            xs = [x0]
+            for k in range(n):
+                xs.append(np.array(integ(x0=xs[-1], p=np.r_[tab.time[k], values[k]])["xf"]).ravel())
+                total += _stats(integ)
+            return np.array(xs[1:]), total
+        interp = "hold" if strategy == "hold_through" else "linear"
+        sig = sampled_signal_function(tab.time, values, noise.rate_hz, interp)
+        integ = ca.integrator("agent_through", "cvodes", {"x": x, "t": t, "ode": ode(sig(t))},
+                              0.0, grid, opts)
+        X = np.array(integ(x0=x0)["xf"]).T
+        return X, np.array(_stats(integ))
+
+    vals = tab.values[:, 0, :]
+    exact, _ = run("hold_stop", 1e-11, 1e-12, vals)
+    quiet, _ = run("hold_stop", 1e-11, 1e-12, np.zeros_like(vals))
+    exact_lin = run("linear_through", 1e-11, 1e-12, vals)[0] if "linear_through" in strategies else None
+    scale = float(np.sqrt(np.mean((exact - quiet) ** 2)))
+    rows = []
+    for strat in strategies:
+        t0 = time.perf_counter()
+        try:
+            X, (ns, nf, ne) = run(strat, rtol, atol, vals)
+        except RuntimeError as exc:
+            rows.append(EdgeRow(strat, False, float("nan"), 0, 0, 0, time.perf_counter() - t0,
+                                str(exc).splitlines()[-1][:60]))
+            continue
+        wall = time.perf_counter() - t0
+        ref_sol = exact_lin if strat == "linear_through" else exact
+        rows.append(EdgeRow(strat, True, float(np.max(np.abs(X - ref_sol)) / scale), int(ns),
+                            int(nf), int(ne), wall))
+    jac = ca.Function("loop_jacobian", [x, t], [ca.jacobian(ode(ca.DM.zeros(6)), x)])
+    stiff = float(np.max(np.abs(np.linalg.eigvals(np.array(jac(x0, 0.0))))))
+    return EdgeMeasurement(stiff, float("nan"), float("nan"), noise.rate_hz, duration, rtol, atol,
+                           method, tuple(rows))
+
+
+__all__ += ["measure_edges_agent"]
+
+
+def main() -> None:
+    """Print the measurement tables of docs/at_sea.md (``python -m formlearn_sym.sea.edges``)."""
+    from ..scenario import load_preset
+    from .settings import NavigationNoise
+
+    for a in (1.0, 50.0):
+        for c, s in ((0.0, 1.0), (a, 1e-3)):
+            print(measure_edges(a=a, forcing=c, sigma=s).table())
+    sc = load_preset("scaled")
+    print(measure_edges_agent(sc).table())
+    print(measure_edges_agent(sc, rtol=1e-8, atol=1e-10).table())
+    small = NavigationNoise(sigma_eta=(5e-4, 5e-4, 5e-5), sigma_nu=(2e-4, 2e-4, 2e-5))
+    print(measure_edges_agent(sc, noise=small).table())
+
+
+if __name__ == "__main__":
+    main()
