@@ -36,7 +36,7 @@ from formlearn_sym.sea import (
     wave_force_function,
     wave_train,
 )
-from formlearn_sym.sea.edges import measure_edges
+from formlearn_sym.sea.edges import measure_edges, measure_edges_agent
 
 RT = 1e-12  # round-off: every block below is a handful of flops
 
@@ -95,6 +95,12 @@ class TestSaturation:
         # axis 3: (0.2 - 0.5)/0.1 = -3 -> -1
         assert_allclose(_np(out["tau_act_dot"]), [200.0, -30.0, -1.0], rtol=RT)
         assert_allclose(_np(out["delta_tau"]), [-100.0, 3.0, 0.3], rtol=RT)
+        # smooth target: axis 1 aims at 50 tanh(2) = 48.2, still rate-limited; axis 3 at tanh(0.2)
+        out = actuator_function(smooth=True)(tau_cmd=[100.0, -3.0, 0.2], tau_act=[0.0, 0.0, 0.5],
+                                             tau_max=[50.0, np.inf, 1.0],
+                                             rate_max=[200.0, np.inf, 10.0], T_a=0.1)
+        assert_allclose(_np(out["tau_act_dot"]), [200.0, -30.0, (math.tanh(0.2) - 0.5) / 0.1],
+                        rtol=RT)
 
     def test_anti_windup_cancels_delta_tau(self, scaled):
         rng = np.random.default_rng(3)
@@ -351,6 +357,13 @@ class TestEdges:
         assert m.row("hold_stop").ok and m.row("hold_stop").rel_error < 1e-3
         assert m.row("hold_through").netfails > m.row("hold_stop").netfails
         assert "| hold_stop |" in m.table()
+
+    def test_agent_loop_measurement_runs(self, scaled):
+        # 2 s of one agent's loop; measured over 20 s: hold_stop 5.1e-4 of the noise response
+        m = measure_edges_agent(scaled, duration=2.0, strategies=("hold_stop", "hold_through"))
+        assert all(r.ok for r in m.rows)
+        assert m.row("hold_stop").rel_error < 1e-2
+        assert m.a > 1.0   # the loop's stiffest rate (18.7 1/s on scaled)
 
 
 # ----------------------------------------------------------------------------- settings

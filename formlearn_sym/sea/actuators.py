@@ -148,7 +148,7 @@ def saturation_function(smooth: bool = False, name: str = "saturation") -> ca.Fu
                        ["tau_cmd", "tau_max"], ["tau", "delta_tau"])
 
 
-def actuator_rate(tau_cmd, tau_act, tau_max, rate_max, time_constant):
+def actuator_rate(tau_cmd, tau_act, tau_max, rate_max, time_constant, smooth: bool = False):
     """τ̇_act = clamp((sat(τ_cmd) − τ_act)/T_a, −ρ_max, ρ_max) (module docstring).
 
     Parameters
@@ -161,13 +161,22 @@ def actuator_rate(tau_cmd, tau_act, tau_max, rate_max, time_constant):
         Rate limits ρ_max (N/s, N/s, N·m/s; ``inf``: none).
     time_constant : scalar
         T_a (s), > 0.
+    smooth : bool
+        Saturate the command smoothly (:func:`smooth_saturate`) instead of clamping it.
     """
-    target = saturate(tau_cmd, tau_max)
+    target = (smooth_saturate if smooth else saturate)(tau_cmd, tau_max)
     return saturate((target - tau_act) / time_constant, rate_max)
 
 
-def actuator_function(name: str = "actuator") -> ca.Function:
+def actuator_function(smooth: bool = False, name: str = "actuator") -> ca.Function:
     """The rate-limited actuator lag (3 states per agent) as a Function.
+
+    Parameters
+    ----------
+    smooth : bool
+        How the command is saturated before the lag (clamp or tanh).
+    name : str
+        Function name.
 
     Returns
     -------
@@ -181,7 +190,7 @@ def actuator_function(name: str = "actuator") -> ca.Function:
     tau_max = ca.SX.sym("tau_max", 3)
     rate_max = ca.SX.sym("rate_max", 3)
     T_a = ca.SX.sym("T_a")
-    rate = actuator_rate(tau_cmd, tau_act, tau_max, rate_max, T_a)
+    rate = actuator_rate(tau_cmd, tau_act, tau_max, rate_max, T_a, smooth)
     return ca.Function(name, [tau_cmd, tau_act, tau_max, rate_max, T_a], [rate, tau_act - tau_cmd],
                        ["tau_cmd", "tau_act", "tau_max", "rate_max", "T_a"],
                        ["tau_act_dot", "delta_tau"])
