@@ -338,6 +338,11 @@ class TestNavigation:
         assert_array_equal(np.array(f(2.0)), v[20].T)
         assert_array_equal(np.array(f(5.0)), v[20].T)    # clamped beyond the table
         assert_array_equal(tab.at([0.3, 0.35])[1], v[3])
+        long = noise_table(_nav(rate_hz=50.0), [1], 1300.0)
+        g = long.function()
+        for k in (12345, 64999, 65000):   # t = k / 50 far from 0: round-off in t f_s
+            assert_array_equal(np.array(g(k / 50.0)).ravel(), long.values[k, 0])
+            assert_array_equal(np.array(g(k / 50.0 - 1e-7)).ravel(), long.values[k - 1, 0])
 
     def test_linear_and_table_as_input(self):
         tab = noise_table(_nav(interpolation="linear"), [1], 1.0)

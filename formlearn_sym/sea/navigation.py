@@ -21,9 +21,9 @@ Streams: agent i's noise comes from ``stream(seed, i)`` (all 6 channels), so it 
 depend on the number of agents.
 
 For the simulation the table is a CasADi interpolant of the time t: ``"linear"``
-interpolation, or a zero-order lookup — the linear interpolant evaluated at the last
-sample time t_k = floor(t f_s + 1e-9)/f_s (the 1e-9 of a sample period makes t = t_k
-land on sample k despite round-off in t f_s). The table can be a parameter of the
+interpolation, or a zero-order lookup — the linear interpolant over the sample index
+evaluated at k = floor(t f_s + 1e-9), an integer node, so it returns sample k exactly (the
+1e-9 of a sample period makes t = t_k land on sample k despite round-off in t f_s). The table can be a parameter of the
 Function (``values`` input), so one integrator serves chunks and seeds.
 """
 
@@ -130,7 +130,7 @@ def sampled_signal_function(time: np.ndarray, values: np.ndarray | None, rate_hz
     Parameters
     ----------
     time : (n,) array
-        Uniform sample times t_k = t_0 + k / f_s (s).
+        Uniform sample times t_k = t_0 + k / f_s (s); only t_0 and n are used.
     values : (n, m) array or None
         The samples; None makes them an input ``values`` (m·n, sample-major:
         ``values.ravel()`` of an (n, m) array), so one Function serves any table — give
@@ -150,25 +150,26 @@ def sampled_signal_function(time: np.ndarray, values: np.ndarray | None, rate_hz
     if interpolation not in INTERPOLATIONS:
         raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     time = np.asarray(time, float)
+    n = time.size
     t = ca.MX.sym("t")
-    tc = ca.fmin(ca.fmax(t, time[0]), time[-1])
+    # interpolate in sample-index space s = (t − t_0) f_s: the nodes are the integers, so the
+    # hold's s = k lands exactly on node k and returns that sample bit for bit
+    s = ca.fmin(ca.fmax((t - time[0]) * rate_hz, 0), n - 1)
     if interpolation == "hold":
-        # the linear interpolant evaluated exactly at a node returns that node's value
-        k = ca.floor((tc - time[0]) * rate_hz + _EDGE_GUARD)
-        tc = ca.fmin(time[0] + k / rate_hz, time[-1])
+        s = ca.floor(s + _EDGE_GUARD)
+    index = [np.arange(n, dtype=float)]
     if values is None:
         if shape is None:
             raise ValueError("a table given as an input needs its output shape")
         m = shape[0] * shape[1]
-        itp = ca.interpolant(f"{name}_table", "linear", [time], m)
-        V = ca.MX.sym("values", m * time.size)
-        out = itp(tc, V)
+        itp = ca.interpolant(f"{name}_table", "linear", index, m)
+        V = ca.MX.sym("values", m * n)
+        out = itp(s, V)
         ins, names = [t, V], ["t", "values"]
     else:
-        v = np.asarray(values, float).reshape(time.size, -1)
-        m = v.shape[1]
-        itp = ca.interpolant(f"{name}_table", "linear", [time], v.ravel(order="C"))
-        out = itp(tc)
+        v = np.asarray(values, float).reshape(n, -1)
+        itp = ca.interpolant(f"{name}_table", "linear", index, v.ravel(order="C"))
+        out = itp(s)
         ins, names = [t], ["t"]
     if shape is not None:
         out = ca.reshape(out, shape[0], shape[1])
