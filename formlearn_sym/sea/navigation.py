@@ -23,8 +23,9 @@ depend on the number of agents.
 For the simulation the table is a CasADi interpolant of the time t: ``"linear"``
 interpolation, or a zero-order lookup — the linear interpolant over the sample index
 evaluated at k = floor(t f_s + 1e-9), an integer node, so it returns sample k exactly (the
-1e-9 of a sample period makes t = t_k land on sample k despite round-off in t f_s). The table can be a parameter of the
-Function (``values`` input), so one integrator serves chunks and seeds.
+1e-9 of a sample period makes t = t_k land on sample k despite round-off in t f_s). The
+table can be a parameter of the Function (``values`` input), so one integrator serves
+chunks and seeds.
 """
 
 from __future__ import annotations
