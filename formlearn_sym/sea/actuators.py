@@ -233,6 +233,8 @@ def saturation_fraction(tau: np.ndarray, tau_max: np.ndarray | Sequence[float],
                         tol: float = 1e-9) -> np.ndarray:
     """Fraction of the samples in which each agent's axis sits at its limit.
 
+    On a uniform output grid (the simulation's) this is the fraction of time saturated.
+
     Parameters
     ----------
     tau : (n_samples, N, 3) array

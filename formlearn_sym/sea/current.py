@@ -21,10 +21,10 @@ rigid body and added mass: with ν̇_c = r (dJ/dψ)ᵀ [v_c; 0] = r [v_c,b, −u
 v_c,b the body-frame current) one finds M_RB ν̇_c + C_RB(ν) ν − C_RB(ν_r) ν_r = 0 for the
 3-DOF M_RB, C_RB of eq. (1) (written with C_RB depending on r only; C_RB(ν)ν is the same
 vector in any parametrization), so the rigid-body terms may be written on ν_r. For a
-time-varying current the extra rigid-body term M_RB Jᵀ v̇_c is cancelled by the
-Froude–Krylov force of the accelerating water on a neutrally buoyant hull (ρ∇ = m); we
-keep the model above in that case too (the slowly varying currents here have
-|v̇_c| ≲ 1e-3 m/s²).
+time-varying current an extra rigid-body term M_RB Jᵀ [v̇_c; 0] appears; the Froude–Krylov
+force of the accelerating water, ρ∇ a_water, cancels it for a neutrally buoyant hull
+(ρ∇ = m) whose centre of buoyancy is at its centre of gravity (also in yaw, through the
+m x_g coupling). We keep the model above in that case, i.e. we assume that balance.
 
 The plant's state stays the absolute ν (what the controller measures and what the
 existing state layout holds), so

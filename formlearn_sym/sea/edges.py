@@ -44,8 +44,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..lower.controller import controller_core_function
+from ..lower.plant import plant_function
+from ..scenario import Scenario, load_preset
 from .gauss_markov import stream
-from .navigation import sampled_signal_function
+from .navigation import noise_table, sampled_signal_function
+from .settings import NavigationNoise
 
 __all__ = ["STRATEGIES", "EdgeRow", "EdgeMeasurement", "measure_edges"]
 
@@ -218,7 +222,8 @@ def measure_edges(a: float = 1.0, rate_hz: float = 10.0, duration: float = 20.0,
     return EdgeMeasurement(a, forcing, sigma, rate_hz, duration, rtol, atol, method, tuple(rows))
 
 
-def measure_edges_agent(scenario, agent_id: int = 2, noise=None, duration: float = 20.0,
+def measure_edges_agent(scenario: Scenario, agent_id: int = 2,
+                        noise: NavigationNoise | None = None, duration: float = 20.0,
                         rtol: float = 1e-6, atol: float = 1e-8, method: str = "bdf",
                         strategies=("hold_stop", "hold_through", "linear_through")
                         ) -> EdgeMeasurement:
@@ -247,11 +252,6 @@ def measure_edges_agent(scenario, agent_id: int = 2, noise=None, duration: float
         ``a`` is the stiffest closed-loop rate |λ|max of the noise-free loop at t = 0
         (1/s); ``forcing`` and ``sigma`` are nan.
     """
-    from ..lower.controller import controller_core_function
-    from ..lower.plant import plant_function
-    from .navigation import noise_table
-    from .settings import NavigationNoise
-
     noise = noise or NavigationNoise(sigma_eta=(0.05, 0.05, 0.005), sigma_nu=(0.02, 0.02, 0.002))
     agent = next(a for a in scenario.agents if a.id == agent_id)
     g = scenario.gains
@@ -352,9 +352,6 @@ __all__ += ["measure_edges_agent"]
 
 def main() -> None:
     """Print the measurement tables of docs/at_sea.md (``python -m formlearn_sym.sea.edges``)."""
-    from ..scenario import load_preset
-    from .settings import NavigationNoise
-
     for a in (1.0, 50.0):
         for c, s in ((0.0, 1.0), (a, 1e-3)):
             print(measure_edges(a=a, forcing=c, sigma=s).table())
