@@ -163,6 +163,21 @@ class TestCurrent:
             M = hc.mass(a.hydro)
             assert_allclose(_np(out["F_eff"]), hc.F(a, nu_r) - M @ nu_c_dot, rtol=1e-10, atol=1e-12)
 
+    def test_jacobian_is_the_plant_jacobian_at_relative_velocity(self, agents):
+        # what the Newton block needs: d nu_dot/d nu = (d plant/d nu)(nu_r) + e_r-column of
+        # d nu_c_dot/d r = (dJ/dpsi)^T [v_c; 0]
+        a = agents[3]
+        eta, nu, tau = POINTS[1]
+        v_c = np.array([0.4, 0.1])
+        e, n = ca.SX.sym("e", 3), ca.SX.sym("n", 3)
+        pc = plant_with_current_function(a)(e, n, tau, v_c, np.zeros(2))[1]
+        Jc = np.array(ca.Function("Jc", [e, n], [ca.jacobian(pc, n)])(eta, nu))
+        nu_r = nu - hc.J(eta[2]).T @ np.r_[v_c, 0]
+        Jp = np.array(ca.Function("Jp", [e, n], [ca.jacobian(plant_function(a)(e, n, tau)[1], n)])(
+            eta, nu_r))
+        Jp[:, 2] += hc.dJ(eta[2]).T @ np.r_[v_c, 0]
+        assert_allclose(Jc, Jp, rtol=1e-12, atol=1e-14)
+
     def test_zero_current_is_the_plant_exactly(self, agents):
         for a in agents:
             p, pc = plant_function(a), plant_with_current_function(a)
