@@ -55,7 +55,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..lower.plant import plant_function, rotation, rotation_derivative
+from ..lower.plant import plant_function, rotation, rotation_derivative, unknown_dynamics_function
 from ..scenario import Agent
 from .gauss_markov import ar1_coefficient, gauss_markov_sequence, stream
 from .settings import Current
@@ -115,8 +115,9 @@ def plant_with_current_function(agent: Agent, name: str | None = None) -> ca.Fun
     casadi.Function
         ``plant_current_<id>(eta[3], nu[3], tau[3], v_c[2], v_c_dot[2]) ->
         (eta_dot[3], nu_dot[3], nu_r[3], F_eff[3])``: v_c (m/s) and v̇_c (m/s²) in the
-        earth frame; ``nu_r`` the relative velocity; ``F_eff`` = τ − M ν̇ = F(η, ν_r) −
-        M ν̇_c, the unknown dynamics the controller's network faces.
+        earth frame; ``nu_r`` the relative velocity; ``F_eff`` = F(η, ν_r) − M ν̇_c
+        (= τ − M ν̇, but independent of τ), the unknown dynamics the controller's network
+        faces.
     """
     plant = plant_function(agent)
     eta, nu, tau = ca.SX.sym("eta", 3), ca.SX.sym("nu", 3), ca.SX.sym("tau", 3)
@@ -127,8 +128,10 @@ def plant_with_current_function(agent: Agent, name: str | None = None) -> ca.Fun
     nu_c_dot = current_body_rate(psi, r, v_c, v_c_dot)
     nu_dot = nu_r_dot + nu_c_dot
     eta_dot = ca.mtimes(rotation(psi), nu)
+    # F(η, ν_r) − M ν̇_c (= τ − M ν̇), formed without τ so that the oracle network can feed
+    # it to the controller without an algebraic loop
     M = ca.DM(agent.hydro.mass_matrix())
-    F_eff = tau - ca.mtimes(M, nu_dot)
+    F_eff = unknown_dynamics_function(agent)(eta, nu_r) - ca.mtimes(M, nu_c_dot)
     return ca.Function(name or f"plant_current_{agent.id}", [eta, nu, tau, v_c, v_c_dot],
                        [eta_dot, nu_dot, nu_r, F_eff],
                        ["eta", "nu", "tau", "v_c", "v_c_dot"],
