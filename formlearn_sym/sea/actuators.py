@@ -60,8 +60,9 @@ more force: the weights wind up and learn "F + Δτ" instead of F. Three standar
       ż̄1 = −K1 z̄1 + J z̄2,      M ż̄2 = −Jᵀ z̄1 − K2 z̄2 + W̃ᵀS − ε,
 
   which is the paper's unsaturated error system, so its Lyapunov function
-  V = ½|z̄1|² + ½ z̄2ᵀ M z̄2 + ½ Σ_k W̃_kᵀ Γ⁻¹ W̃_k gives the same V̇ bound and the weights
-  stay bounded whatever Δτ does. (Using ξ2 alone, without ξ1, leaves the cross term
+  V = ½|z̄1|² + ½ z̄2ᵀ M z̄2 + ½ Σ_k W̃_kᵀ Γ⁻¹ W̃_k gives the same V̇ bound and z̄, Ŵ stay
+  ultimately bounded whatever Δτ does (given the bound on ε along the flown trajectory,
+  which bounded thrust and the plant's damping keep finite). (Using ξ2 alone, without ξ1, leaves the cross term
   z̄1ᵀ J ξ2 in V̇: both states are needed.) The controller (16) itself is unchanged.
 
 What the paper's guarantees no longer cover under saturation: Theorem 2's convergence of
