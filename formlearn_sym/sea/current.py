@@ -102,7 +102,8 @@ def plant_with_current_function(agent: Agent, name: str | None = None) -> ca.Fun
     """The plant (1) of one AUV in an earth-frame current (module docstring).
 
     Built from :func:`~formlearn_sym.lower.plant.plant_function`: ν̇ is that plant's ν̇
-    evaluated at (η, ν_r, τ) plus ν̇_c; η̇ = J(ψ) ν on the absolute velocity.
+    evaluated at (η, ν_r, τ) plus ν̇_c; η̇ = J(ψ) ν on the absolute velocity. The current
+    has two components: an irrotational current has no yaw part (r_r = r).
 
     Parameters
     ----------

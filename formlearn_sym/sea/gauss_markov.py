@@ -24,6 +24,7 @@ import math
 from typing import Sequence
 
 import numpy as np
+from scipy.signal import lfilter
 
 __all__ = ["stream", "ar1_coefficient", "gauss_markov_sequence"]
 
@@ -88,7 +89,8 @@ def gauss_markov_sequence(rng: np.random.Generator, n: int, sigma: Sequence[floa
     w = rng.standard_normal((n, s.size))
     x = np.empty_like(w)
     x[0] = w[0]
-    g = math.sqrt(1.0 - phi * phi)
-    for k in range(1, n):
-        x[k] = phi * x[k - 1] + g * w[k]
+    if n > 1:
+        # x_k = φ x_{k−1} + g w_k for k ≥ 1, started from x_0 (the filter's state is φ x_0)
+        g = math.sqrt(1.0 - phi * phi)
+        x[1:] = lfilter([g], [1.0, -phi], w[1:], axis=0, zi=phi * x[0][None, :])[0]
     return x * s[None, :]
