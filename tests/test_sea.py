@@ -257,8 +257,8 @@ def test_gauss_markov_recursion_by_hand():
     for k in range(1, 50):
         y.append(0.9 * y[-1] + math.sqrt(1 - 0.81) * w[k])
     assert_allclose(x, np.array(y) * [1.0, 2.0], rtol=1e-13, atol=1e-15)
-    white = gauss_markov_sequence(stream(1, 2), 50, 3.0, 0.0)
-    assert_array_equal(white[:, 0], 3.0 * w[:, 0])
+    white = gauss_markov_sequence(stream(1, 2), 50, 3.0, 0.0)   # phi = 0: white samples
+    assert_array_equal(white, 3.0 * stream(1, 2).standard_normal((50, 1)))
 
 
 # ----------------------------------------------------------------------------- waves
