@@ -132,6 +132,18 @@ class TestSaturation:
             saturation_fraction(np.zeros((4, 3)), [1.0] * 3)
 
 
+def test_anti_windup_keeps_the_weights_bounded(scaled):
+    # agent 2 of scaled with tau_max = (30 N, 30 N, 5 N·m), 40 s: sway and yaw saturate
+    # most of the time; measured max ||W|| 8.7e3 with the paper's law, 58 with z2 - xi2
+    # (318 over 300 s without limits), so a factor 10 is far inside the effect
+    from formlearn_sym.sea.windup import windup_run
+
+    plain = windup_run(scaled, 2, (30.0, 30.0, 5.0), False, duration=40.0)
+    aw = windup_run(scaled, 2, (30.0, 30.0, 5.0), True, duration=40.0)
+    assert plain.saturated[1] > 0.5 and aw.saturated[1] > 0.5
+    assert aw.weight_norm.max() < 0.1 * plain.weight_norm.max()
+
+
 # ----------------------------------------------------------------------------- current
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,9 @@ from .current import (
     plant_with_current_function,
     relative_velocity,
 )
+from .edges import EdgeMeasurement, EdgeRow, measure_edges, measure_edges_agent
 from .gauss_markov import ar1_coefficient, gauss_markov_sequence, stream
+from .leader_orbit import leader_orbit
 from .navigation import CHANNELS, NoiseTable, hold_index, noise_table, sampled_signal_function
 from .settings import (
     INTERPOLATIONS,
@@ -46,6 +48,8 @@ from .waves import (
     wave_train,
 )
 
+from .windup import WindupResult, windup_run
+
 __all__ = [
     "SMOOTH_MAX_ERROR", "actuator_function", "actuator_rate", "anti_windup_function",
     "anti_windup_rates", "saturate", "saturation_fraction", "saturation_function",
@@ -56,6 +60,8 @@ __all__ = [
     "CHANNELS", "NoiseTable", "hold_index", "noise_table", "sampled_signal_function",
     "INTERPOLATIONS", "SPECTRA", "TOML_FIELDS", "Actuators", "Current", "NavigationNoise",
     "SeaSettings", "Waves",
+    "EdgeMeasurement", "EdgeRow", "measure_edges", "measure_edges_agent", "leader_orbit",
+    "WindupResult", "windup_run",
     "WaveTrain", "jonswap", "pierson_moskowitz", "pierson_moskowitz_variance", "wave_force",
     "wave_force_function", "wave_train",
 ]

@@ -48,6 +48,7 @@ from ..lower.controller import controller_core_function
 from ..lower.plant import plant_function
 from ..scenario import Scenario, load_preset
 from .gauss_markov import stream
+from .leader_orbit import leader_orbit
 from .navigation import noise_table, sampled_signal_function
 from .settings import NavigationNoise
 
@@ -266,22 +267,8 @@ def measure_edges_agent(scenario: Scenario, agent_id: int = 2,
     n = tab.time.size - 1
     grid = tab.time[1:]
 
-    # the leader's exact orbit as an expression of t: exp(A0 t) chi0 by eigen-decomposition
     t = ca.MX.sym("t")
-    lam, V = np.linalg.eig(A0)
-    c = np.linalg.solve(V, chi0)
-    re_parts = []
-    for k in range(6):
-        expr = 0
-        for j in range(6):
-            coef = V[k, j] * c[j]
-            expr = expr + coef.real * ca.exp(lam[j].real * t) * ca.cos(lam[j].imag * t) \
-                - coef.imag * ca.exp(lam[j].real * t) * ca.sin(lam[j].imag * t)
-        re_parts.append(expr)
-    chi_t = ca.vertcat(*re_parts)
-    ref = chi_t[0:3]
-    ref_dot = ca.mtimes(ca.DM(A0), chi_t)[0:3]
-    ref_ddot = ca.mtimes(ca.DM(A0 @ A0), chi_t)[0:3]
+    ref, ref_dot, ref_ddot = leader_orbit(scenario, t)
 
     x = ca.MX.sym("x", 6)
     nz = ca.MX.sym("noise", 6)
