@@ -47,7 +47,6 @@ from .waves import (
     wave_force_function,
     wave_train,
 )
-
 from .windup import WindupResult, windup_run
 
 __all__ = [
