@@ -1,0 +1,39 @@
+"""Imperfect communication for the distributed observer: links, events, topologies, stability.
+
+* :mod:`~formlearn_sym.comms.link` — the link model (periods, TDMA, delay, loss, overrides).
+* :mod:`~formlearn_sym.comms.quantize` — message formats, sizes and the bit-rate table.
+* :mod:`~formlearn_sym.comms.topology` — switching digraphs, Assumption 2 per mode, joint
+  connectivity.
+* :mod:`~formlearn_sym.comms.schedule` — the seeded event list of a run and the receivers'
+  buffers.
+* :mod:`~formlearn_sym.comms.stability` — the exact period map of the sampled, delayed
+  observer error, its spectral radius and stability boundaries.
+"""
+
+from .link import (BernoulliLoss, GilbertElliottLoss, LinkModel, LinkOverride, LinkSettings,
+                   LossModel, TdmaSettings)
+from .quantize import (FORMATS, HEADER_BYTES, BitRateTable, MessageRanges, Packet, QuantSettings,
+                       bitrate_table, decode, encode, error_bound, message_bytes, quantize)
+from .schedule import (DELIVERED, LOST, OUTAGE, EventChunk, EventSchedule, Outage, OutageSettings,
+                       ReceiverBuffers)
+from .stability import (Boundary, ErrorJacobian, PeriodMap, SamplingSettings, SimulatedDecay,
+                        SwitchingReport, error_jacobian, largest_stable_delay,
+                        largest_stable_period, period_map, sampled_observer_error_function,
+                        sampled_observer_error_jacobian_function, simulate_sampled_error,
+                        spectral_radius, switching_map)
+from .topology import (ConnectivityReport, Mode, TopologySchedule, connectivity_report,
+                       union_graph)
+
+__all__ = [
+    "BernoulliLoss", "GilbertElliottLoss", "LinkModel", "LinkOverride", "LinkSettings",
+    "LossModel", "TdmaSettings",
+    "FORMATS", "HEADER_BYTES", "BitRateTable", "MessageRanges", "Packet", "QuantSettings",
+    "bitrate_table", "decode", "encode", "error_bound", "message_bytes", "quantize",
+    "DELIVERED", "LOST", "OUTAGE", "EventChunk", "EventSchedule", "Outage", "OutageSettings",
+    "ReceiverBuffers",
+    "Boundary", "ErrorJacobian", "PeriodMap", "SamplingSettings", "SimulatedDecay",
+    "SwitchingReport", "error_jacobian", "largest_stable_delay", "largest_stable_period",
+    "period_map", "sampled_observer_error_function", "sampled_observer_error_jacobian_function",
+    "simulate_sampled_error", "spectral_radius", "switching_map",
+    "ConnectivityReport", "Mode", "TopologySchedule", "connectivity_report", "union_graph",
+]
