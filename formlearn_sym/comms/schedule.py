@@ -165,7 +165,6 @@ class EventSchedule:
         self.n = topology.n_agents
         self.senders = link_model.senders(self.n)
         self.links = sorted((j, i) for j, i in topology.all_edges() if j in self.senders)
-        self._max_delay = max([0.0] + [link_model.link_settings(j, i).max_delay for j, i in self.links])
 
     # ------------------------------------------------------------------ outages
 

@@ -513,12 +513,13 @@ def simulate_sampled_error(graph: Digraph, A0: np.ndarray, beta1: float,
     log_scale = 0.0
     log_nrm = [math.log(float(np.linalg.norm(x0)))]
     X = [hist[0].copy()]
+    ages = [_age(jac, s.hold, age) for _, _, age in segs]  # the hold, applied at reception
     for _ in range(n_periods):
         xn = hist[-1]
         xc = xn
-        for I, (tau, lag, age) in zip(ints, segs):
+        for I, (tau, lag, age), S in zip(ints, segs, ages):
             src = hist[max(0, len(hist) - 1 - lag)]
-            r = I(x0=np.concatenate([xc, _age(jac, s.hold, age) @ src]), p=xn)
+            r = I(x0=np.concatenate([xc, S @ src]), p=xn)
             xc = np.asarray(r["xf"]).ravel()[:n]
         hist = (hist + [xc])[-keep:]
         a = float(np.linalg.norm(xc))
