@@ -351,3 +351,19 @@ def test_switching_product_jointly_connected():
     assert rep.per_period_radius == pytest.approx(rep.product_radius ** 0.5)
     bad = switching_map((_g(3, [(0, 1)]), b), (0, 1), A0, BETA1, st)
     assert bad.product_radius == pytest.approx(1.0, rel=1e-9)   # agent 3 never hears anyone
+
+
+def test_zero_order_hold_lags_the_leader_propagating_hold_does_not():
+    # estimates start exact; the leader moves at |χ̇0| = 2 m/s on a 20 m circle. A held estimate
+    # is up to T + d old; the continuous own prediction follows the sawtooth with time constant
+    # 1/β1, so at a reception the position error per hop is about |χ̇0|·(T + d − 1/β1) = 1.6 m.
+    chi0 = np.array([0.0, 20.0, 0.0, 2.0, 0.0, 0.05])
+    x0 = np.tile(chi0, 5)
+    zoh = simulate_sampled_error(SCALED, A0, BETA1, SamplingSettings(1.0), x0, 40, chi0=chi0)
+    E = np.linalg.norm(zoh.states[20:].reshape(-1, 5, 6)[:, :, :2], axis=2)
+    assert E[:, 0].max() < 1e-9                                  # agent 1 hears the leader itself
+    assert E[:, 1].mean() == pytest.approx(2.0 * (1.0 - 1.0 / BETA1), rel=0.05)
+    assert E[:, 3].mean() == pytest.approx(2 * E[:, 1].mean(), rel=0.05)  # two hops: 1→3→4
+    prop = simulate_sampled_error(SCALED, A0, BETA1, SamplingSettings(1.0, 1.0, "propagate"), x0,
+                                  40, chi0=chi0)
+    assert np.abs(prop.states).max() < 1e-6                      # exact once Â = A0

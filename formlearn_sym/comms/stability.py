@@ -11,9 +11,12 @@ with F = I⊗A0 − β1 D⊗I6 (D = diag of in-degrees Σ_{j=0..N} a_ij), G = β
 the agents) and E = −β1 D⊗I6, all taken from the CasADi Jacobian of the observer Function of
 :mod:`formlearn_sym.upper.observer`. u is what the receivers hold: the neighbours' estimates
 sent at t_{n−m} (d = (m + θ)T), either held constant (zero-order hold, u̇ = 0) or propagated from
-their time stamp with A0 (u̇ = (I⊗A0) u). The leader's own message adds no error term in these
-coordinates (it is exact, or propagated exactly); under a zero-order hold it adds a forcing
-χ0(t_k) − χ0(t), which costs accuracy of order |χ̇0|·T but does not change stability.
+their time stamp with A0 (u̇ = (I⊗A0) u). The leader's message is continuous (its state is a
+reference the agents that see it compute) and adds no error term. Under a zero-order hold
+every held estimate also lags the moving leader: the error equation gets the forcing
+β1 Σ_j a_ij (χ0(t_s) − χ0(t)) (t_s the send time), which does not depend on χ̃ and so does not
+change stability, but costs accuracy of the order of |χ̇0|·(T + d). With the propagating hold
+it vanishes once Â = A0. :func:`simulate_sampled_error` with ``chi0`` shows that cost.
 
 Over one period the exact solution of the augmented linear system ż = [[F, G, E], [0, Q, 0],
 [0, 0, 0]] z is the matrix exponential; stacking x_n, x_{n−1}, …, x_{n−L} turns the delay into
@@ -104,14 +107,15 @@ class SamplingSettings:
 
 def sampled_observer_error_function(graph: Digraph, A0: np.ndarray, beta1: float,
                                     beta2: float = 1.0,
-                                    name: str = "sampled_observer_error") -> ca.Function:
+                                    name: str = "sampled_observer") -> ca.Function:
     """The χ̂ part of eq. (3) of all agents with Â = A0 and held neighbour estimates.
 
     Each agent's right-hand side is the observer Function of
     :func:`~formlearn_sym.upper.observer.observer_function` with ``nbr_sum`` built from the
-    *held* neighbour estimates. In error coordinates the leader sits at χ0 = 0 (the map is
-    linear, so this is the error dynamics of any leader trajectory when the leader's message
-    is exact or exactly propagated).
+    *held* neighbour estimates and the leader's (continuous) state. With ``chi0 = 0`` these are
+    the error dynamics χ̃̇ in the coordinates χ̃ = χ̂ − 1⊗χ0 (the equations are linear in χ̂ once
+    Â = A0, and the leader's state drops out of the error equation when messages are exact
+    or exactly propagated).
 
     Parameters
     ----------
@@ -126,8 +130,9 @@ def sampled_observer_error_function(graph: Digraph, A0: np.ndarray, beta1: float
     casadi.Function
         Inputs ``chi_tilde`` (6N, agent-major), ``held_nbr`` (6N: the estimate each agent last
         received from each neighbour), ``held_own`` (6N: each agent's own estimate at the last
-        sample). Outputs ``chi_tilde_dot`` (own estimate continuous) and
-        ``chi_tilde_dot_own_held`` (the coupling term uses ``held_own``).
+        sample), ``chi0`` (6: the leader's state, 0 in error coordinates). Outputs
+        ``chi_tilde_dot`` (own estimate continuous) and ``chi_tilde_dot_own_held`` (the
+        coupling term uses ``held_own``).
     """
     N = graph.n
     A0 = np.asarray(A0, float)
@@ -135,6 +140,7 @@ def sampled_observer_error_function(graph: Digraph, A0: np.ndarray, beta1: float
     x = ca.SX.sym("chi_tilde", 6 * N)
     u = ca.SX.sym("held_nbr", 6 * N)
     w = ca.SX.sym("held_own", 6 * N)
+    c0 = ca.SX.sym("chi0", 6)
     vecA = ca.vec(ca.DM(A0))
     A_hat = ca.DM(A0)
     zero = ca.SX.zeros(MESSAGE_SIZE)
@@ -142,7 +148,7 @@ def sampled_observer_error_function(graph: Digraph, A0: np.ndarray, beta1: float
     for i in range(1, N + 1):
         nbr = ca.SX.zeros(MESSAGE_SIZE)
         for j, a in graph.neighbours(i):
-            chi = ca.SX.zeros(6) if j == 0 else u[6 * (j - 1):6 * j]  # leader: zero error
+            chi = c0 if j == 0 else u[6 * (j - 1):6 * j]
             nbr += a * ca.vertcat(chi, vecA, ca.SX.zeros(6))
         deg = graph.in_degree(i)
         xi, wi = x[6 * (i - 1):6 * i], w[6 * (i - 1):6 * i]
@@ -153,8 +159,8 @@ def sampled_observer_error_function(graph: Digraph, A0: np.ndarray, beta1: float
         dw = (obs(chi_hat=wi, A_hat=A_hat, nbr_sum=zero, deg=deg)["chi_hat_dot"]
               - obs(chi_hat=wi, A_hat=A_hat, nbr_sum=zero, deg=0)["chi_hat_dot"])
         held.append(free + dw)
-    return ca.Function(name, [x, u, w], [ca.vertcat(*cont), ca.vertcat(*held)],
-                       ["chi_tilde", "held_nbr", "held_own"],
+    return ca.Function(name, [x, u, w, c0], [ca.vertcat(*cont), ca.vertcat(*held)],
+                       ["chi_tilde", "held_nbr", "held_own", "chi0"],
                        ["chi_tilde_dot", "chi_tilde_dot_own_held"])
 
 
@@ -169,11 +175,11 @@ def sampled_observer_error_jacobian_function(
         ∂χ̃̇/∂held_nbr (β1 A⊗I6), ``F_own_held`` = ∂χ̃̇_own_held/∂χ̃ (I⊗A0), ``E`` =
         ∂χ̃̇_own_held/∂held_own (−β1 D⊗I6).
     """
-    x, u, w = f.sx_in()
-    c, h = f(x, u, w)
-    return ca.Function(name, [x, u, w],
+    x, u, w, c0 = f.sx_in()
+    c, h = f(x, u, w, c0)
+    return ca.Function(name, [x, u, w, c0],
                        [ca.jacobian(c, x), ca.jacobian(c, u), ca.jacobian(h, x), ca.jacobian(h, w)],
-                       ["chi_tilde", "held_nbr", "held_own"], ["F", "G", "F_own_held", "E"])
+                       ["chi_tilde", "held_nbr", "held_own", "chi0"], ["F", "G", "F_own_held", "E"])
 
 
 @dataclass(frozen=True)
@@ -196,7 +202,7 @@ def error_jacobian(graph: Digraph, A0: np.ndarray, beta1: float, beta2: float = 
     f = sampled_observer_error_function(graph, A0, beta1, beta2)
     jac = sampled_observer_error_jacobian_function(f)
     z = np.zeros(6 * graph.n)
-    out = jac(chi_tilde=z, held_nbr=z, held_own=z)
+    out = jac(chi_tilde=z, held_nbr=z, held_own=z, chi0=np.zeros(6))
     blk = {k: np.asarray(ca.DM(out[k]).full()) for k in ("F", "G", "F_own_held", "E")}
     return ErrorJacobian(blk["F"], blk["G"], blk["F_own_held"], blk["E"], np.asarray(A0, float))
 
@@ -467,8 +473,8 @@ class SimulatedDecay:
 def simulate_sampled_error(graph: Digraph, A0: np.ndarray, beta1: float,
                            settings: SamplingSettings, x0: np.ndarray, n_periods: int,
                            beta2: float = 1.0, rtol: float = 1e-10, atol: float = 1e-14,
-                           fit_from: float = 0.3, floor: float = 1e-9) -> SimulatedDecay:
-    """Integrate the observer error with held inputs (CVODES) and fit its decay per period.
+                           fit_from: float = 0.3, chi0: np.ndarray | None = None) -> SimulatedDecay:
+    """Integrate the sampled observer with held inputs (CVODES) and fit its decay per period.
 
     The integrator is built once per segment length and re-initialised at each reception, as
     the hybrid simulation does. The history before t = 0 is x0 (the boot exchange). The fit
@@ -480,10 +486,15 @@ def simulate_sampled_error(graph: Digraph, A0: np.ndarray, beta1: float,
     graph, A0, beta1, settings, beta2
         As for :func:`sampled_observer_error_function` and :func:`period_map`.
     x0 : (6N,) array
-        χ̃(0).
+        χ̃(0) (error coordinates), or χ̂(0) when ``chi0`` is given.
     n_periods : int
     rtol, atol : float
-        CVODES tolerances.
+        CVODES tolerances (``atol`` relative to the state's scale: a linear run is rescaled).
+    chi0 : (6,) array or None
+        ``None``: error coordinates, the leader at the origin (the homogeneous error, the
+        period map's system). Else the leader's initial state: the estimates χ̂ are integrated
+        with the leader moving (χ̇0 = A0 χ0, its message continuous), so a zero-order hold's
+        lag behind the leader shows; the states returned are still χ̃ = χ̂ − 1⊗χ0.
     """
     s = settings
     N = graph.n
@@ -492,41 +503,47 @@ def simulate_sampled_error(graph: Digraph, A0: np.ndarray, beta1: float,
     x = ca.MX.sym("x", n)
     u = ca.MX.sym("u", n)
     w = ca.MX.sym("w", n)
-    c, h = f(x, u, w)
-    xdot = c if s.own == "continuous" else h
+    c0 = ca.MX.sym("c0", 6)
+    cont, held = f(x, u, w, c0)
+    xdot = cont if s.own == "continuous" else held
     udot = (ca.mtimes(ca.DM(np.kron(np.eye(N), A0)), u) if s.hold == "propagate"
             else ca.MX.zeros(n))
     m, th = s.delay_periods
     T = s.period
     segs = [(th * T, m + 1, (m + 1) * T), ((1 - th) * T, m, (m + th) * T)] if th > 0 else \
         [(T, m, m * T)]
-    ints = [ca.integrator(f"sampled_error_segment{k}", "cvodes",
-                          {"x": ca.vertcat(x, u), "p": w, "ode": ca.vertcat(xdot, udot)},
+    ode = ca.vertcat(xdot, udot, ca.mtimes(ca.DM(A0), c0))
+    ints = [ca.integrator(f"sampled_observer_segment{k}", "cvodes",
+                          {"x": ca.vertcat(x, u, c0), "p": w, "ode": ode},
                           0.0, tau, {"reltol": rtol, "abstol": atol})
             for k, (tau, _, _) in enumerate(segs)]
     jac = ErrorJacobian(np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)),
                         np.asarray(A0, float))
-    # linear system: the working samples are rescaled together when they leave [1e-6, 1e6];
+    linear = chi0 is None
+    lead = np.zeros(6) if linear else np.asarray(chi0, float).copy()
+    # a linear run's working samples are rescaled together when they leave [1e-6, 1e6];
     # each output sample keeps its true log-norm
     keep = max(seg[1] for seg in segs) + 1
     hist = [np.asarray(x0, float).copy()]
     log_scale = 0.0
-    log_nrm = [math.log(float(np.linalg.norm(x0)))]
-    X = [hist[0].copy()]
+    X = [hist[0] - np.tile(lead, N)]
+    a0 = float(np.linalg.norm(X[0]))
+    log_nrm = [math.log(a0) if a0 > 0 else -math.inf]
     ages = [_age(jac, s.hold, age) for _, _, age in segs]  # the hold, applied at reception
     for _ in range(n_periods):
         xn = hist[-1]
         xc = xn
         for I, (tau, lag, age), S in zip(ints, segs, ages):
             src = hist[max(0, len(hist) - 1 - lag)]
-            r = I(x0=np.concatenate([xc, S @ src]), p=xn)
-            xc = np.asarray(r["xf"]).ravel()[:n]
+            r = np.asarray(I(x0=np.concatenate([xc, S @ src, lead]), p=xn)["xf"]).ravel()
+            xc, lead = r[:n], r[2 * n:]
         hist = (hist + [xc])[-keep:]
-        a = float(np.linalg.norm(xc))
+        err = xc - np.tile(lead, N)
+        a = float(np.linalg.norm(err))
         log_nrm.append(math.log(a) + log_scale if a > 0 else -math.inf)
         with np.errstate(over="ignore", under="ignore"):
-            X.append(xc * math.exp(min(log_scale, 700.0)))
-        if a > 0 and not (1e-6 < a < 1e6):
+            X.append(err * math.exp(min(log_scale, 700.0)))
+        if linear and a > 0 and not (1e-6 < a < 1e6):
             hist = [v / a for v in hist]
             log_scale += math.log(a)
     X = np.array(X)
