@@ -334,9 +334,11 @@ def test_simulated_decay_matches_radius(graph, settings):
     x0 = np.random.default_rng(5).standard_normal(30)
     sim = simulate_sampled_error(graph, A0, BETA1, settings, x0, 60)
     assert sim.fitted_rate == pytest.approx(pm.spectral_radius, rel=0.2)
-    # and period by period the map reproduces CVODES (rtol 1e-10) for the first 20 periods
-    X = np.concatenate([x0] * (pm.lags + 1))
-    for k in range(1, 21):
+    # and period by period the map reproduces CVODES (rtol 1e-10) for 20 periods, started once
+    # the history holds real samples (before, the receivers hold the boot message)
+    L = pm.lags
+    X = np.concatenate([sim.states[L - k] for k in range(L + 1)])
+    for k in range(L + 1, L + 21):
         X = pm.matrix @ X
         assert_allclose(X[:30], sim.states[k], rtol=1e-6, atol=1e-7 * np.abs(sim.states[k]).max())
 

@@ -477,7 +477,8 @@ def simulate_sampled_error(graph: Digraph, A0: np.ndarray, beta1: float,
     """Integrate the sampled observer with held inputs (CVODES) and fit its decay per period.
 
     The integrator is built once per segment length and re-initialised at each reception, as
-    the hybrid simulation does. The history before t = 0 is x0 (the boot exchange). The fit
+    the hybrid simulation does. Until the first delivery the receivers hold x0 stamped t = 0
+    (the boot exchange; the propagating hold ages it from 0). The fit
     uses periods ``fit_from``·n_periods to n_periods (the transient and any Jordan-block
     polynomial factor fade with the window's length).
 
@@ -529,13 +530,24 @@ def simulate_sampled_error(graph: Digraph, A0: np.ndarray, beta1: float,
     X = [hist[0] - np.tile(lead, N)]
     a0 = float(np.linalg.norm(X[0]))
     log_nrm = [math.log(a0) if a0 > 0 else -math.inf]
-    ages = [_age(jac, s.hold, age) for _, _, age in segs]  # the hold, applied at reception
-    for _ in range(n_periods):
+    holds: dict[float, np.ndarray] = {}  # the hold applied at reception, by message age
+
+    def hold(age: float) -> np.ndarray:
+        key = round(age, 12)
+        if key not in holds:
+            holds[key] = _age(jac, s.hold, age)
+        return holds[key]
+
+    starts = [0.0, th * T]
+    for k in range(n_periods):
         xn = hist[-1]
         xc = xn
-        for I, (tau, lag, age), S in zip(ints, segs, ages):
+        for I, (tau, lag, age), off in zip(ints, segs, starts):
+            # before the first delivery the receivers hold the boot message, stamped t = 0
+            if k - lag < 0:
+                age = k * T + off
             src = hist[max(0, len(hist) - 1 - lag)]
-            r = np.asarray(I(x0=np.concatenate([xc, S @ src, lead]), p=xn)["xf"]).ravel()
+            r = np.asarray(I(x0=np.concatenate([xc, hold(age) @ src, lead]), p=xn)["xf"]).ravel()
             xc, lead = r[:n], r[2 * n:]
         hist = (hist + [xc])[-keep:]
         err = xc - np.tile(lead, N)
