@@ -369,3 +369,18 @@ def test_zero_order_hold_lags_the_leader_propagating_hold_does_not():
     prop = simulate_sampled_error(SCALED, A0, BETA1, SamplingSettings(1.0, 1.0, "propagate"), x0,
                                   40, chi0=chi0)
     assert np.abs(prop.states).max() < 1e-6                      # exact once Â = A0
+
+
+def test_check_report():
+    import json
+    from formlearn_sym.comms import check_sampled_observer
+    r = check_sampled_observer(SCALED, A0, BETA1, SamplingSettings(2.0, 2.0), beta2=5.0)
+    assert r.ok and r.spectral_radius == pytest.approx(math.exp(-BETA1 * 2.0), rel=1e-3)
+    assert r.period_boundary.stable_throughout and r.delay_boundary.search_range == (0.0, 12.0)
+    # own estimate held: agent 5 (degree 2) gives about |1 − β1·T·2| = 19
+    assert r.fully_discrete_radius == pytest.approx(19.0, rel=1e-2)
+    assert json.loads(json.dumps(r.to_dict()))["ok"] is True
+    assert "[ok] sampled observer" in r.format_text()
+    a, b = _g(3, [(0, 1), (2, 3)]), _g(3, [(1, 2)])
+    sw = check_sampled_observer(a, A0, BETA1, SamplingSettings(1.0), modes=(a, b), sequence=(0, 1))
+    assert sw.ok and not sw.spectral_radius < 1 and "switching: mode radii" in sw.format_text()

@@ -56,6 +56,8 @@ __all__ = [
     "largest_stable_delay",
     "switching_map",
     "simulate_sampled_error",
+    "SampledObserverReport",
+    "check_sampled_observer",
 ]
 
 _HOLDS = ("zoh", "propagate")
@@ -565,3 +567,128 @@ def simulate_sampled_error(graph: Digraph, A0: np.ndarray, beta1: float,
     slope = float(np.polyfit(kk, log_nrm[kk], 1)[0])
     return SimulatedDecay(T * np.arange(n_periods + 1), X, log_nrm, math.exp(slope),
                           (int(k0), int(n_periods)))
+
+
+@dataclass(frozen=True)
+class SampledObserverReport:
+    """What ``formlearn check`` reports about the sampled, delayed observer.
+
+    Attributes
+    ----------
+    settings : SamplingSettings
+        The scenario's period, delay and hold (own estimate continuous).
+    beta1, beta2 : float
+    spectral_radius : float
+        ρ of the hybrid period map at ``settings``.
+    fully_discrete_radius : float
+        ρ with the own estimate held too (contrast: a discrete-time implementation).
+    period_boundary : Boundary
+        Largest stable period, the delay kept at the same number of periods.
+    delay_boundary : Boundary
+        Largest stable delay at the scenario's period.
+    switching : SwitchingReport or None
+        Per-mode radii and the product over one cycle, if modes were given.
+    """
+
+    settings: SamplingSettings
+    beta1: float
+    beta2: float
+    spectral_radius: float
+    fully_discrete_radius: float
+    period_boundary: Boundary
+    delay_boundary: Boundary
+    switching: SwitchingReport | None = None
+
+    @property
+    def ok(self) -> bool:
+        """ρ < 1 at the scenario's settings; with switching, ρ of the cycle's product < 1
+        (single modes may be marginal: joint connectivity is enough)."""
+        if self.switching is not None:
+            return self.switching.stable
+        return self.spectral_radius < 1
+
+    def to_dict(self) -> dict:
+        def bnd(b: Boundary) -> dict:
+            return {"quantity": b.quantity, "search_range": list(b.search_range),
+                    "value": b.value, "bracket": list(b.bracket),
+                    "stable_throughout": b.stable_throughout,
+                    "radius_at_value": b.radius_at_value, "evaluations": b.evaluations}
+        d = {"period": self.settings.period, "delay": self.settings.delay,
+             "hold": self.settings.hold, "beta1": self.beta1, "beta2": self.beta2,
+             "spectral_radius": self.spectral_radius,
+             "fully_discrete_radius": self.fully_discrete_radius,
+             "period_boundary": bnd(self.period_boundary),
+             "delay_boundary": bnd(self.delay_boundary), "ok": self.ok}
+        if self.switching is not None:
+            sw = self.switching
+            d["switching"] = {"mode_radii": list(sw.mode_radii), "sequence": list(sw.sequence),
+                              "product_radius": sw.product_radius,
+                              "per_period_radius": sw.per_period_radius,
+                              "product_norm": sw.product_norm}
+        return d
+
+    def format_text(self) -> str:
+        s = self.settings
+        tag = "ok" if self.ok else "FAIL"
+
+        def bnd(b: Boundary, unit: str = "s") -> str:
+            lo, hi = b.search_range
+            if b.stable_throughout:
+                return f"stable over the whole search range {lo:g}-{hi:g} {unit}"
+            if math.isnan(b.value):
+                return f"unstable already at {lo:g} {unit}"
+            return f"{b.value:.4g} {unit} (unstable from {b.bracket[1]:.4g} {unit})"
+        L = [f"[{tag}] sampled observer  period {s.period:g} s, delay {s.delay:g} s, "
+             f"{s.hold} hold: spectral radius of the period map {self.spectral_radius:.4g}",
+             f"      largest stable period (delay {s.delay / s.period:g} periods): "
+             + bnd(self.period_boundary),
+             f"      largest stable delay at {s.period:g} s: " + bnd(self.delay_boundary),
+             f"      for contrast, own estimate held too: spectral radius "
+             f"{self.fully_discrete_radius:.4g}"]
+        if self.switching is not None:
+            sw = self.switching
+            L.append(f"      switching: mode radii {', '.join(f'{r:.4g}' for r in sw.mode_radii)}; "
+                     f"product over the cycle {sw.product_radius:.4g} "
+                     f"({sw.per_period_radius:.4g} per period, norm {sw.product_norm:.4g})")
+        return "\n".join(L)
+
+
+def check_sampled_observer(graph: Digraph, A0: np.ndarray, beta1: float,
+                           settings: SamplingSettings, beta2: float = 1.0,
+                           period_search: tuple[float, float] = (0.01, 60.0),
+                           delay_search: tuple[float, float] | None = None,
+                           modes=None, sequence=None) -> SampledObserverReport:
+    """The sampled-observer part of ``formlearn check``.
+
+    Parameters
+    ----------
+    graph : Digraph
+        The scenario's digraph.
+    A0 : (6, 6) array
+    beta1, beta2 : float
+    settings : SamplingSettings
+        The scenario's communication (``own`` is ignored: the hybrid scheme is checked, the
+        fully discrete one reported for contrast).
+    period_search, delay_search
+        Search ranges of :func:`largest_stable_period` (default 0.01–60 s) and
+        :func:`largest_stable_delay` (default 0 to 6 periods).
+    modes, sequence : optional
+        Digraphs of a switching topology and the mode of each period of its cycle
+        (:func:`switching_map`).
+
+    Returns
+    -------
+    SampledObserverReport
+    """
+    hyb = replace(settings, own="continuous")
+    jac = error_jacobian(graph, A0, beta1, beta2)
+    rho = period_map(jac, hyb).spectral_radius
+    rho_d = period_map(jac, replace(hyb, own="held")).spectral_radius
+    pb = largest_stable_period(jac, hyb, search=period_search,
+                               delay_in_periods=hyb.delay / hyb.period)
+    db = largest_stable_delay(jac, hyb, search=delay_search)
+    sw = None
+    if modes is not None:
+        sw = switching_map(modes, sequence if sequence is not None else range(len(modes)),
+                           A0, beta1, hyb, beta2)
+    return SampledObserverReport(hyb, float(beta1), float(beta2), rho, rho_d, pb, db, sw)
