@@ -374,7 +374,8 @@ def test_zero_order_hold_lags_the_leader_propagating_hold_does_not():
 def test_check_report():
     import json
     from formlearn_sym.comms import check_sampled_observer
-    r = check_sampled_observer(SCALED, A0, BETA1, SamplingSettings(2.0, 2.0), beta2=5.0)
+    r = check_sampled_observer(SCALED, A0, BETA1, SamplingSettings(2.0, 2.0), beta2=5.0,
+                               n_grid=(5, 3))
     assert r.ok and r.spectral_radius == pytest.approx(math.exp(-BETA1 * 2.0), rel=1e-3)
     assert r.period_boundary.stable_throughout and r.delay_boundary.search_range == (0.0, 12.0)
     # own estimate held: agent 5 (degree 2) gives about |1 − β1·T·2| = 19

@@ -657,7 +657,8 @@ def check_sampled_observer(graph: Digraph, A0: np.ndarray, beta1: float,
                            settings: SamplingSettings, beta2: float = 1.0,
                            period_search: tuple[float, float] = (0.01, 60.0),
                            delay_search: tuple[float, float] | None = None,
-                           modes=None, sequence=None) -> SampledObserverReport:
+                           modes=None, sequence=None, n_grid: tuple[int, int] = (13, 7)
+                           ) -> SampledObserverReport:
     """The sampled-observer part of ``formlearn check``.
 
     Parameters
@@ -675,6 +676,9 @@ def check_sampled_observer(graph: Digraph, A0: np.ndarray, beta1: float,
     modes, sequence : optional
         Digraphs of a switching topology and the mode of each period of its cycle
         (:func:`switching_map`).
+    n_grid : (int, int)
+        Grid points of the period and delay scans before bisection (default 13 and 7: each
+        point is one dense eigenproblem of size 6N × (lags + 1)).
 
     Returns
     -------
@@ -684,9 +688,9 @@ def check_sampled_observer(graph: Digraph, A0: np.ndarray, beta1: float,
     jac = error_jacobian(graph, A0, beta1, beta2)
     rho = period_map(jac, hyb).spectral_radius
     rho_d = period_map(jac, replace(hyb, own="held")).spectral_radius
-    pb = largest_stable_period(jac, hyb, search=period_search,
+    pb = largest_stable_period(jac, hyb, search=period_search, n_grid=n_grid[0],
                                delay_in_periods=hyb.delay / hyb.period)
-    db = largest_stable_delay(jac, hyb, search=delay_search)
+    db = largest_stable_delay(jac, hyb, search=delay_search, n_grid=n_grid[1])
     sw = None
     if modes is not None:
         sw = switching_map(modes, sequence if sequence is not None else range(len(modes)),
