@@ -377,6 +377,7 @@ def test_check_report():
     r = check_sampled_observer(SCALED, A0, BETA1, SamplingSettings(2.0, 2.0), beta2=5.0,
                                n_grid=(5, 3))
     assert r.ok and r.spectral_radius == pytest.approx(math.exp(-BETA1 * 2.0), rel=1e-3)
+    assert r.estimator_radius == pytest.approx(math.exp(-5.0 * 2.0), rel=1e-3)  # β2 = 5, acyclic
     assert r.period_boundary.stable_throughout and r.delay_boundary.search_range == (0.0, 12.0)
     # own estimate held: agent 5 (degree 2) gives about |1 − β1·T·2| = 19
     assert r.fully_discrete_radius == pytest.approx(19.0, rel=1e-2)

@@ -579,7 +579,11 @@ class SampledObserverReport:
         The scenario's period, delay and hold (own estimate continuous).
     beta1, beta2 : float
     spectral_radius : float
-        ρ of the hybrid period map at ``settings``.
+        ρ of the hybrid period map of χ̃ at ``settings``.
+    estimator_radius : float
+        ρ of the same map for the Â estimates: eq. (4) is eq. (3) with A0 → 0 and β1 → β2
+        (entry by entry), so its sampled map is :func:`period_map` of that system; with
+        switching, the per-period radius of its product over the cycle.
     fully_discrete_radius : float
         ρ with the own estimate held too (contrast: a discrete-time implementation).
     period_boundary : Boundary
@@ -594,6 +598,7 @@ class SampledObserverReport:
     beta1: float
     beta2: float
     spectral_radius: float
+    estimator_radius: float
     fully_discrete_radius: float
     period_boundary: Boundary
     delay_boundary: Boundary
@@ -604,8 +609,8 @@ class SampledObserverReport:
         """ρ < 1 at the scenario's settings; with switching, ρ of the cycle's product < 1
         (single modes may be marginal: joint connectivity is enough)."""
         if self.switching is not None:
-            return self.switching.stable
-        return self.spectral_radius < 1
+            return self.switching.stable and self.estimator_radius < 1
+        return self.spectral_radius < 1 and self.estimator_radius < 1
 
     def to_dict(self) -> dict:
         def bnd(b: Boundary) -> dict:
@@ -615,7 +620,7 @@ class SampledObserverReport:
                     "radius_at_value": b.radius_at_value, "evaluations": b.evaluations}
         d = {"period": self.settings.period, "delay": self.settings.delay,
              "hold": self.settings.hold, "beta1": self.beta1, "beta2": self.beta2,
-             "spectral_radius": self.spectral_radius,
+             "spectral_radius": self.spectral_radius, "estimator_radius": self.estimator_radius,
              "fully_discrete_radius": self.fully_discrete_radius,
              "period_boundary": bnd(self.period_boundary),
              "delay_boundary": bnd(self.delay_boundary), "ok": self.ok}
@@ -639,7 +644,8 @@ class SampledObserverReport:
                 return f"unstable already at {lo:g} {unit}"
             return f"{b.value:.4g} {unit} (unstable from {b.bracket[1]:.4g} {unit})"
         L = [f"[{tag}] sampled observer  period {s.period:g} s, delay {s.delay:g} s, "
-             f"{s.hold} hold: spectral radius of the period map {self.spectral_radius:.4g}",
+             f"{s.hold} hold: spectral radius of the period map {self.spectral_radius:.4g} "
+             f"(chi_hat), {self.estimator_radius:.4g} (A_hat)",
              f"      largest stable period (delay {s.delay / s.period:g} periods): "
              + bnd(self.period_boundary),
              f"      largest stable delay at {s.period:g} s: " + bnd(self.delay_boundary),
@@ -688,11 +694,16 @@ def check_sampled_observer(graph: Digraph, A0: np.ndarray, beta1: float,
     jac = error_jacobian(graph, A0, beta1, beta2)
     rho = period_map(jac, hyb).spectral_radius
     rho_d = period_map(jac, replace(hyb, own="held")).spectral_radius
+    # Â: eq. (4) is eq. (3) with A0 = 0 and gain β2, the zero-order hold then being exact
+    rho_A = period_map(error_jacobian(graph, np.zeros((6, 6)), beta2, beta2),
+                       replace(hyb, hold="zoh")).spectral_radius
     pb = largest_stable_period(jac, hyb, search=period_search, n_grid=n_grid[0],
                                delay_in_periods=hyb.delay / hyb.period)
     db = largest_stable_delay(jac, hyb, search=delay_search, n_grid=n_grid[1])
     sw = None
     if modes is not None:
-        sw = switching_map(modes, sequence if sequence is not None else range(len(modes)),
-                           A0, beta1, hyb, beta2)
-    return SampledObserverReport(hyb, float(beta1), float(beta2), rho, rho_d, pb, db, sw)
+        seq = tuple(sequence) if sequence is not None else tuple(range(len(modes)))
+        sw = switching_map(modes, seq, A0, beta1, hyb, beta2)
+        rho_A = switching_map(modes, seq, np.zeros((6, 6)), beta2, replace(hyb, hold="zoh"),
+                              beta2).per_period_radius
+    return SampledObserverReport(hyb, float(beta1), float(beta2), rho, rho_A, rho_d, pb, db, sw)
