@@ -73,6 +73,17 @@ def test_broadcast_times_periods_offsets_and_tdma():
     assert_allclose(td2.broadcast_times(1, 3, 0.0, 7.0), [1.2, 4.2])
 
 
+def test_tdma_order_must_list_every_agent():
+    with pytest.raises(ScenarioError) as e:
+        LinkModel(tdma=TdmaSettings(slot=1.0, order=(1, 3))).period(1, 3)
+    assert e.value.path == "comms.tdma.order" and "missing [2]" in str(e.value)
+
+
+def test_ideal_model_has_no_events():
+    ev = EventSchedule(LinkModel(), SCALED, 100.0).all()
+    assert len(ev) == 0
+
+
 def test_ideal_default_and_overrides():
     assert LinkModel().is_ideal(5)
     assert not LinkModel(periods=1.0).is_ideal(5)

@@ -359,7 +359,15 @@ class LinkModel:
         return off + T * np.arange(k0, max(k0, k1), dtype=float)
 
     def _order(self, n_agents: int) -> tuple[int, ...]:
-        return tuple(self.tdma.order) if self.tdma.order else tuple(range(1, n_agents + 1))
+        if not self.tdma.order:
+            return tuple(range(1, n_agents + 1))
+        missing = sorted(set(range(1, n_agents + 1)) - set(self.tdma.order))
+        if missing or any(not 0 <= j <= n_agents for j in self.tdma.order):
+            raise ScenarioError("comms.tdma.order",
+                                f"must list every agent 1..{n_agents} once (and optionally the "
+                                f"leader 0); missing {missing}" if missing else
+                                f"names a node outside 0..{n_agents}")
+        return tuple(self.tdma.order)
 
     @staticmethod
     def _per_agent(v, sender: int, n_agents: int, name: str) -> float:

@@ -35,11 +35,11 @@ from ..upper.observer import MESSAGE_SIZE, message_layout
 from .link import LinkModel
 from .topology import Mode, TopologySchedule
 
-__all__ = ["DELIVERED", "LOST", "OUTAGE", "NO_LINK", "OutageSettings", "Outage", "EventChunk",
+__all__ = ["DELIVERED", "LOST", "OUTAGE", "OutageSettings", "Outage", "EventChunk",
            "EventSchedule", "ReceiverBuffers"]
 
 #: Event outcomes.
-DELIVERED, LOST, OUTAGE, NO_LINK = 0, 1, 2, 3
+DELIVERED, LOST, OUTAGE = 0, 1, 2
 
 
 @dataclass(frozen=True)
