@@ -15,7 +15,7 @@ from formlearn_sym.comms import (DELIVERED, LOST, OUTAGE, BernoulliLoss, EventSc
                                  encode, error_bound, error_jacobian, largest_stable_delay,
                                  largest_stable_period, message_bytes, period_map, quantize,
                                  simulate_sampled_error, switching_map)
-from formlearn_sym.comms.quantize import HEADER_BYTES
+from formlearn_sym.comms.quantize import HEADER_BYTES, payload_bytes
 from formlearn_sym.errors import ScenarioError
 from formlearn_sym.upper.graph import Digraph
 
@@ -114,6 +114,7 @@ def test_bad_settings_name_the_field(make, path):
 
 def test_message_sizes_and_bitrate_table():
     assert HEADER_BYTES == 8
+    assert [payload_bytes(f) for f in ("float64", "float32", "int16")] == [384, 192, 96]
     assert [message_bytes(f) for f in ("float64", "float32", "int16")] == [392, 200, 104]
     tab = bitrate_table(5, periods=(1.0, 4.0))
     row = [r for r in tab.rows if r.format == "float32" and r.period == 1.0][0]
@@ -397,3 +398,11 @@ def test_check_report():
     a, b = _g(3, [(0, 1), (2, 3)]), _g(3, [(1, 2)])
     sw = check_sampled_observer(a, A0, BETA1, SamplingSettings(1.0), modes=(a, b), sequence=(0, 1))
     assert sw.ok and not sw.spectral_radius < 1 and "switching: mode radii" in sw.format_text()
+
+
+def test_radius_grid_for_figures(jac_scaled):
+    from formlearn_sym.comms import radius_grid
+    g = radius_grid(jac_scaled, [0.1, 0.2], [0.0, 1.0], own="held", delay_in_periods=True)
+    assert g.radii.shape == (2, 2)
+    assert g.radii[0, 0] == pytest.approx(0.5, rel=1e-3)      # as in the fully discrete test
+    assert g.radii[1, 1] == period_map(jac_scaled, SamplingSettings(0.2, 0.2, own="held")).spectral_radius

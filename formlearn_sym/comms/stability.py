@@ -55,6 +55,8 @@ __all__ = [
     "largest_stable_period",
     "largest_stable_delay",
     "switching_map",
+    "RadiusGrid",
+    "radius_grid",
     "simulate_sampled_error",
     "SampledObserverReport",
     "check_sampled_observer",
@@ -393,6 +395,37 @@ def largest_stable_delay(jac: ErrorJacobian, settings: SamplingSettings,
     def rho(d):
         return period_map(jac, replace(settings, delay=float(d))).spectral_radius
     return _bisect(rho, np.linspace(search[0], search[1], n_grid), "delay", rtol)
+
+
+@dataclass(frozen=True)
+class RadiusGrid:
+    """Spectral radii over a grid of periods and delays (for drawing the stability boundary).
+
+    Attributes
+    ----------
+    periods : (P,) array
+    delays : (Q,) array
+        In seconds, or in periods if ``delay_in_periods``.
+    delay_in_periods : bool
+    radii : (P, Q) array
+        ρ of the period map at each (period, delay).
+    """
+
+    periods: np.ndarray
+    delays: np.ndarray
+    delay_in_periods: bool
+    radii: np.ndarray
+
+
+def radius_grid(jac: ErrorJacobian, periods, delays, hold: str = "zoh", own: str = "continuous",
+                delay_in_periods: bool = False) -> RadiusGrid:
+    """ρ of :func:`period_map` for every period × delay (the axes of a period/delay sweep)."""
+    P = np.asarray(periods, float)
+    Q = np.asarray(delays, float)
+    R = np.array([[period_map(jac, SamplingSettings(float(T), float(d * T if delay_in_periods else d),
+                                                    hold, own)).spectral_radius for d in Q]
+                  for T in P])
+    return RadiusGrid(P, Q, bool(delay_in_periods), R)
 
 
 @dataclass(frozen=True)
