@@ -406,3 +406,24 @@ def test_radius_grid_for_figures(jac_scaled):
     assert g.radii.shape == (2, 2)
     assert g.radii[0, 0] == pytest.approx(0.5, rel=1e-3)      # as in the fully discrete test
     assert g.radii[1, 1] == period_map(jac_scaled, SamplingSettings(0.2, 0.2, own="held")).spectral_radius
+
+
+@pytest.mark.parametrize("T, d, hold", [(1.0, 0.0, "zoh"), (1.0, 1.0, "zoh"), (2.0, 2.5, "propagate")])
+def test_tdma_frame_map(jac_ring, jac_scaled, T, d, hold):
+    from formlearn_sym.comms import tdma_frame_map
+    same = {j: 0.0 for j in range(1, 6)}
+    # all agents in the same slot: the common-period map in other coordinates
+    assert tdma_frame_map(jac_ring, T, same, d, hold).spectral_radius == pytest.approx(
+        period_map(jac_ring, SamplingSettings(T, d, hold)).spectral_radius, rel=1e-9)
+    stag = {j: (j - 1) * T / 5 for j in range(1, 6)}
+    # acyclic digraph: the own blocks exp((A0 − β1 deg_i) T) still set ρ (Jordan blocks: 1e-4)
+    assert tdma_frame_map(jac_scaled, T, stag, d, hold).spectral_radius == pytest.approx(
+        math.exp(-BETA1 * T), rel=1e-4)
+
+
+def test_tdma_order_along_the_ring_helps(jac_ring):
+    from formlearn_sym.comms import tdma_frame_map
+    # sending in ring order, each agent forwards an estimate refreshed 0.2 s earlier: measured
+    # 0.777 against 0.871 for simultaneous slots (T = 1 s, no delay)
+    along = tdma_frame_map(jac_ring, 1.0, {j: (j - 1) / 5 for j in range(1, 6)}).spectral_radius
+    assert along < 0.8 < period_map(jac_ring, SamplingSettings(1.0)).spectral_radius

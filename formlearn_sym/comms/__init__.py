@@ -17,7 +17,7 @@ from .quantize import (FORMATS, HEADER_BYTES, BitRateTable, MessageRanges, Packe
 from .schedule import (DELIVERED, LOST, OUTAGE, EventChunk, EventSchedule, Outage, OutageSettings,
                        ReceiverBuffers)
 from .stability import (Boundary, RadiusGrid, SampledObserverReport, check_sampled_observer,
-                        radius_grid, ErrorJacobian, PeriodMap, SamplingSettings, SimulatedDecay,
+                        radius_grid, FrameMap, tdma_frame_map, ErrorJacobian, PeriodMap, SamplingSettings, SimulatedDecay,
                         SwitchingReport, error_jacobian, largest_stable_delay,
                         largest_stable_period, period_map, sampled_observer_error_function,
                         sampled_observer_error_jacobian_function, simulate_sampled_error,
@@ -32,7 +32,7 @@ __all__ = [
     "bitrate_table", "decode", "encode", "error_bound", "message_bytes", "quantize",
     "DELIVERED", "LOST", "OUTAGE", "EventChunk", "EventSchedule", "Outage", "OutageSettings",
     "ReceiverBuffers",
-    "Boundary", "RadiusGrid", "radius_grid", "SampledObserverReport", "check_sampled_observer", "ErrorJacobian", "PeriodMap", "SamplingSettings", "SimulatedDecay",
+    "Boundary", "RadiusGrid", "radius_grid", "FrameMap", "tdma_frame_map", "SampledObserverReport", "check_sampled_observer", "ErrorJacobian", "PeriodMap", "SamplingSettings", "SimulatedDecay",
     "SwitchingReport", "error_jacobian", "largest_stable_delay", "largest_stable_period",
     "period_map", "sampled_observer_error_function", "sampled_observer_error_jacobian_function",
     "simulate_sampled_error", "spectral_radius", "switching_map",

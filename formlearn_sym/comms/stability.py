@@ -57,6 +57,8 @@ __all__ = [
     "switching_map",
     "RadiusGrid",
     "radius_grid",
+    "FrameMap",
+    "tdma_frame_map",
     "simulate_sampled_error",
     "SampledObserverReport",
     "check_sampled_observer",
@@ -426,6 +428,114 @@ def radius_grid(jac: ErrorJacobian, periods, delays, hold: str = "zoh", own: str
                                                     hold, own)).spectral_radius for d in Q]
                   for T in P])
     return RadiusGrid(P, Q, bool(delay_in_periods), R)
+
+
+@dataclass(frozen=True)
+class FrameMap:
+    """The exact error map over one TDMA frame (staggered senders).
+
+    Attributes
+    ----------
+    frame : float
+        Frame length T (every sender transmits once per frame), s.
+    offsets : dict of int to float
+        Send time of each agent within the frame, s.
+    delays : dict of int to float
+        Delay of each sender's packets, s.
+    matrix : numpy.ndarray
+        M acting on [χ̃; u; h], u the held estimates (one block per sender), h each sender's
+        last ⌊d_j/T⌋ + 1 sent samples.
+    spectral_radius : float
+    """
+
+    frame: float
+    offsets: dict
+    delays: dict
+    hold: str
+    matrix: np.ndarray
+    spectral_radius: float
+
+    @property
+    def stable(self) -> bool:
+        return self.spectral_radius < 1.0
+
+
+def tdma_frame_map(jac: ErrorJacobian, frame: float, offsets: dict[int, float],
+                   delays: dict[int, float] | float = 0.0, hold: str = "zoh") -> FrameMap:
+    """Exact error map over one frame when the agents send at different times (TDMA).
+
+    Agent j sends its estimate at ``offsets[j]`` (mod ``frame``) and every receiver gets it
+    ``delays[j]`` later; the own estimate is continuous (the hybrid scheme). Between events the
+    flow is that of :func:`period_map`; a send pushes χ̃_j onto j's history of sent samples, a
+    delivery sets the receivers' held estimate of j to the sample sent ``delays[j]`` earlier
+    (propagated by exp(A0·delay) with ``hold="propagate"``). At equal times sends come first,
+    so the sample delivered is the ⌊d_j/T⌋-th newest. With all offsets equal this is the
+    common-period map of :func:`period_map` in other coordinates (same spectral radius).
+
+    Parameters
+    ----------
+    jac : ErrorJacobian
+    frame : float
+        T, s (> 0).
+    offsets : dict
+        Send time of each agent 1..N within [0, frame).
+    delays : dict or float
+        Delay per sender, s (≥ 0), or one for all.
+    hold : {"zoh", "propagate"}
+    """
+    N = jac.n_agents
+    n = 6 * N
+    T = float(frame)
+    if not (math.isfinite(T) and T > 0):
+        raise ScenarioError("comms.tdma.slot", f"frame must be > 0, got {frame!r}")
+    if hold not in _HOLDS:
+        raise ScenarioError("comms.hold", f"must be one of {', '.join(_HOLDS)}, got {hold!r}")
+    if set(offsets) != set(range(1, N + 1)):
+        raise ScenarioError("comms.tdma.order", f"needs one offset per agent 1..{N}")
+    dl = {j: float(delays) for j in offsets} if not isinstance(delays, dict) else \
+        {j: float(delays.get(j, 0.0)) for j in offsets}
+    m = {j: math.floor(dl[j] / T + 1e-12) for j in offsets}
+    # state layout: x (n), u (n), then per sender j its m_j + 1 sent samples, newest first
+    base, pos = 2 * n, {}
+    for j in sorted(offsets):
+        pos[j] = base
+        base += 6 * (m[j] + 1)
+    dim = base
+    ev = []
+    for j in sorted(offsets):
+        o = float(offsets[j]) % T
+        ev.append((o, 0, j))                       # send (first at equal times)
+        ev.append(((o + dl[j]) % T, 1, j))          # delivery
+    ev.sort()
+    Q = np.kron(np.eye(N), jac.A0) if hold == "propagate" else np.zeros((n, n))
+    Lam = np.zeros((dim, dim))
+    Lam[:n, :n], Lam[:n, n:2 * n], Lam[n:2 * n, n:2 * n] = jac.F, jac.G, Q
+    Sd = {j: _age(jac, "propagate", dl[j])[:6, :6] if hold == "propagate" else np.eye(6)
+          for j in offsets}
+
+    def flow(tau):
+        return expm(Lam * tau) if tau > 0 else np.eye(dim)
+
+    M = np.eye(dim)
+    t = 0.0
+    for te, kind, j in ev:
+        M = flow(te - t) @ M
+        t = te
+        R = np.eye(dim)
+        b = pos[j]
+        if kind == 0:
+            for k in range(m[j], 0, -1):           # shift the history, newest first
+                R[b + 6 * k:b + 6 * k + 6, :] = 0
+                R[b + 6 * k:b + 6 * k + 6, b + 6 * (k - 1):b + 6 * k] = np.eye(6)
+            R[b:b + 6, :] = 0
+            R[b:b + 6, 6 * (j - 1):6 * j] = np.eye(6)
+        else:
+            r = n + 6 * (j - 1)
+            R[r:r + 6, :] = 0
+            R[r:r + 6, b + 6 * m[j]:b + 6 * m[j] + 6] = Sd[j]
+        M = R @ M
+    M = flow(T - t) @ M
+    return FrameMap(T, dict(offsets), dl, hold, M, spectral_radius(M))
 
 
 @dataclass(frozen=True)
