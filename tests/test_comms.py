@@ -427,3 +427,17 @@ def test_tdma_order_along_the_ring_helps(jac_ring):
     # 0.777 against 0.871 for simultaneous slots (T = 1 s, no delay)
     along = tdma_frame_map(jac_ring, 1.0, {j: (j - 1) / 5 for j in range(1, 6)}).spectral_radius
     assert along < 0.8 < period_map(jac_ring, SamplingSettings(1.0)).spectral_radius
+
+
+def test_period_to_zero_recovers_theorem1_rate(jac_ring):
+    # continuous decay rate of Theorem 1: β1 min Re λ(H) (Re λ(A0) = 0); the sampled map's rate
+    # −ln ρ / T approaches it at first order in T, with or without a one-period delay
+    cont = BETA1 * np.linalg.eigvals(RING.H).real.min()
+    err = []
+    for T in (1e-2, 1e-3):
+        for d in (0.0, T):
+            rate = -math.log(period_map(jac_ring, SamplingSettings(T, d)).spectral_radius) / T
+            err.append(cont - rate)
+    assert all(e > 0 for e in err)                              # sampling only slows it
+    assert err[2] / cont < 3e-3 and err[3] / cont < 1e-2
+    assert 8 < err[0] / err[2] < 12                             # first order in T
