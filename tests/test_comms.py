@@ -102,6 +102,7 @@ def test_ideal_default_and_overrides():
     (lambda: LinkModel(overrides=(LinkOverride(1, 2), LinkOverride(1, 2))), "comms.overrides[1]"),
     (lambda: LinkModel(periods=(1.0, -2.0)), "comms.periods[1]"),
     (lambda: QuantSettings(format="int8"), "comms.format"),
+    (lambda: LinkModel(link=LinkSettings(delay=1.0)), "comms.periods"),
 ])
 def test_bad_settings_name_the_field(make, path):
     with pytest.raises(ScenarioError) as e:

@@ -301,6 +301,13 @@ class LinkModel:
             for name in ("delay", "jitter"):
                 if getattr(o, name) is not None:
                     _nonneg(f"comms.overrides[{k}].{name}", getattr(o, name))
+        pers = self.periods if isinstance(self.periods, tuple) else (self.periods,)
+        if self.tdma is None and self.leader_period == 0 and all(float(x) == 0 for x in pers):
+            links = [self.link] + [LinkSettings(o.delay or 0.0, o.jitter or 0.0,
+                                                o.loss or BernoulliLoss()) for o in self.overrides]
+            if any(L.max_delay > 0 or L.loss.loss_rate > 0 for L in links):
+                raise ScenarioError("comms.periods", "a delay or packet loss needs a broadcast "
+                                    "period > 0 (continuous links are ideal)")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ScenarioError("comms.seed", f"must be an integer >= 0, got {self.seed!r}")
 
