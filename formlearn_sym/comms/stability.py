@@ -113,7 +113,7 @@ class SamplingSettings:
 
 def sampled_observer_error_function(graph: Digraph, A0: np.ndarray, beta1: float,
                                     beta2: float = 1.0,
-                                    name: str = "sampled_observer") -> ca.Function:
+                                    name: str = "sampled_observer_error") -> ca.Function:
     """The χ̂ part of eq. (3) of all agents with Â = A0 and held neighbour estimates.
 
     Each agent's right-hand side is the observer Function of
