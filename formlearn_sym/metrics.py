@@ -1,18 +1,52 @@
 """Figures of merit of a run (what ``summary.json`` holds).
 
 All tracking figures are against the *true* leader: e = η_i − (η_0 + d_i), in the
-horizontal plane, RMS over the last ``phases.metric_periods`` leader periods.
+horizontal plane, RMS over the last ``phases.metric_periods`` leader periods of a phase
+(the window [t_end − periods·T, t_end]). Control effort is measured over the same
+window and over the whole phase; the compute cost of a control step is counted on the
+firmware step Functions of :mod:`formlearn_sym.export.firmware`. Every key, its
+shape, unit and definition: ``docs/summary.md``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 
-from .scenario import Lattice
+from .scenario import Lattice, Scenario
 from .simulate import SimulationResult
 
-__all__ = ["tracking_rms", "observer_error_final", "weight_drift", "rbf_basis_numpy",
-           "approximation_rel_rms"]
+__all__ = ["AXES", "UNITS", "tracking_rms", "observer_error_final", "weight_drift",
+           "weight_drift_windows", "rbf_basis_numpy", "approximation_rel_rms", "ControlEffort",
+           "control_effort", "StepCost", "step_cost", "compute_cost", "phase_summary",
+           "summary_legend"]
+
+#: Names of the three body axes of ν, τ, F and of the columns of W̄ (surge, sway, yaw).
+AXES: tuple[str, str, str] = ("u", "v", "r")
+
+#: Unit of every numeric key of ``summary.json`` (phase keys without the phase prefix).
+UNITS: dict[str, str] = {
+    "duration_s": "s",
+    "tracking_rms": "m",
+    "tracking_max_last": "m",
+    "observer_error_final": "1 (mixed: m, m/s, rad, rad/s of chi_0)",
+    "weight_drift": "1 (relative)",
+    "approx_rel_rms": "1 (relative)",
+    "W_bar_norm": "N (axes u, v), N·m (axis r)",
+    "window": "s",
+    "ratio_to_learning": "1",
+    "tau_rms": "N (axes u, v), N·m (axis r)",
+    "energy_J": "J",
+    "energy_J_phase": "J",
+    "effort_window_s": "s",
+    "wall_s": "s",
+    "leader_period_s": "s",
+    "learning_s": "s",
+    "experience_s": "s",
+    "compute_cost.*.flops": "floating-point operations per control step",
+}
 
 
 def tracking_rms(result: SimulationResult, periods: float = 2.0) -> np.ndarray:
@@ -28,9 +62,13 @@ def observer_error_final(result: SimulationResult) -> np.ndarray:
 
 
 def weight_drift(result: SimulationResult) -> np.ndarray:
-    """Relative change of the period-mean weights between the last two periods, per agent.
+    """Relative change of the period-mean weights between the last two complete periods.
 
-    ‖W̄_p − W̄_{p−1}‖_F / ‖W̄_p‖_F with W̄_p the mean over period p; NaN with < 2 periods.
+    ‖W̄_p − W̄_{p−1}‖_F / ‖W̄_p‖_F per agent, with W̄_p the mean of Ŵ over the leader
+    period [pT, (p+1)T] counted from t = 0, and p the last period that ends by t_end
+    (:func:`weight_drift_windows` gives the two intervals; when t_end is not a multiple
+    of T the time after the last complete period does not enter). NaN with fewer than
+    two complete periods.
     """
     P = result.period_mean_weights
     if P.shape[0] < 2:
@@ -39,6 +77,15 @@ def weight_drift(result: SimulationResult) -> np.ndarray:
     num = np.linalg.norm((a - b).reshape(a.shape[0], -1), axis=1)
     den = np.linalg.norm(a.reshape(a.shape[0], -1), axis=1)
     return num / np.where(den > 0, den, np.nan)
+
+
+def weight_drift_windows(result: SimulationResult) -> list[list[float]] | None:
+    """The two intervals [s] :func:`weight_drift` compares, earlier first; None if < 2."""
+    p = result.period_mean_weights.shape[0]
+    if p < 2:
+        return None
+    T = float(result.period)
+    return [[(p - 2) * T, (p - 1) * T], [(p - 1) * T, p * T]]
 
 
 def rbf_basis_numpy(lattice: Lattice, Z: np.ndarray) -> np.ndarray:
@@ -61,3 +108,168 @@ def approximation_rel_rms(result: SimulationResult, W_bar: np.ndarray, lattice: 
         ref = np.sqrt(np.mean(F[:, i, :] ** 2, axis=0))
         out[i] = err / np.where(ref > 0, ref, np.nan)
     return out
+
+
+# ----------------------------------------------------------------------------- effort
+
+@dataclass(frozen=True)
+class ControlEffort:
+    """Control effort of one phase over a time window.
+
+    Attributes
+    ----------
+    tau_rms : (N, 3) array
+        RMS of τ per agent and axis (u, v, r): N, N, N·m.
+    energy_J : (N,) array
+        Mechanical energy ∫|τᵀν| dt per agent, J (τᵀν is the power the thrusters
+        deliver to the body, W; its absolute value counts braking as effort too).
+    window_s : (float, float)
+        The interval [a, b] of the integrals, s.
+    """
+
+    tau_rms: np.ndarray
+    energy_J: np.ndarray
+    window_s: tuple[float, float]
+
+
+def _trapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """∫ y dt along axis 0 by the trapezoidal rule (0 for a single sample)."""
+    if t.size < 2:
+        return np.zeros(y.shape[1:])
+    dt = np.diff(t).reshape((-1,) + (1,) * (y.ndim - 1))
+    return np.sum(dt * (y[1:] + y[:-1]) / 2, axis=0)
+
+
+def control_effort(result: SimulationResult, periods: float | None = None,
+                   window: tuple[float, float] | None = None) -> ControlEffort:
+    """RMS τ and ∫|τᵀν| dt per agent over the last ``periods`` periods.
+
+    With ``periods`` None: over ``window`` = (a, b) [s] if given, else the whole phase.
+    Both integrals use the trapezoidal rule on the output samples; the RMS is
+    sqrt(∫τ² dt / (b − a)).
+    """
+    t = result.time
+    if periods is not None:
+        m = result.last_periods(periods)
+    elif window is not None:
+        m = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+    else:
+        m = np.ones(t.size, bool)
+    t, tau, nu = t[m], result.tau[m], result.nu[m]
+    a, b = float(t[0]), float(t[-1])
+    span = b - a
+    if span > 0:
+        rms = np.sqrt(_trapz(tau**2, t) / span)
+    else:
+        rms = np.abs(tau[0])
+    power = np.abs(np.sum(tau * nu, axis=2))  # (n, N), W
+    return ControlEffort(rms, _trapz(power, t), (a, b))
+
+
+# ----------------------------------------------------------------------------- compute cost
+
+@dataclass(frozen=True)
+class StepCost:
+    """Operation count of one firmware control step (one agent, one sample period).
+
+    Attributes
+    ----------
+    flops : int
+        Floating-point operations of the step expanded to scalar (SX) form: every
+        SX instruction except inputs, outputs and constants (+, −, ×, ÷, exp, sin, …
+        each count 1).
+    transcendental : int
+        Of those, exp, expm1, log, sin, cos, tan, sqrt, pow (the expensive ones).
+    sx_instructions : int
+        All SX instructions, including inputs, outputs and constants.
+    """
+
+    flops: int
+    transcendental: int
+    sx_instructions: int
+
+
+def _count(f) -> StepCost:
+    import casadi as ca
+
+    e = f.expand() if not f.is_a("SXFunction") else f
+    skip = {ca.OP_CONST, ca.OP_INPUT, ca.OP_OUTPUT}
+    trans = {getattr(ca, n) for n in ("OP_EXP", "OP_EXPM1", "OP_LOG", "OP_SIN", "OP_COS", "OP_TAN",
+                                      "OP_SQRT", "OP_POW", "OP_CONSTPOW") if hasattr(ca, n)}
+    ops = [e.instruction_id(k) for k in range(e.n_instructions())]
+    return StepCost(sum(op not in skip for op in ops), sum(op in trans for op in ops), len(ops))
+
+
+def step_cost(scenario: Scenario, agent_id: int, mode: str, W_bar: np.ndarray | None = None) -> StepCost:
+    """Operation count of agent ``agent_id``'s firmware step in ``mode``.
+
+    ``learning`` is observer (3)(4) + controller (16) + adaptation (17) (Ŵ as state,
+    N_n × 3 numbers updated every step); ``experience`` is observer (3)(4) + the
+    constant-weight controller (27) with the agent's W̄_i compiled in (entries that are
+    exactly zero fold away). Deterministic: it counts the CasADi graph, not a timing.
+    """
+    from .export.firmware import firmware_step_function
+
+    f = firmware_step_function(scenario, agent_id, mode, W_bar=W_bar)
+    return _count(f)
+
+
+def compute_cost(scenario: Scenario, W_bar: np.ndarray) -> dict[str, Any]:
+    """Per-agent operation counts of the learning (16)(17) and experience (27) steps.
+
+    Returns
+    -------
+    dict
+        ``learning_step`` and ``experience_step`` (each ``flops``, ``transcendental``,
+        ``sx_instructions``: lists over agents) and ``ratio`` (experience/learning flops
+        per agent), as ``summary.json`` stores them.
+    """
+    out: dict[str, Any] = {}
+    for mode in ("learning", "experience"):
+        costs = [step_cost(scenario, a.id, mode, W_bar[i] if mode == "experience" else None)
+                 for i, a in enumerate(scenario.agents)]
+        out[f"{mode}_step"] = {k: [getattr(c, k) for c in costs]
+                               for k in ("flops", "transcendental", "sx_instructions")}
+    lf, ef = (np.asarray(out[k]["flops"], float) for k in ("learning_step", "experience_step"))
+    out["ratio"] = (ef / lf).tolist()
+    out["counts"] = ("operations of the firmware step expanded to SX: every instruction "
+                     "except inputs, outputs and constants")
+    return out
+
+
+# ----------------------------------------------------------------------------- summaries
+
+def phase_summary(res: SimulationResult, periods: float) -> dict[str, Any]:
+    """Tracking, observer, effort and solver figures of one phase."""
+    d: dict[str, Any] = {
+        "status": res.status,
+        "duration_s": float(res.time[-1]),
+        "tracking_rms": tracking_rms(res, periods).tolist() if res.ok else None,
+        "tracking_max_last": (np.abs(res.tracking_error()[res.last_periods(periods)][:, :, :2])
+                              .max(axis=(0, 2)).tolist() if res.ok else None),
+        "observer_error_final": observer_error_final(res).tolist(),
+        "wall_s": float(res.stats.get("wall_s", np.nan) + res.stats.get("create_s", 0.0)),
+        "solver": {k: v for k, v in res.stats.items()},
+    }
+    if res.ok:
+        last, whole = control_effort(res, periods), control_effort(res)
+        d["tau_rms"] = last.tau_rms.tolist()
+        d["energy_J"] = last.energy_J.tolist()
+        d["energy_J_phase"] = whole.energy_J.tolist()
+        d["effort_window_s"] = list(last.window_s)
+    if res.mode == "learning":
+        w = weight_drift_windows(res)
+        if w is not None:
+            d["weight_drift_windows_s"] = w
+    if res.diagnosis is not None:
+        d["diagnosis"] = res.diagnosis
+    return d
+
+
+def summary_legend(scenario: Scenario) -> dict[str, Any]:
+    """The keys that name the layout of ``summary.json``'s arrays: agent ids, axes, units.
+
+    Per-agent arrays run over ``agents`` (the scenario's agent ids, in order); the
+    last dimension of (N, 3) arrays runs over ``axes``.
+    """
+    return {"agents": [int(a.id) for a in scenario.agents], "axes": list(AXES), "units": dict(UNITS)}

@@ -23,7 +23,8 @@ import numpy as np
 from .errors import DivergenceError
 from .io import atomic_savez, atomic_write_json, atomic_write_text
 from .learning import Knowledge, learn, reuse
-from .metrics import approximation_rel_rms, observer_error_final, tracking_rms, weight_drift
+from .metrics import (approximation_rel_rms, compute_cost, phase_summary, summary_legend,
+                      weight_drift)
 from .scenario import Scenario, scenario_to_dict
 from .simulate import SimulationResult
 
@@ -52,23 +53,6 @@ class RunOutput:
     knowledge: Knowledge | None
     out_dir: Path
     files: list[Path] = field(default_factory=list)
-
-
-def phase_summary(res: SimulationResult, periods: float) -> dict[str, Any]:
-    """Tracking, observer and solver figures of one phase."""
-    d: dict[str, Any] = {
-        "status": res.status,
-        "duration_s": float(res.time[-1]),
-        "tracking_rms": tracking_rms(res, periods).tolist() if res.ok else None,
-        "tracking_max_last": (np.abs(res.tracking_error()[res.last_periods(periods)][:, :, :2])
-                              .max(axis=(0, 2)).tolist() if res.ok else None),
-        "observer_error_final": observer_error_final(res).tolist(),
-        "wall_s": float(res.stats.get("wall_s", np.nan) + res.stats.get("create_s", 0.0)),
-        "solver": {k: v for k, v in res.stats.items()},
-    }
-    if res.diagnosis is not None:
-        d["diagnosis"] = res.diagnosis
-    return d
 
 
 def _write_results(path: Path, phases: dict[str, SimulationResult]) -> None:
@@ -217,14 +201,19 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, baseline, log, sum
         summary["diagnosis"] = eres.diagnosis
     _write_results(out / "results.npz", phases)
     files.append(out / "results.npz")
+    summary.update(summary_legend(sc))
+    summary["compute_cost"] = compute_cost(sc, know.W_bar)
+    summary["wall_s"] = {k: summary[k]["wall_s"] for k in ("learning", "experience", "experience_zero")
+                         if k in summary}
     if figures:
         from .plots import write_figures
 
-        files += write_figures(out / "figures", sc, lres, eres, zres, know)
-    summary["wall_s"] = {k: summary[k]["wall_s"] for k in ("learning", "experience", "experience_zero")
-                         if k in summary}
+        files += write_figures(out / "figures", sc, lres, eres, zres, know, summary=summary)
     atomic_write_json(out / "summary.json", summary)
     files.append(out / "summary.json")
+    from .report import write_run_report
+
+    files.append(write_run_report(out, summary, scenario=sc))
     if not eres.ok:
         raise DivergenceError(_divergence_message(sc, "experience", eres), eres.diagnosis or {})
     return RunOutput(summary, lres, eres, zres, know, out, files)
