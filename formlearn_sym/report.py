@@ -1,0 +1,250 @@
+"""Self-contained HTML reports of a run and of a sweep (jinja2; figures embedded as base64 PNG).
+
+``write_run_report(out_dir, summary)`` writes ``out_dir/report.html``: status, the summary
+per phase and per agent with units, the compute cost, solver statistics and wall times,
+every ``figures/*.png`` and the scenario. ``write_sweep_report(sweep_dir)`` writes
+``sweep_dir/report.html`` from ``sweep.csv`` and ``plots/*.png``. Both files open in any
+browser without the run folder next to them (no external file, script or style sheet).
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+from .io import atomic_write_text
+from .metrics import AXES
+
+__all__ = ["RUN_REPORT", "SWEEP_REPORT", "FIGURE_CAPTIONS", "render_run_report",
+           "write_run_report", "render_sweep_report", "write_sweep_report"]
+
+#: File name of a run's and a sweep's report.
+RUN_REPORT = "report.html"
+SWEEP_REPORT = "report.html"
+
+#: Captions by figure-file prefix.
+FIGURE_CAPTIONS: dict[str, str] = {
+    "fig4": "Observer (3)(4): every AUV's estimate of the leader's state and matrix converges "
+            "exponentially (first 20 s).",
+    "fig5": "Position tracking with the learning controller (16)(17): transient, last leader "
+            "period, and the tracking error over the whole phase.",
+    "fig6": "Formation in the plane: transient, last leader period, and the final formation "
+            "with each offset and error.",
+    "fig7": "Weight convergence (17) of one AUV; the averaging window of (24) shaded.",
+    "fig8": "Learned dynamics: F, ŴᵀS and W̄ᵀS along the last leader period, with the errors "
+            "F − W̄ᵀS and F − ŴᵀS.",
+    "fig9": "Tracking error of (16) vs (27) and (27) with W̄ = 0: from the same initial "
+            "conditions, and over the last two periods that summary.json compares.",
+    "fig10": "Control input of (16) vs (27), the mechanical energy of every agent and the "
+             "compute cost of one control step.",
+}
+
+_PHASES = (("learning", "learning (16)+(17), Ŵ adapting from 0"),
+           ("experience", "experience (27), constant W̄"),
+           ("experience_zero", "(27) with W̄ = 0 (no knowledge)"))
+_AXIS_UNITS = ("N", "N", "N·m")
+_SOLVER_KEYS = ("method", "rtol", "atol", "n_states", "n_chunks", "nsteps", "nfevals",
+                "nlinsetups", "nniters", "netfails", "nncfails", "create_s", "compile_s",
+                "compile_cached", "rhs_wall_s", "wall_s")
+
+
+# ----------------------------------------------------------------------------- filters
+
+def _missing(v: Any) -> bool:
+    import jinja2
+
+    return v is None or isinstance(v, jinja2.Undefined) or (isinstance(v, str) and v == "")
+
+
+def _num(v: Any, digits: int = 4) -> str:
+    if _missing(v):
+        return "–"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, (int,)) and not isinstance(v, bool):
+        return str(v)
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    if not math.isfinite(x):
+        return "–"
+    if x == 0:
+        return "0"
+    if 1e-3 <= abs(x) < 10 ** digits:
+        return f"{x:.{digits}g}"
+    if 10 ** digits <= abs(x) < 1e9:
+        return f"{x:.0f}"
+    return f"{x:.{max(1, digits - 1)}e}"
+
+
+def _pct(v: Any) -> str:
+    return "–" if _missing(v) else _num(100 * float(v), 3)
+
+
+def _kilo(v: Any) -> str:
+    return "–" if _missing(v) else _num(float(v) / 1e3, 4)
+
+
+def _at(v: Any, i: int) -> Any:
+    if _missing(v):
+        return None
+    try:
+        return v[i]
+    except (TypeError, IndexError, KeyError):
+        return None
+
+
+def _agg(fn):
+    def f(v):
+        if _missing(v):
+            return None
+        vals = [float(x) for x in v if isinstance(x, (int, float)) and not isinstance(x, bool)]
+        return fn(vals) if vals else None
+    return f
+
+
+def _env():
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.PackageLoader("formlearn_sym", "templates"),
+                             autoescape=jinja2.select_autoescape(["html", "j2"]),
+                             undefined=jinja2.ChainableUndefined, trim_blocks=True,
+                             lstrip_blocks=True)
+    env.filters.update(num=_num, pct=_pct, kilo=_kilo, at=_at, maxof=_agg(max), minof=_agg(min),
+                       sumof=_agg(sum))
+    return env
+
+
+# ----------------------------------------------------------------------------- run
+
+def _fig_key(p: Path):
+    m = re.match(r"fig(\d+)", p.stem)
+    return (int(m.group(1)) if m else 10**6, p.name)
+
+
+def _embed(paths: Iterable[Path], captions: Mapping[str, str]) -> list[dict[str, str]]:
+    out = []
+    for p in paths:
+        cap = next((c for k, c in captions.items() if p.stem == k or p.stem.startswith(k + "_")), "")
+        out.append({"name": p.name, "stem": p.stem, "caption": cap,
+                    "data": base64.b64encode(p.read_bytes()).decode("ascii")})
+    return out
+
+
+def _scenario_rows(sc: Mapping[str, Any]) -> list[tuple[str, str]]:
+    rows = [("name", sc.get("name", "")), ("description", sc.get("description", ""))]
+    for sec in ("gains", "rbf", "phases", "solver", "envelope"):
+        for k, v in (sc.get(sec) or {}).items():
+            rows.append((f"{sec}.{k}", json.dumps(v)))
+    g = (sc.get("graph") or {}).get("edges")
+    if g is not None:
+        rows.append(("graph.edges [from, to, weight]", json.dumps(g)))
+    for a in sc.get("agents") or []:
+        rows.append((f"agents[{a.get('id')}]", json.dumps({k: v for k, v in a.items()
+                                                             if k not in ("hydro", "id")})))
+    return rows
+
+
+def render_run_report(summary: Mapping[str, Any], figures: Sequence[Path] = (),
+                      scenario: Mapping[str, Any] | None = None, folder: str | None = None) -> str:
+    """The HTML text of a run report (see :func:`write_run_report`)."""
+    s = dict(summary)
+    n = int(s.get("n_agents") or len((s.get("learning") or {}).get("tracking_rms") or []))
+    phases = [{"name": k, "controller": c, "d": s[k], "learning": k == "learning"}
+              for k, c in _PHASES if isinstance(s.get(k), Mapping)]
+    periods = ((scenario or {}).get("phases") or {}).get("metric_periods")
+    ew = next((p["d"].get("effort_window_s") for p in phases if p["d"].get("effort_window_s")), None)
+    if periods is None and s.get("leader_period_s") and ew:
+        # the window starts at the first sample inside it: round the sampling off
+        periods = round((ew[1] - ew[0]) / float(s["leader_period_s"]), 2)
+    return _env().get_template("run_report.html.j2").render(
+        s=s, phases=phases, agents=s.get("agents") or list(range(1, n + 1)),
+        axes=s.get("axes") or list(AXES), axis_units=_AXIS_UNITS,
+        periods=periods,
+        solver_keys=_SOLVER_KEYS,
+        wall=[(k, (s.get("wall_s") or {})[k]) for k, _ in _PHASES if k in (s.get("wall_s") or {})], figures=_embed(figures, FIGURE_CAPTIONS),
+        scenario=scenario, scenario_rows=_scenario_rows(scenario) if scenario else [],
+        scenario_json=json.dumps(scenario, indent=1) if scenario else "", folder=folder)
+
+
+def write_run_report(out_dir: str | Path, summary: Mapping[str, Any] | None = None,
+                     scenario: Any = None, figures: Sequence[Path] | None = None) -> Path:
+    """Write ``out_dir/report.html`` atomically; returns its path.
+
+    Parameters
+    ----------
+    out_dir : path
+        The run folder (``formlearn run --out``).
+    summary : mapping, optional
+        The ``summary.json`` content; default: read ``out_dir/summary.json``.
+    scenario : Scenario or mapping, optional
+        Default: ``out_dir/scenario.json``.
+    figures : sequence of Path, optional
+        PNGs to embed; default ``out_dir/figures/*.png`` in figure order.
+    """
+    from .scenario import Scenario, scenario_to_dict
+
+    out = Path(out_dir)
+    if summary is None:
+        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    if isinstance(scenario, Scenario):
+        scenario = scenario_to_dict(scenario)
+    elif scenario is None and (out / "scenario.json").is_file():
+        scenario = json.loads((out / "scenario.json").read_text(encoding="utf-8"))
+    if figures is None:
+        figures = sorted((out / "figures").glob("*.png"), key=_fig_key)
+    html = render_run_report(summary, figures, scenario, folder=str(out))
+    return atomic_write_text(out / RUN_REPORT, html)
+
+
+# ----------------------------------------------------------------------------- sweep
+
+def _read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    with open(path, newline="", encoding="utf-8") as fh:
+        r = csv.DictReader(fh)
+        return list(r.fieldnames or []), list(r)
+
+
+def render_sweep_report(columns: Sequence[str], rows: Sequence[Mapping[str, str]],
+                        plots: Sequence[Path] = (), title: str = "sweep",
+                        merit: Sequence[str] | None = None) -> str:
+    """The HTML text of a sweep report (see :func:`write_sweep_report`)."""
+    # the table's own layout: index, key, the varied values, status, ...
+    axes = list(columns[columns.index("key") + 1: columns.index("status")]) \
+        if "key" in columns and "status" in columns else []
+    if merit is None:
+        from .sweep import FIGURES_OF_MERIT
+
+        merit = [c for c, _ in FIGURES_OF_MERIT]
+    merit = [c for c in merit if c in columns]
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r.get("status", "")] = counts.get(r.get("status", ""), 0) + 1
+    shown = [c for c in ("index", *axes, "status", *merit, "point_wall_s", "message") if c in columns]
+    return _env().get_template("sweep_report.html.j2").render(
+        title=title, rows=rows, shown=shown, axes=axes, merit=merit, counts=counts,
+        plots=_embed(plots, {}), n=len(rows))
+
+
+def write_sweep_report(sweep_dir: str | Path) -> Path:
+    """Write ``sweep_dir/report.html`` from ``sweep.csv`` and ``plots/*.png``; returns its path.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``sweep_dir/sweep.csv`` does not exist.
+    """
+    d = Path(sweep_dir)
+    table = d / "sweep.csv"
+    if not table.is_file():
+        raise FileNotFoundError(f"{table}: no sweep table (run formlearn sweep first)")
+    columns, rows = _read_csv(table)
+    plots = sorted((d / "plots").glob("*.png"))
+    html = render_sweep_report(columns, rows, plots, title=str(d))
+    return atomic_write_text(d / SWEEP_REPORT, html)
