@@ -451,6 +451,7 @@ def fig_tracking_comparison(sc: Scenario, lres: SimulationResult, eres: Simulati
                               lw=0.8, ls=ls, label=f"RMS {rms[i]:.3g} m")
     for i in range(N):
         ax[i, 0].set_ylabel(f"AUV {ids[i]}\n" + r"$|e_{xy}|$ [m]")
+        ax[i, 1].set_ylabel(r"$|e_{xy}|$ [m]")
         ax[i, 1].legend(fontsize=7, loc="lower right", ncol=len(runs), framealpha=0.85,
                         handlelength=1.6)
         for a in ax[i]:
@@ -558,7 +559,7 @@ def fig_control_comparison(sc: Scenario, lres: SimulationResult, eres: Simulatio
         ac.bar_label(b1, fmt="%d", fontsize=6, padding=1, rotation=90)
         ac.bar_label(b2, fmt="%d", fontsize=6, padding=1, rotation=90)
         ac.set_xticks(x, [f"AUV {a}" for a in ids], fontsize=8)
-        ac.set_ylabel("floating-point operations per step")
+        ac.set_ylabel("operations per control step [flops]")
         r = 100 * ef / lf
         share = f"{r.min():.0f} %" if round(r.min()) == round(r.max()) else f"{r.min():.0f}–{r.max():.0f} %"
         ac.set_title(f"compute cost of one firmware step:\n(27) needs {share} of the operations "
