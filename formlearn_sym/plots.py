@@ -351,7 +351,8 @@ def fig_weights(sc: Scenario, lres: SimulationResult, know: Knowledge | None, ag
                    label=rf"$\|\hat W_{{{k + 1},{agent}}}(t)\|$")
         if know is not None:
             a, b = know.window
-            ax[k].axvspan(a, b, color="0.88", zorder=0, label="averaging window of (24)")
+            ax[k].axvspan(a, b, color="0.88", zorder=0,
+                          label=f"averaging window of (24), {a:.0f}–{b:.0f} s")
             wb = float(np.linalg.norm(know.W_bar[i, :, k]))
             ax[k].axhline(wb, color="k", ls="--", lw=0.8,
                           label=rf"$\|\bar W_{{{k + 1},{agent}}}\|$ = {wb:.4g} {unit}")
@@ -362,9 +363,9 @@ def fig_weights(sc: Scenario, lres: SimulationResult, know: Knowledge | None, ag
         ax[k].grid(True, alpha=0.3)
     ax[-1].set_xlabel("time t [s]")
     ax[-1].set_xlim(0, t[-1])
-    fig.suptitle(f"Fig. 7 — weight convergence of AUV {agent}, eq. (17): Euclidean norm of each of "
-                 f"the three {sc.lattice.size}-weight vectors Ŵ_k (k = 1 surge, 2 sway, 3 yaw)",
-                 fontsize=10)
+    fig.suptitle(f"Fig. 7 — weight convergence of AUV {agent}, eq. (17): Euclidean norm of each "
+                 f"{sc.lattice.size}-weight vector " + r"$\hat W_{k,i}$" + "\n(k: the output, "
+                 f"1 surge, 2 sway, 3 yaw; i = {agent}: the agent)", fontsize=10)
     return fig
 
 

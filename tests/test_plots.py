@@ -100,6 +100,12 @@ def test_every_axis_named_with_a_unit_and_nothing_clipped(scaled, runs):
                     # inside the canvas (1 px of anti-aliasing slack): the fig7 x-label was cut
                     assert e.x0 >= -1 and e.y0 >= -1 and e.x1 <= box.x1 + 1 and e.y1 <= box.y1 + 1, \
                         (name, lab.get_text())
+        extra = [fig._suptitle] if fig._suptitle is not None else []
+        extra += [lg for lg in fig.legends] + [ax.get_legend() for ax in fig.axes if ax.get_legend()]
+        for art in extra:
+            e = art.get_window_extent(r)
+            assert e.x0 >= -1 and e.y0 >= -1 and e.x1 <= box.x1 + 1 and e.y1 <= box.y1 + 1, \
+                (name, type(art).__name__)
         # every figure has a time or position axis label with its unit
         xl = [ax.get_xlabel() for ax in fig.axes if ax.get_xlabel()]
         assert any("[s]" in x or "[m]" in x for x in xl), (name, xl)
