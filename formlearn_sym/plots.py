@@ -72,6 +72,13 @@ def _save(fig, path: Path) -> Path:
 
     from .io import atomic_write_bytes
 
+    from matplotlib.ticker import LogLocator, NullLocator
+
+    for ax in fig.axes:
+        if ax.get_yscale() == "log":
+            # decades only: minor log ticks triple the drawing time and add nothing to read
+            ax.yaxis.set_major_locator(LogLocator(base=10, numticks=8))
+            ax.yaxis.set_minor_locator(NullLocator())
     buf = io.BytesIO()
     fig.savefig(buf, dpi=110, format="png")
     _plt().close(fig)
