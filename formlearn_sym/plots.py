@@ -515,6 +515,8 @@ def fig_control_comparison(sc: Scenario, lres: SimulationResult, eres: Simulatio
             a1.plot(*_wrapline(x, res.tau[m, i, k]), color=_PHASE_COLORS[ph], lw=0.9, ls=ls,
                     label=f"RMS {eff[ph].tau_rms[i, k]:.3g} {unit}")
         v = np.concatenate(lo_hi)
+        if v.size == 0:  # a phase that ended (diverged) within the first second
+            v = np.r_[lres.tau[:, i, k], eres.tau[:, i, k]]
         pad = 0.1 * (v.max() - v.min() + 1e-9)
         a0.set_ylim(v.min() - pad, v.max() + pad)
         peak = max(float(np.abs(res.tau[res.time < skip, i, k]).max()) for _, res, _ in runs[:2])

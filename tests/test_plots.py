@@ -174,3 +174,18 @@ def test_fig8_error_panel_and_component_names(scaled, runs):
     assert sum("error" in y for y in ylabels) == 3
     assert all("%" in ax.get_title() for ax in fig.axes[1::2])
     plt.close(fig)
+
+
+@pytest.mark.parametrize("n_agents,exp_s", [(1, 100.0), (2, 0.5)])
+def test_few_agents_and_a_phase_that_stopped_early(tmp_path, scaled, n_agents, exp_s):
+    from formlearn_sym.scenario import scenario_from_dict, scenario_to_dict
+
+    d = scenario_to_dict(scaled)
+    d["agents"] = d["agents"][:n_agents]
+    d["graph"] = {"edges": [[i, i + 1, 1.0] for i in range(n_agents)]}
+    sc = scenario_from_dict(d)
+    L = _result(sc, 300.0, "learning", 1)
+    E = _result(sc, exp_s, "experience", 2, dt=0.1)  # 0.5 s: an experience phase that diverged
+    know = Knowledge(np.full((n_agents, sc.lattice.size, 3), 0.01), sc.lattice, (174.0, 300.0))
+    files = plots.write_figures(tmp_path, sc, L, E, None, know)
+    assert len(files) == 7 and files[3].name == f"fig7_weights_auv{n_agents}.png"
