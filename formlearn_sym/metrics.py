@@ -45,7 +45,8 @@ UNITS: dict[str, str] = {
     "leader_period_s": "s",
     "learning_s": "s",
     "experience_s": "s",
-    "compute_cost.*.flops": "floating-point operations per control step",
+    "weight_drift_windows_s": "s",
+    "compute_cost": "operations per control step (ratio: 1)",
 }
 
 
