@@ -264,7 +264,7 @@ def _draw_formation(ax, pts: np.ndarray, ids, leader_xy, desired: np.ndarray | N
             # labels point away from the formation's centre; a centre agent's goes below
             dv = np.array([x, y]) - pts.mean(axis=0)
             r = np.linalg.norm(dv)
-            off = (0.0, -1.0) if r < 0.3 * np.linalg.norm(pts - pts.mean(axis=0), axis=1).max() \
+            off = (0.0, -1.0) if r <= 0.3 * np.linalg.norm(pts - pts.mean(axis=0), axis=1).max() \
                 else (0.0, np.sign(dv[1]) or 1.0)
             ax.annotate(annotate[i], (x, y), xytext=(10 * off[0], 11 * off[1]),
                         textcoords="offset points", fontsize=8.5, fontweight="bold",
