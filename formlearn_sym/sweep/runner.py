@@ -501,6 +501,10 @@ def _sweep(spec, out, scheduler, workers, client, serial, force, progress, plots
         from .plots import plot_sweep
 
         files = plot_sweep(rows, spec.axes, out / "plots")
+    if rows:
+        from ..report import write_sweep_report
+
+        files.append(write_sweep_report(out))
     log(f"[sweep] {spec.name}: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
         + f"; {len(payloads)} run in {wall:.1f} s; table {out / 'sweep.csv'}")
     return SweepResult(rows, out / "sweep.csv", out, len(points), len(payloads), n_skipped,
