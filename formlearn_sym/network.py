@@ -10,14 +10,18 @@ State layout (documented, stable; :class:`StateLayout` gives the slices):
 The weights come **first** on purpose: CasADi's ``csparse`` factorizes in the given
 order, and the Newton matrix of a BDF step is an arrowhead (weights couple only to
 their own agent's ν). Weights first, the LU has 78 k nonzeros; weights last, 59 M.
-The default solver (Adams with functional iteration) needs no Newton matrix at all,
-but the BDF path and any user's direct solver keep the good order.
+The default solver (``solver.method = "bdf"``) factorizes the Newton matrix of
+:mod:`formlearn_sym.newton` in this order; Adams with functional iteration needs no
+Newton matrix at all.
 
 The experience network (27) has no weight states; W̄ is its parameter ``p``.
 
 Blocks are composed, not expanded: one generic controller kernel and one observer
 kernel mapped over the agents (``Function.map``), one small plant Function per agent
-(their Δ differ), so the generated C stays small and compiles in seconds.
+(their Δ differ), so the generated C stays small and compiles in seconds. The right-hand
+side calls two block Functions, the upper layer (:func:`upper_function`) and the lower
+layer (:func:`lower_function`), built once here and differentiated by the Newton
+Jacobian.
 """
 
 from __future__ import annotations
@@ -142,6 +146,12 @@ class Network:
         Length of p (N·N_n·3 in experience mode, else 0).
     kernels : dict
         The per-agent kernels the graph is composed of (:func:`kernel_functions`).
+    upper, lower : casadi.Function
+        The two blocks ``rhs`` is composed of (:func:`upper_function`,
+        :func:`lower_function`); :mod:`formlearn_sym.newton` differentiates them.
+
+    A Network is the model only: it holds no solver state. Right-hand-side backends,
+    Jacobians and integrators built for it live in :mod:`formlearn_sym.backend`.
     """
 
     scenario: Scenario
@@ -151,6 +161,8 @@ class Network:
     outputs: ca.Function
     n_params: int
     kernels: dict = field(default_factory=dict, repr=False)
+    upper: ca.Function | None = field(default=None, repr=False)
+    lower: ca.Function | None = field(default=None, repr=False)
 
     def initial_state(self, weights: np.ndarray | None = None) -> np.ndarray:
         """x(0): agents' η(0), ν(0), zero observers, leader χ0(0), weights (default zero)."""
@@ -281,7 +293,46 @@ def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, re
             "tau": tau, "z1": z1, "z2": z2, "WS": WS, "F": Fs}
 
 
-__all__ += ["observer_graph", "lower_graph"]
+def upper_function(scenario: Scenario, kern: dict[str, ca.Function]) -> ca.Function:
+    """The upper layer (3)(4) and the leader as one Function, the block the network calls.
+
+    ``network_upper(obs[42×N], chi0[6]) -> (obs_dot[42×N], chi0_dot[6], refs[9×N])``:
+    ``obs`` holds per agent [χ̂_0^i, vec Â_0^i]; ``refs`` per agent the references the
+    controller reads, [η̂_0^i, η̂̇_0^i, η̂̈_0^i]. :mod:`formlearn_sym.newton` differentiates
+    this same Function for the observer block of the Newton matrix.
+    """
+    N = scenario.n_agents
+    O = ca.MX.sym("obs", 42, N)
+    c0 = ca.MX.sym("chi0", 6)
+    chi_dot, A_dot, chi_ddot = observer_graph(scenario, kern, O[0:6, :], O[6:42, :], c0)
+    obs_dot = ca.vertcat(chi_dot, ca.reshape(A_dot, 36, N))
+    refs = ca.vertcat(O[0:3, :], chi_dot[0:3, :], chi_ddot[0:3, :])
+    chi0_dot = ca.mtimes(ca.DM(np.asarray(scenario.leader.A0, float)), c0)
+    return ca.Function("network_upper", [O, c0], [obs_dot, chi0_dot, refs],
+                       ["obs", "chi0"], ["obs_dot", "chi0_dot", "refs"])
+
+
+def lower_function(scenario: Scenario, kern: dict[str, ca.Function],
+                   weights: ca.Sparsity | None) -> ca.Function:
+    """The lower layer (15)(16) and the plants (1) as one Function, the block the network calls.
+
+    ``network_lower(lower[6×N], refs[9×N], W[N_n×3N]) -> (lower_dot, S, tau, z1, z2, WS,
+    F)``; ``lower`` holds per agent [η_i, ν_i], ``refs`` the output of
+    :func:`upper_function`. ``weights`` None (oracle mode) drops the input ``W``.
+    """
+    N = scenario.n_agents
+    L = ca.MX.sym("lower", 6, N)
+    R = ca.MX.sym("refs", 9, N)
+    W = None if weights is None else ca.MX.sym("W", weights)
+    low = lower_graph(scenario, kern, L[0:3, :], L[3:6, :], W, R[0:3, :], R[3:6, :], R[6:9, :])
+    ins = [L, R] + ([] if W is None else [W])
+    outs = ["S", "tau", "z1", "z2", "WS", "F"]
+    return ca.Function("network_lower", ins,
+                       [ca.vertcat(low["eta_dot"], low["nu_dot"])] + [low[k] for k in outs],
+                       ["lower", "refs"] + ([] if W is None else ["W"]), ["lower_dot"] + outs)
+
+
+__all__ += ["observer_graph", "lower_graph", "upper_function", "lower_function"]
 
 
 def kernel_functions(scenario: Scenario, alpha_dot: str = "formula") -> dict[str, ca.Function]:
@@ -340,14 +391,9 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     p = ca.MX.sym("p", n_params)
 
     agent_states = ca.reshape(x[lay.n_weights: lay.leader.start], AGENT_BLOCK, N)
-    eta = agent_states[0:3, :]
-    nu = agent_states[3:6, :]
-    chi_hat = agent_states[6:12, :]
-    A_vec = agent_states[12:48, :]
     chi0 = x[lay.leader]
-    A0 = np.asarray(sc.leader.A0, float)
-
-    chi_hat_dot, A_hat_dot, chi_hat_ddot = observer_graph(sc, kern, chi_hat, A_vec, chi0)
+    upper = upper_function(sc, kern)
+    obs_dot, chi0_dot, refs = upper(agent_states[6:AGENT_BLOCK, :], chi0)
 
     if mode == "learning":
         W = ca.reshape(x[: lay.n_weights], nn, 3 * N)
@@ -355,21 +401,18 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
         W = ca.reshape(p, nn, 3 * N)
     else:
         W = None
-    low = lower_graph(sc, kern, eta, nu, W, chi_hat[0:3, :], chi_hat_dot[0:3, :],
-                      chi_hat_ddot[0:3, :])
-    eta_dots, nu_dots = low["eta_dot"], low["nu_dot"]
-    S, z2, tau, z1, WS, Fs = low["S"], low["z2"], low["tau"], low["z1"], low["WS"], low["F"]
-    ref = chi_hat[0:3, :]
+    lower = lower_function(sc, kern, None if W is None else W.sparsity())
+    low = lower(agent_states[0:6, :], refs, *([] if W is None else [W]))
+    l_dot, S, tau, z1, z2, WS, Fs = low
+    ref = refs[0:3, :]
 
-    agent_dot = ca.vertcat(eta_dots, nu_dots, chi_hat_dot,
-                           ca.reshape(A_hat_dot, 36, N))
     parts = []
     if mode == "learning":
         # eq. (17) for all agents at once: Ŵ̇_i = −Γ (S_i z2_iᵀ + σ Ŵ_i)
         adapt = adaptation_function(nn).map(N)
         W_dot = adapt(S, z2, W, ca.DM([g.Gamma] * N).T, ca.DM([g.sigma] * N).T)
         parts.append(ca.vec(W_dot))
-    parts += [ca.vec(agent_dot), ca.mtimes(ca.DM(A0), chi0)]
+    parts += [ca.vec(ca.vertcat(l_dot, obs_dot)), chi0_dot]
     xdot = ca.vertcat(*parts)
 
     rhs = ca.Function("network_rhs", [x, p], [xdot], ["x", "p"], ["x_dot"])
@@ -377,4 +420,4 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
         "network_outputs", [x, p], [tau, z1, z2, WS, Fs, ref],
         ["x", "p"], ["tau", "z1", "z2", "WS", "F", "eta_ref"],
     )
-    return Network(sc, mode, lay, rhs, outputs, n_params, kern)
+    return Network(sc, mode, lay, rhs, outputs, n_params, kern, upper, lower)

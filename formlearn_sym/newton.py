@@ -26,16 +26,24 @@ a step, never its accuracy.
 
 With weights first, the matrix is block diagonal after the weights, so its sparse LU is
 cheap (3,078 nonzeros besides the 7,680 of the weights' diagonal on `scaled`).
+
+Nothing here rebuilds the network's graph: the blocks are the network's own
+``upper`` and ``lower`` Functions (:func:`formlearn_sym.network.upper_function`,
+:func:`~formlearn_sym.network.lower_function`), differentiated. A
+:class:`NewtonJacobian` keeps what it derives (the observer Jacobian, the sparsity); the
+module functions build a fresh one, :mod:`formlearn_sym.backend` keeps one per network.
 """
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import casadi as ca
 import numpy as np
 
-from .network import AGENT_BLOCK, Network, lower_graph, observer_graph
+from .network import AGENT_BLOCK, Network
 
-__all__ = ["newton_jacobian", "newton_jacobian_function", "newton_sparsity",
+__all__ = ["NewtonJacobian", "newton_jacobian", "newton_jacobian_function", "newton_sparsity",
            "external_jacobian_function", "rhs_with_newton_jacobian"]
 
 
@@ -56,29 +64,147 @@ def _selector(n: int, idx: list[int]) -> ca.DM:
     return ca.DM(ca.Sparsity.triplet(n, len(idx), idx, list(range(len(idx)))), 1.0)
 
 
-def _observer_jacobian(network: Network) -> ca.Function:
-    """``observer_jac(obs) -> (J_oo, J_ro, refs)`` on the stacked observer states; cached.
+class NewtonJacobian:
+    """The Newton-matrix Jacobian of one network, with the pieces it derives kept.
 
-    ``obs`` = [χ̂_i, vec Â_i for every agent, χ0]; J_oo = ∂(obs)˙/∂obs; ``refs`` = per agent
-    [η̂_0^i, η̂̇_0^i, η̂̈_0^i] (9 each) and J_ro = ∂refs/∂obs. The upper layer is small and
-    polynomial, so it is expanded to SX.
+    Parameters
+    ----------
+    network : Network
+        From :func:`~formlearn_sym.network.build_network`. Only its scenario, layout,
+        mode and block Functions are kept, not the network itself.
     """
-    if "_observer_jac" in network.__dict__:
-        return network.__dict__["_observer_jac"]
-    sc = network.scenario
-    N = sc.n_agents
-    O = ca.MX.sym("obs", 42, N)
-    c0 = ca.MX.sym("chi0", 6)
-    chi_dot, A_dot, chi_ddot = observer_graph(sc, network.kernels, O[0:6, :], O[6:42, :], c0)
-    o_vec = ca.vertcat(ca.vec(O), c0)
-    o_dot = ca.vertcat(ca.vec(ca.vertcat(chi_dot, ca.reshape(A_dot, 36, N))),
-                       ca.mtimes(ca.DM(np.asarray(sc.leader.A0, float)), c0))
-    refs = ca.vec(ca.vertcat(O[0:3, :], chi_dot[0:3, :], chi_ddot[0:3, :]))
-    f = ca.Function("observer_jac", [o_vec],
-                    [ca.jacobian(o_dot, o_vec), ca.jacobian(refs, o_vec), refs],
-                    ["obs"], ["J_oo", "J_ro", "refs"]).expand()
-    network.__dict__["_observer_jac"] = f
-    return f
+
+    def __init__(self, network: Network):
+        self.scenario = network.scenario
+        self.layout = network.layout
+        self.mode = network.mode
+        self.n_params = network.n_params
+        self.upper = network.upper
+        self.lower = network.lower
+        self.lower_idx, self.obs_idx = _index_sets(network)
+
+    @cached_property
+    def observer(self) -> ca.Function:
+        """``observer_jac(obs) -> (J_oo, J_ro, refs)`` on the stacked observer states.
+
+        ``obs`` = [χ̂_i, vec Â_i for every agent, χ0]; J_oo = ∂(obs)˙/∂obs; ``refs`` = per
+        agent [η̂_0^i, η̂̇_0^i, η̂̈_0^i] (9 each) and J_ro = ∂refs/∂obs. The upper layer is
+        small and polynomial, so it is expanded to SX.
+        """
+        N = self.scenario.n_agents
+        O = ca.MX.sym("obs", 42, N)
+        c0 = ca.MX.sym("chi0", 6)
+        obs_dot, chi0_dot, refs = self.upper(O, c0)
+        o_vec = ca.vertcat(ca.vec(O), c0)
+        o_dot = ca.vertcat(ca.vec(obs_dot), chi0_dot)
+        refs = ca.vec(refs)
+        return ca.Function("observer_jac", [o_vec],
+                           [ca.jacobian(o_dot, o_vec), ca.jacobian(refs, o_vec), refs],
+                           ["obs"], ["J_oo", "J_ro", "refs"]).expand()
+
+    @cached_property
+    def lower_jac(self) -> ca.Function:
+        """``lower_jac(lower, refs[, W]) -> (J_ll, J_lr)``: the lower block, per agent 6×6 and 6×9.
+
+        Block diagonal over agents, so AD needs 15 sweeps whatever N is.
+        """
+        names = [self.lower.name_in(i) for i in range(self.lower.n_in())]
+        L = ca.MX.sym("lower", self.lower.sparsity_in(0).numel())
+        R = ca.MX.sym("refs", self.lower.sparsity_in(1).numel())
+        W = [ca.MX.sym("W", self.lower.sparsity_in(2))] if len(names) > 2 else []
+        l_dot = ca.vec(self.lower(ca.reshape(L, self.lower.size_in(0)),
+                                  ca.reshape(R, self.lower.size_in(1)), *W)[0])
+        return ca.Function("lower_jac", [L, R, *W],
+                           [ca.jacobian(l_dot, L), ca.jacobian(l_dot, R)], names,
+                           ["J_ll", "J_lr"])
+
+    def __call__(self, x, p):
+        """The Newton-matrix Jacobian at state ``x``, params ``p`` (MX, n×n, pattern :attr:`sparsity`)."""
+        sc, lay = self.scenario, self.layout
+        N, nn = sc.n_agents, sc.lattice.size
+        nw = lay.n_weights
+        J_oo, J_ro, refs_now = self.observer(x[self.obs_idx])
+        if self.mode == "learning":
+            W = [ca.reshape(x[:nw], nn, 3 * N)]
+        elif self.mode == "experience":
+            W = [ca.reshape(p, nn, 3 * N)]
+        else:
+            W = []
+        J_ll, J_lr = self.lower_jac(x[self.lower_idx], refs_now, *W)
+        # the non-weight states are contiguous at the end of x: assemble their block with
+        # small selectors, then put the weights' diagonal in front
+        m = lay.size - nw
+        P_l = _selector(m, [k - nw for k in self.lower_idx])
+        P_o = _selector(m, [k - nw for k in self.obs_idx])
+        J_rest = (ca.mtimes([P_l, J_ll, P_l.T]) + ca.mtimes([P_l, ca.mtimes(J_lr, J_ro), P_o.T])
+                  + ca.mtimes([P_o, J_oo, P_o.T]))
+        J_rest = ca.project(J_rest, self.rest_sparsity)
+        if not nw:
+            return J_rest
+        g = sc.gains
+        return ca.diagcat(ca.MX(ca.DM(ca.Sparsity.diag(nw), -g.Gamma * g.sigma)), J_rest)
+
+    @cached_property
+    def rest_sparsity(self) -> ca.Sparsity:
+        """Pattern of the non-weight block (x[n_weights:]), with its full diagonal."""
+        lay = self.layout
+        N, nw = self.scenario.n_agents, lay.n_weights
+        m = lay.size - nw
+        lower_idx = [k - nw for k in self.lower_idx]
+        obs_idx = [k - nw for k in self.obs_idx]
+        rows, cols = list(range(m)), list(range(m))
+        r, c = self.observer.sparsity_out("J_oo").get_triplet()
+        rows += [obs_idx[k] for k in r]
+        cols += [obs_idx[k] for k in c]
+        r, c = self.observer.sparsity_out("J_ro").get_triplet()
+        for i in range(N):
+            li = lower_idx[6 * i: 6 * i + 6]
+            # each agent's lower rows see all of its own lower states ...
+            rows += [a for a in li for _ in li]
+            cols += [b for _ in li for b in li]
+            # ... and every observer state its references depend on
+            deps = sorted({obs_idx[cc] for rr, cc in zip(r, c) if 9 * i <= rr < 9 * i + 9})
+            rows += [a for a in li for _ in deps]
+            cols += [b for _ in li for b in deps]
+        return ca.Sparsity.triplet(m, m, rows, cols)
+
+    @property
+    def sparsity(self) -> ca.Sparsity:
+        """Structural pattern of the whole matrix (it includes the full diagonal)."""
+        nw = self.layout.n_weights
+        return ca.diagcat(ca.Sparsity.diag(nw), self.rest_sparsity) if nw else self.rest_sparsity
+
+    def function(self, name: str = "newton_jacobian") -> ca.Function:
+        """``newton_jacobian(x, p) -> (J)`` as a named casadi.Function."""
+        x = ca.MX.sym("x", self.layout.size)
+        p = ca.MX.sym("p", self.n_params)
+        return ca.Function(name, [x, p], [self(x, p)], ["x", "p"], ["J"])
+
+    def external(self) -> ca.Function:
+        """The matrix in CasADi's Jacobian convention for ``network_rhs(x, p)``.
+
+        ``jac_network_rhs(x, p, out_x_dot) -> (jac_x_dot_x, jac_x_dot_p)``: the symbol a
+        ``casadi.external`` library exports, and the ``custom_jacobian`` of the VM
+        right-hand side. ∂/∂p is returned empty (CVODES does not use it).
+        """
+        n, npar = self.layout.size, self.n_params
+        x = ca.MX.sym("x", n)
+        p = ca.MX.sym("p", npar)
+        return ca.Function("jac_network_rhs", [x, p, ca.MX.sym("out_x_dot", n)],
+                           [self(x, p), ca.MX(n, npar)],
+                           ["x", "p", "out_x_dot"], ["jac_x_dot_x", "jac_x_dot_p"])
+
+    def rhs_with_jacobian(self, rhs: ca.Function) -> ca.Function:
+        """``rhs`` (the network's) whose Jacobian for CasADi and CVODES is this matrix.
+
+        For the virtual-machine path. Without it CasADi would build the exact Jacobian
+        (1,126 colours of AD sweeps; seconds at integrator creation, and a set-up every
+        few BDF steps).
+        """
+        x = ca.MX.sym("x", self.layout.size)
+        p = ca.MX.sym("p", self.n_params)
+        return ca.Function("network_rhs", [x, p], [rhs(x, p)], ["x", "p"], ["x_dot"],
+                           {"custom_jacobian": self.external(), "jac_penalty": 0})
 
 
 def newton_jacobian(network: Network, x, p):
@@ -95,119 +221,28 @@ def newton_jacobian(network: Network, x, p):
     -------
     MX (n×n), sparse, with the pattern :func:`newton_sparsity`
     """
-    sc, lay = network.scenario, network.layout
-    N, nn = sc.n_agents, sc.lattice.size
-    nw = lay.n_weights
-    lower_idx, obs_idx = _index_sets(network)
-
-    J_oo, J_ro, refs_now = _observer_jacobian(network)(x[obs_idx])
-
-    # lower layer with the references as free symbols; its Jacobian is block diagonal
-    # over agents (6×6 and 6×9 blocks), so AD needs 15 sweeps whatever N is
-    L = ca.MX.sym("lower", 6, N)
-    R = ca.MX.sym("refs", 9, N)
-    if network.mode == "learning":
-        W = ca.reshape(x[:nw], nn, 3 * N)
-    elif network.mode == "experience":
-        W = ca.reshape(p, nn, 3 * N)
-    else:
-        W = None
-    Wsym = None if W is None else ca.MX.sym("W", W.sparsity())
-    low = lower_graph(sc, network.kernels, L[0:3, :], L[3:6, :], Wsym,
-                      R[0:3, :], R[3:6, :], R[6:9, :])
-    l_dot = ca.vec(ca.vertcat(low["eta_dot"], low["nu_dot"]))
-    ins = [ca.vec(L), ca.vec(R)] + ([] if Wsym is None else [Wsym])
-    low_jac = ca.Function("lower_jac", ins,
-                          [ca.jacobian(l_dot, ins[0]), ca.jacobian(l_dot, ins[1])],
-                          ["lower", "refs"] + ([] if Wsym is None else ["W"]),
-                          ["J_ll", "J_lr"])
-    J_ll, J_lr = low_jac(x[lower_idx], refs_now, *([] if W is None else [W]))
-
-    # the non-weight states are contiguous at the end of x: assemble their block with
-    # small selectors, then put the weights' diagonal in front
-    m = lay.size - nw
-    P_l = _selector(m, [k - nw for k in lower_idx])
-    P_o = _selector(m, [k - nw for k in obs_idx])
-    J_rest = (ca.mtimes([P_l, J_ll, P_l.T]) + ca.mtimes([P_l, ca.mtimes(J_lr, J_ro), P_o.T])
-              + ca.mtimes([P_o, J_oo, P_o.T]))
-    J_rest = ca.project(J_rest, _rest_sparsity(network))
-    if not nw:
-        return J_rest
-    g = sc.gains
-    return ca.diagcat(ca.MX(ca.DM(ca.Sparsity.diag(nw), -g.Gamma * g.sigma)), J_rest)
+    return NewtonJacobian(network)(x, p)
 
 
 def newton_sparsity(network: Network) -> ca.Sparsity:
     """Structural pattern of :func:`newton_jacobian` (it includes the full diagonal)."""
-    nw = network.layout.n_weights
-    rest = _rest_sparsity(network)
-    return ca.diagcat(ca.Sparsity.diag(nw), rest) if nw else rest
-
-
-def _rest_sparsity(network: Network) -> ca.Sparsity:
-    """Pattern of the non-weight block (x[n_weights:]), with its full diagonal; cached."""
-    if "_newton_sparsity" in network.__dict__:
-        return network.__dict__["_newton_sparsity"]
-    lay = network.layout
-    N, nw = network.scenario.n_agents, lay.n_weights
-    m = lay.size - nw
-    lower_idx, obs_idx = _index_sets(network)
-    lower_idx = [k - nw for k in lower_idx]
-    obs_idx = [k - nw for k in obs_idx]
-    obs_jac = _observer_jacobian(network)
-    rows, cols = list(range(m)), list(range(m))
-    r, c = obs_jac.sparsity_out("J_oo").get_triplet()
-    rows += [obs_idx[k] for k in r]
-    cols += [obs_idx[k] for k in c]
-    r, c = obs_jac.sparsity_out("J_ro").get_triplet()
-    for i in range(N):
-        li = lower_idx[6 * i: 6 * i + 6]
-        # each agent's lower rows see all of its own lower states ...
-        rows += [a for a in li for _ in li]
-        cols += [b for _ in li for b in li]
-        # ... and every observer state its references depend on
-        deps = sorted({obs_idx[cc] for rr, cc in zip(r, c) if 9 * i <= rr < 9 * i + 9})
-        rows += [a for a in li for _ in deps]
-        cols += [b for _ in li for b in deps]
-    sp = ca.Sparsity.triplet(m, m, rows, cols)
-    network.__dict__["_newton_sparsity"] = sp
-    return sp
+    return NewtonJacobian(network).sparsity
 
 
 def newton_jacobian_function(network: Network, name: str = "newton_jacobian") -> ca.Function:
     """``newton_jacobian(x, p) -> (J)`` as a named casadi.Function (see :func:`newton_jacobian`)."""
-    x = ca.MX.sym("x", network.layout.size)
-    p = ca.MX.sym("p", network.n_params)
-    return ca.Function(name, [x, p], [newton_jacobian(network, x, p)], ["x", "p"], ["J"])
+    return NewtonJacobian(network).function(name)
 
 
 def external_jacobian_function(network: Network) -> ca.Function:
-    """:func:`newton_jacobian` in CasADi's Jacobian convention for ``network_rhs(x, p)``.
-
-    ``jac_network_rhs(x, p, out_x_dot) -> (jac_x_dot_x, jac_x_dot_p)``: the symbol a
-    ``casadi.external`` library exports, and the ``custom_jacobian`` of
-    :func:`rhs_with_newton_jacobian`. ∂/∂p is returned empty (CVODES does not use it).
-    """
-    n, npar = network.layout.size, network.n_params
-    x = ca.MX.sym("x", n)
-    p = ca.MX.sym("p", npar)
-    return ca.Function("jac_network_rhs", [x, p, ca.MX.sym("out_x_dot", n)],
-                       [newton_jacobian(network, x, p), ca.MX(n, npar)],
-                       ["x", "p", "out_x_dot"], ["jac_x_dot_x", "jac_x_dot_p"])
+    """:func:`newton_jacobian` in CasADi's Jacobian convention (:meth:`NewtonJacobian.external`)."""
+    return NewtonJacobian(network).external()
 
 
 def rhs_with_newton_jacobian(network: Network) -> ca.Function:
     """``network.rhs`` whose Jacobian (for CasADi and CVODES) is :func:`newton_jacobian`.
 
-    For the virtual-machine path. Without it CasADi would build the exact Jacobian
-    (1,126 colours of AD sweeps; seconds at integrator creation, and a set-up every few
-    BDF steps). Cached on the network.
+    A fresh Function each call; :func:`formlearn_sym.backend.rhs_backend` keeps one per
+    network.
     """
-    if "_rhs_newton" in network.__dict__:
-        return network.__dict__["_rhs_newton"]
-    x = ca.MX.sym("x", network.layout.size)
-    p = ca.MX.sym("p", network.n_params)
-    f = ca.Function("network_rhs", [x, p], [network.rhs(x, p)], ["x", "p"], ["x_dot"],
-                    {"custom_jacobian": external_jacobian_function(network), "jac_penalty": 0})
-    network.__dict__["_rhs_newton"] = f
-    return f
+    return NewtonJacobian(network).rhs_with_jacobian(network.rhs)
