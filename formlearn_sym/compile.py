@@ -1,31 +1,64 @@
-"""Compile CasADi Functions to a shared library with gcc, cached on disk.
+"""Compile CasADi Functions to a shared library with gcc, cached on disk and verified.
 
 The C source is generated first (milliseconds); its SHA-256, together with the
 compiler command and CasADi's version, names the cache entry. A second run with the
-same scenario structure loads the library without compiling. Libraries are written
-to a temporary name and renamed, so concurrent runs never load half a file.
+same scenario structure loads the library without compiling.
+
+The cache is not trusted blindly:
+
+* every library is written to a temporary name and renamed, so concurrent runs never
+  load half a file;
+* beside each library ``<lib>.so.sha256`` holds its SHA-256 and file name (the format
+  of ``sha256sum``), written after a successful build and compared before every load.
+  A truncated, empty, garbage or swapped library fails the comparison and is rebuilt
+  with a one-line :class:`CacheWarning` (loading it would crash the process: SIGBUS);
+* a cache folder that cannot be written falls back to a temporary cache for the
+  process, with a one-line warning;
+* file names do not grow with the scenario name: a short prefix of it plus the hash.
+
+Where the cache lives (:func:`cache_dir`): ``$FORMLEARN_CACHE``, else
+``$XDG_CACHE_HOME/formlearn_sym``, else ``~/.cache/formlearn_sym``.
+:func:`cache_info` and :func:`clear_cache` show and free it; they only ever touch the
+files this package writes there.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 import casadi as ca
 
-from .newton import external_jacobian_function
-
-__all__ = ["CompileInfo", "cache_dir", "compile_functions", "compiler_available",
+__all__ = ["CompileInfo", "CompileError", "CacheWarning", "CacheInfo", "cache_dir",
+           "cache_info", "clear_cache", "compile_functions", "compiler_available",
            "compile_network_rhs"]
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+#: Longest part of a library file name taken from the (user-chosen) library name.
+NAME_PREFIX_CHARS = 40
+
+# files this package writes into the cache folder (and nothing else is ever removed)
+_LIB_RE = re.compile(r"^[^/]+_[0-9a-f]{20}\.so$")
+_EXPORT_RE = re.compile(r"^lib[A-Za-z0-9_]+_[0-9a-f]{16}\.so$")
+_TMP_PREFIX = ".fl-tmp-"
+_fallback_root: Path | None = None
+
+
+class CompileError(RuntimeError):
+    """A library could not be built or loaded (callers fall back to the virtual machine)."""
+
+
+class CacheWarning(RuntimeWarning):
+    """The compile cache was repaired or replaced (a bad entry rebuilt, a temporary cache used)."""
 
 
 @dataclass
@@ -52,15 +85,146 @@ class CompileInfo:
     functions: list[str] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class CacheInfo:
+    """The compile cache folder and what formlearn_sym keeps in it.
+
+    Attributes
+    ----------
+    path : Path
+        The folder (:func:`cache_dir`).
+    n_libraries : int
+        Shared libraries (network right-hand sides and exported firmware builds).
+    total_bytes : int
+        Size of all files counted, checksums included.
+    """
+
+    path: Path
+    n_libraries: int
+    total_bytes: int
+
+
 def cache_dir() -> Path:
-    """``$FORMLEARN_CACHE`` or ``~/.cache/formlearn_sym``."""
+    """``$FORMLEARN_CACHE``, else ``$XDG_CACHE_HOME/formlearn_sym``, else ``~/.cache/formlearn_sym``.
+
+    A relative ``XDG_CACHE_HOME`` is ignored, as the XDG base directory specification
+    requires.
+    """
     env = os.environ.get("FORMLEARN_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "formlearn_sym"
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if xdg and os.path.isabs(xdg):
+        return Path(xdg) / "formlearn_sym"
+    return Path.home() / ".cache" / "formlearn_sym"
+
+
+def _owned_files(root: Path) -> list[Path]:
+    """The files of ``root`` (and ``root/export``) that formlearn_sym wrote."""
+    out: list[Path] = []
+    for folder, pattern in ((root, _LIB_RE), (root / "export", _EXPORT_RE)):
+        try:
+            entries = list(folder.iterdir())
+        except OSError:
+            continue
+        for p in entries:
+            name = p.name
+            ours = (pattern.match(name) or name.startswith(_TMP_PREFIX)
+                    or (name.endswith(".so.sha256") and pattern.match(name[:-7])))
+            if ours and p.is_file() and not p.is_symlink():
+                out.append(p)
+    return out
+
+
+def cache_info(directory: Path | None = None) -> CacheInfo:
+    """Where the compile cache is, how many libraries it holds and their size in bytes."""
+    root = Path(directory) if directory is not None else cache_dir()
+    files = _owned_files(root)
+    return CacheInfo(root, sum(p.suffix == ".so" for p in files),
+                     sum(p.stat().st_size for p in files))
+
+
+def clear_cache(directory: Path | None = None) -> CacheInfo:
+    """Remove the files formlearn_sym wrote into the cache folder, and nothing else.
+
+    Other files, folders and symbolic links there are left alone.
+
+    Returns
+    -------
+    CacheInfo
+        What was removed (its path, number of libraries and bytes).
+    """
+    root = Path(directory) if directory is not None else cache_dir()
+    n = size = 0
+    for p in _owned_files(root):
+        try:
+            st = p.stat().st_size
+            p.unlink()
+        except OSError:
+            continue
+        n += p.suffix == ".so"
+        size += st
+    return CacheInfo(root, n, size)
 
 
 def compiler_available(cc: str | None = None) -> bool:
     """True if the C compiler (``$CC`` or gcc) is on the PATH."""
     return shutil.which(cc or os.environ.get("CC", "gcc")) is not None
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _checksum_file(lib: Path) -> Path:
+    return lib.with_name(lib.name + ".sha256")
+
+
+def _verified(lib: Path) -> bool | None:
+    """None if ``lib`` is absent, True if its checksum file vouches for it, else False."""
+    if not lib.exists():
+        return None
+    try:
+        fields = _checksum_file(lib).read_text().split()
+        return len(fields) == 2 and fields[1] == lib.name and _sha256(lib) == fields[0]
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def _writable(root: Path) -> Path:
+    """``root`` if files can be created in it, else the process's temporary cache (warned once)."""
+    global _fallback_root
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=root, prefix=_TMP_PREFIX)
+        os.close(fd)
+        os.unlink(probe)
+        return root
+    except OSError as exc:
+        if _fallback_root is None:
+            _fallback_root = Path(tempfile.mkdtemp(prefix="formlearn_sym-cache-"))
+            warnings.warn(f"compile cache {root} is not writable ({exc.strerror or exc}); "
+                          f"using the temporary cache {_fallback_root} for this process",
+                          CacheWarning, stacklevel=4)
+        return _fallback_root
+
+
+def _install(src: Path, dest: Path, data: bytes | None = None) -> None:
+    """Copy ``src`` (or write ``data``) to ``dest`` atomically (temporary name, rename)."""
+    fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=_TMP_PREFIX)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(src.read_bytes() if data is None else data)
+        os.chmod(tmp, 0o755 if data is None else 0o644)
+        os.replace(tmp, dest)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _file_prefix(name: str) -> str:
+    """A short file-name-safe prefix of ``name`` (the hash that follows makes it unique)."""
+    return re.sub(r"[^A-Za-z0-9_]", "_", name)[:NAME_PREFIX_CHARS] or "lib"
 
 
 def compile_functions(functions: Sequence[ca.Function], name: str,
@@ -74,7 +238,7 @@ def compile_functions(functions: Sequence[ca.Function], name: str,
     functions : sequence of casadi.Function
         Functions to put in one library (names must differ).
     name : str
-        Library base name.
+        Library base name (a prefix of it names the file).
     flags : sequence of str
         Compiler flags.
     directory : Path, optional
@@ -88,6 +252,11 @@ def compile_functions(functions: Sequence[ca.Function], name: str,
     -------
     dict of str to casadi.Function, CompileInfo
         The loaded ``casadi.external`` functions by name, and what was done.
+
+    Raises
+    ------
+    CompileError
+        The compiler failed or the library cannot be loaded even after a rebuild.
     """
     parts: list[ca.Function] = []
     for f in functions:
@@ -95,21 +264,36 @@ def compile_functions(functions: Sequence[ca.Function], name: str,
         if with_forward:
             # casadi.external finds "fwd1_<name>" and uses it for derivatives
             parts.append(f.forward(1))
-    info = _build_library(parts, name, flags, directory)
-    info.functions = [f.name() for f in functions]
-    loaded = {f.name(): ca.external(f.name(), str(info.library)) for f in functions}
+    names = [f.name() for f in functions]
+    loaded, info = _load(parts, name, flags, directory, names)
+    info.functions = names
     return loaded, info
 
 
+def _load(parts, name, flags, directory, symbols) -> tuple[dict[str, ca.Function], CompileInfo]:
+    """Build or reuse the library of ``parts`` and load ``symbols`` from it (one rebuild on failure)."""
+    info = _build_library(parts, name, flags, directory)
+    for attempt in (0, 1):
+        try:
+            return {s: ca.external(s, str(info.library)) for s in symbols}, info
+        except RuntimeError as exc:
+            if attempt:
+                raise CompileError(f"cannot load {info.library}: "
+                                   f"{str(exc).strip().splitlines()[-1][:200]}") from None
+            warnings.warn(f"cached library {info.library} does not load; rebuilding it",
+                          CacheWarning, stacklevel=3)
+            info = _build_library(parts, name, flags, directory, force=True)
+    raise AssertionError("unreachable")
+
+
 def _build_library(functions: Sequence[ca.Function], name: str, flags: Sequence[str],
-                   directory: Path | None) -> CompileInfo:
+                   directory: Path | None, force: bool = False) -> CompileInfo:
     """Generate one C file for ``functions`` (as given, no derivatives added), compile or reuse."""
     cc = os.environ.get("CC", "gcc")
     t0 = time.perf_counter()
     root = Path(directory) if directory is not None else cache_dir()
-    root.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=root) as tmp:
-        cfile = f"{name}.c"
+    with tempfile.TemporaryDirectory(prefix="formlearn_sym-build-") as tmp:
+        cfile = "fl_library.c"
         cg = ca.CodeGenerator(cfile, {"with_header": False})
         for f in functions:
             cg.add(f)
@@ -122,23 +306,38 @@ def _build_library(functions: Sequence[ca.Function], name: str, flags: Sequence[
         src = Path(tmp, cfile).read_bytes()
         codegen_s = time.perf_counter() - t0
         key = hashlib.sha256(src + " ".join([cc, *flags, ca.__version__]).encode()).hexdigest()[:20]
-        lib = root / f"{name}_{key}.so"
-        compile_s = 0.0
-        cached = lib.exists()
-        if not cached:
-            t1 = time.perf_counter()
-            tmp_lib = Path(tmp, f"{name}.so")
+        lib_name = f"{_file_prefix(name)}_{key}.so"
+        for folder in dict.fromkeys([root, *([_fallback_root] if _fallback_root else [])]):
+            state = None if force else _verified(folder / lib_name)
+            if state:
+                return CompileInfo(folder / lib_name, True, codegen_s, 0.0, len(src))
+            if state is False:
+                warnings.warn(f"cached library {folder / lib_name} failed its checksum "
+                              "(truncated or replaced); rebuilding it", CacheWarning, stacklevel=4)
+        t1 = time.perf_counter()
+        tmp_lib = Path(tmp, "fl_library.so")
+        try:
             proc = subprocess.run([cc, *flags, cfile, "-o", tmp_lib.name, "-lm"], cwd=tmp,
                                   capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise RuntimeError(f"{cc} failed on generated {cfile}:\n{proc.stderr[-4000:]}")
-            os.replace(tmp_lib, lib)
-            compile_s = time.perf_counter() - t1
-    return CompileInfo(lib, cached, codegen_s, compile_s, len(src), [f.name() for f in functions])
+        except OSError as exc:
+            raise CompileError(f"cannot run the C compiler {cc}: {exc.strerror or exc}") from None
+        if proc.returncode != 0:
+            raise CompileError(f"{cc} failed on generated {cfile}:\n{proc.stderr[-4000:]}")
+        lib = _writable(root) / lib_name
+        try:
+            _install(tmp_lib, lib)
+            # the checksum after the library: a crash in between leaves an entry that
+            # fails verification and is rebuilt, never one that is trusted
+            _install(tmp_lib, _checksum_file(lib), f"{_sha256(lib)}  {lib.name}\n".encode())
+        except OSError as exc:
+            raise CompileError(f"cannot write {lib}: {exc.strerror or exc}") from None
+        compile_s = time.perf_counter() - t1
+    return CompileInfo(lib, False, codegen_s, compile_s, len(src), [f.name() for f in functions])
 
 
 def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
-                        directory: Path | None = None) -> tuple[ca.Function, CompileInfo]:
+                        directory: Path | None = None,
+                        jacobian=None) -> tuple[ca.Function, CompileInfo]:
     """The whole network right-hand side as one compiled ``casadi.external``, cached on disk.
 
     The MX graph of :func:`~formlearn_sym.network.build_network` is generated as it is
@@ -164,15 +363,31 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
     the scenario), the compiler command and CasADi's version: a second run with the
     same scenario structure and parameters loads the library without compiling.
 
+    Parameters
+    ----------
+    network : Network
+    flags : sequence of str
+    directory : Path, optional
+        Cache folder (default :func:`cache_dir`).
+    jacobian : NewtonJacobian, optional
+        The network's Newton Jacobian, if one is already built (its pieces are reused).
+
     Returns
     -------
     casadi.Function, CompileInfo
+
+    Raises
+    ------
+    CompileError
+        See :func:`compile_functions`.
     """
+    from .newton import NewtonJacobian
+
+    nj = jacobian if jacobian is not None else NewtonJacobian(network)
     x = ca.MX.sym("x", network.layout.size)
     p = ca.MX.sym("p", network.n_params)
     rhs = ca.Function("network_rhs", [x, p], [network.rhs(x, p)], ["x", "p"], ["x_dot"])
-    fwd = rhs.forward(1)
-    jac = external_jacobian_function(network)
-    name = f"{network.scenario.name}_{network.mode}_rhs".replace("-", "_")
-    info = _build_library([rhs, fwd, jac], name, flags, directory)
-    return ca.external("network_rhs", str(info.library)), info
+    name = f"{network.scenario.name}_{network.mode}_rhs"
+    loaded, info = _load([rhs, rhs.forward(1), nj.external()], name, flags, directory,
+                         ["network_rhs"])
+    return loaded["network_rhs"], info

@@ -393,7 +393,9 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     agent_states = ca.reshape(x[lay.n_weights: lay.leader.start], AGENT_BLOCK, N)
     chi0 = x[lay.leader]
     upper = upper_function(sc, kern)
-    obs_dot, chi0_dot, refs = upper(agent_states[6:AGENT_BLOCK, :], chi0)
+    # inlined: the rhs graph is the blocks' own graph (no call nodes, so the generated C
+    # stays as small as when the graph was written out here)
+    obs_dot, chi0_dot, refs = upper.call([agent_states[6:AGENT_BLOCK, :], chi0], True, False)
 
     if mode == "learning":
         W = ca.reshape(x[: lay.n_weights], nn, 3 * N)
@@ -402,7 +404,7 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     else:
         W = None
     lower = lower_function(sc, kern, None if W is None else W.sparsity())
-    low = lower(agent_states[0:6, :], refs, *([] if W is None else [W]))
+    low = lower.call([agent_states[0:6, :], refs, *([] if W is None else [W])], True, False)
     l_dot, S, tau, z1, z2, WS, Fs = low
     ref = refs[0:3, :]
 

@@ -94,7 +94,7 @@ class NewtonJacobian:
         N = self.scenario.n_agents
         O = ca.MX.sym("obs", 42, N)
         c0 = ca.MX.sym("chi0", 6)
-        obs_dot, chi0_dot, refs = self.upper(O, c0)
+        obs_dot, chi0_dot, refs = self.upper.call([O, c0], True, False)  # inlined
         o_vec = ca.vertcat(ca.vec(O), c0)
         o_dot = ca.vertcat(ca.vec(obs_dot), chi0_dot)
         refs = ca.vec(refs)
@@ -112,8 +112,9 @@ class NewtonJacobian:
         L = ca.MX.sym("lower", self.lower.sparsity_in(0).numel())
         R = ca.MX.sym("refs", self.lower.sparsity_in(1).numel())
         W = [ca.MX.sym("W", self.lower.sparsity_in(2))] if len(names) > 2 else []
-        l_dot = ca.vec(self.lower(ca.reshape(L, self.lower.size_in(0)),
-                                  ca.reshape(R, self.lower.size_in(1)), *W)[0])
+        # inlined, so the generated C holds no extra copy of the lower layer
+        l_dot = ca.vec(self.lower.call([ca.reshape(L, self.lower.size_in(0)),
+                                        ca.reshape(R, self.lower.size_in(1)), *W], True, False)[0])
         return ca.Function("lower_jac", [L, R, *W],
                            [ca.jacobian(l_dot, L), ca.jacobian(l_dot, R)], names,
                            ["J_ll", "J_lr"])

@@ -1,0 +1,153 @@
+"""The recorder of a run: integrator samples reduced to the signals a user looks at.
+
+Weights are not stored at every sample (7,680 numbers each): the recorder keeps their
+per-agent, per-output norms at every sample, their mean over every complete leader
+period, and their mean over the averaging window of eq. (24), all computed exactly
+for the piecewise-linear interpolant of the samples. Period means are streamed: a
+period's accumulator exists from its first sample to its last, so the memory does not
+grow with the number of periods beyond the finished means themselves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .network import AGENT_BLOCK, Network, unpack_weights
+
+__all__ = ["SIGNALS", "Window", "Recorder"]
+
+#: Per-agent 3-vector signals of a result, shape (n_samples, N, 3) each.
+SIGNALS = ("eta", "nu", "tau", "z1", "z2", "WS", "F", "eta_ref")
+_STORED = ("time", *SIGNALS, "chi_hat", "A_hat_error", "chi0", "weight_norms")
+_OUTPUTS = ("tau", "z1", "z2", "WS", "F", "eta_ref")
+
+
+class Window:
+    """Exact ∫ of the piecewise-linear interpolant of sampled vectors over [a, b]."""
+
+    def __init__(self, a: float, b: float, size: int):
+        self.a, self.b = a, b
+        self.acc = np.zeros(size)
+
+    def add(self, t: np.ndarray, first: np.ndarray, X: np.ndarray) -> None:
+        """t (m+1,): sample times; ``first`` (size,): the sample at t[0] (the previous
+        chunk's last); X (size, m): the samples at t[1:]."""
+        t0, t1 = t[:-1], t[1:]
+        lo = np.clip(t0, self.a, self.b)
+        hi = np.clip(t1, self.a, self.b)
+        length = hi - lo
+        if not np.any(length > 0):
+            return
+        theta = ((lo + hi) / 2 - t0) / (t1 - t0)
+        c = np.zeros(t.size)
+        c[:-1] += length * (1 - theta)
+        c[1:] += length * theta
+        self.acc += first * c[0] + X @ c[1:]
+
+    def mean(self) -> np.ndarray:
+        return self.acc / (self.b - self.a)
+
+
+class Recorder:
+    """Collects the samples of one run, chunk by chunk.
+
+    Parameters
+    ----------
+    network : Network
+    duration : float
+        The run's length (periods beyond it are never opened).
+    window : (t_a, t_b), optional
+        Averaging window of eq. (24) (learning mode only).
+    """
+
+    def __init__(self, network: Network, duration: float, window: tuple[float, float] | None):
+        sc, lay = network.scenario, network.layout
+        self.layout = lay
+        self.N, self.nn = sc.n_agents, sc.lattice.size
+        self.A0 = np.asarray(sc.leader.A0, float).ravel(order="F")  # vec column-major
+        self.store: dict[str, list] = {k: [] for k in _STORED}
+        self.period = sc.leader.period
+        self.n_periods = int(np.floor(duration / self.period + 1e-9)) if lay.with_weights else 0
+        self.window = Window(*window, lay.n_weights) if (window is not None and lay.with_weights) \
+            else None
+        self._open: list[Window] = []  # periods with samples so far, not finished
+        self._next_period = 0
+        self._means: list[np.ndarray] = []
+        self.t_last = 0.0
+        self._w_last: np.ndarray | None = None
+
+    def record(self, ts: np.ndarray, X: np.ndarray, outs: dict) -> None:
+        """Samples at times ts (m,): states X (n, m, column-major) and the mapped outputs."""
+        # X.T is C-contiguous; the stored pieces are copies, so a chunk's full state
+        # buffer (weights included) is freed after the chunk
+        lay, N, st = self.layout, self.N, self.store
+        m = ts.size
+        XT = X.T
+        agents = XT[:, lay.n_weights: lay.leader.start].reshape(m, N, AGENT_BLOCK)
+        st["time"].append(ts)
+        st["eta"].append(agents[:, :, 0:3].copy())
+        st["nu"].append(agents[:, :, 3:6].copy())
+        st["chi_hat"].append(agents[:, :, 6:12].copy())
+        st["A_hat_error"].append(np.linalg.norm(agents[:, :, 12:48] - self.A0[None, None, :], axis=2))
+        st["chi0"].append(XT[:, lay.leader].copy())
+        for name in _OUTPUTS:
+            # map concatenates the 3×N blocks of the samples horizontally
+            v = np.asarray(outs[name]).reshape(3, N, m, order="F")
+            st[name].append(v.transpose(2, 1, 0).copy())
+        if lay.with_weights:
+            Wn = XT[:, : lay.n_weights].reshape(m, N, 3, self.nn)
+            st["weight_norms"].append(np.linalg.norm(Wn, axis=3))
+        else:
+            st["weight_norms"].append(np.zeros((m, N, 3)))
+        self._weights(ts, X)
+
+    def _weights(self, ts: np.ndarray, X: np.ndarray) -> None:
+        """Add the samples to the open periods and the window; finish the periods that ended."""
+        if not self.layout.with_weights:
+            self.t_last = float(ts[-1])
+            return
+        Xw = X[: self.layout.n_weights]
+        if self._w_last is None:  # the t = 0 sample: the start of every interval
+            self._w_last = Xw[:, -1].copy()
+            self.t_last = float(ts[-1])
+            return
+        while self._next_period < self.n_periods and self._next_period * self.period < ts[-1]:
+            k = self._next_period
+            self._open.append(Window(k * self.period, (k + 1) * self.period, Xw.shape[0]))
+            self._next_period += 1
+        tt = np.concatenate([[self.t_last], ts])
+        for b in self._open:
+            if b.b > self.t_last and b.a < ts[-1]:
+                b.add(tt, self._w_last, Xw)
+        if self.window is not None:
+            self.window.add(tt, self._w_last, Xw)
+        self._w_last = Xw[:, -1].copy()
+        self.t_last = float(ts[-1])
+        self._finish_periods(self.t_last)
+
+    def _finish_periods(self, t_end: float) -> None:
+        while self._open and self._open[0].b <= t_end:
+            self._means.append(self._open.pop(0).mean())
+
+    def trim(self) -> None:
+        """Drop a sample recorded half-way (an interrupt inside :meth:`record`)."""
+        n = min(len(v) for v in self.store.values())
+        for v in self.store.values():
+            del v[n:]
+
+    def arrays(self, window_complete: bool) -> dict[str, np.ndarray | None]:
+        """The joined signals, ``period_mean_weights`` and ``window_mean_weights``.
+
+        A period counts as complete when the samples reach its end (to 1e-6 s); the
+        window mean is returned only if ``window_complete``.
+        """
+        # a period ending within round-off of the last sample is complete
+        while self._open and self._open[0].b <= self.t_last + 1e-6:
+            self._means.append(self._open.pop(0).mean())
+        out = {k: np.concatenate(v, axis=0) for k, v in self.store.items()}
+        N, nn = self.N, self.nn
+        out["period_mean_weights"] = np.array([unpack_weights(m, N, nn) for m in self._means]) \
+            if self._means else np.zeros((0, N, nn, 3))
+        out["window_mean_weights"] = unpack_weights(self.window.mean(), N, nn) \
+            if (self.window is not None and window_complete) else None
+        return out

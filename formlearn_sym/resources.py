@@ -1,0 +1,212 @@
+"""The output grid of a run and the memory it needs, known before any work starts.
+
+:class:`ChunkPlan` splits [0, duration] into chunks whose samples fall on multiples of
+``solver.output_dt``: equal chunks of at most ``solver.chunk_s`` when each holds a whole
+number of samples (1000 s in 20 s chunks); otherwise full chunks of ``solver.chunk_s``
+(rounded down to a multiple of ``output_dt``), then one shorter chunk for the rest (50 s:
+20 + 20 + 10 s). If the duration itself is not a multiple of ``output_dt``, its end is
+one more sample (the state to continue from).
+
+:func:`estimate_resources` adds up what :func:`formlearn_sym.simulate.simulate` will
+hold in memory; ``simulate`` refuses a run above its limit (default
+:data:`DEFAULT_MAX_MEMORY_GB`, or ``$FORMLEARN_MAX_MEMORY_GB``, or its
+``max_memory_gb`` argument) with a :class:`ResourceLimitError` naming the estimate,
+instead of failing half-way with ``MemoryError`` or ``std::bad_alloc``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ScenarioError
+from .network import StateLayout
+
+__all__ = ["ChunkPlan", "ResourceEstimate", "ResourceLimitError", "estimate_resources",
+           "check_resources", "DEFAULT_MAX_MEMORY_GB", "SAMPLE_FLOATS_PER_AGENT"]
+
+#: Memory limit of one simulation (GB = 1e9 bytes) unless overridden.
+DEFAULT_MAX_MEMORY_GB = 8.0
+#: Floats stored per sample and agent: 8 signals × 3, χ̂ (6), ‖Â − A0‖ (1), ‖Ŵ‖ (3).
+SAMPLE_FLOATS_PER_AGENT = 8 * 3 + 6 + 1 + 3
+_REL = 1e-9
+
+
+class ResourceLimitError(ScenarioError):
+    """A run would need more memory than its limit (exit code 2 like any bad input)."""
+
+
+@dataclass(frozen=True)
+class ChunkPlan:
+    """Chunks of one run and their output grids, relative to each chunk's start.
+
+    Attributes
+    ----------
+    duration : float
+    chunk : float
+        Length of a full chunk.
+    n_full : int
+        Number of full chunks.
+    grid : (n,) array
+        Output times of a full chunk (last = ``chunk``).
+    last_grid : (m,) array or None
+        Output times of the final, shorter chunk, if there is one.
+    """
+
+    duration: float
+    chunk: float
+    n_full: int
+    grid: np.ndarray
+    last_grid: np.ndarray | None
+
+    @classmethod
+    def of(cls, duration: float, settings) -> "ChunkPlan":
+        """The plan for ``duration`` seconds under ``settings`` (a SolverSettings)."""
+        dt, cs = float(settings.output_dt), float(settings.chunk_s)
+        # equal chunks when they hold a whole number of samples (the grid of earlier
+        # versions, kept so that their runs are reproduced step for step) ...
+        k = max(1, math.ceil(duration / cs - _REL))
+        equal = duration / k
+        n = round(equal / dt)
+        if n >= 1 and abs(n * dt - equal) <= _REL * equal:
+            return cls(duration, equal, k, equal * np.arange(1, n + 1) / n, None)
+        # ... else full chunks of a whole number of samples and a shorter last one
+        n = max(1, int(math.floor(cs / dt + _REL)))
+        chunk = cs if abs(n * dt - cs) <= _REL * cs else n * dt
+        n_full = int(math.floor(duration / chunk + _REL))
+        rest = duration - n_full * chunk
+        if rest <= _REL * max(duration, 1.0):
+            rest = 0.0
+        if n_full == 0 and rest == 0.0:  # shorter than round-off of one chunk
+            return cls(duration, duration, 1, _grid(duration, dt), None)
+        return cls(duration, chunk, n_full, chunk * np.arange(1, n + 1) / n,
+                   _grid(rest, dt) if rest else None)
+
+    @property
+    def n_chunks(self) -> int:
+        return self.n_full + (self.last_grid is not None)
+
+    @property
+    def max_samples_per_chunk(self) -> int:
+        return max(self.grid.size if self.n_full else 0,
+                   0 if self.last_grid is None else self.last_grid.size)
+
+    @property
+    def n_samples(self) -> int:
+        """Samples of the whole run, t = 0 included."""
+        return 1 + self.n_full * self.grid.size + (0 if self.last_grid is None else self.last_grid.size)
+
+    def chunks(self):
+        """(t_start, length, grid) of every chunk in order."""
+        for k in range(self.n_full):
+            yield k * self.chunk, self.chunk, self.grid
+        if self.last_grid is not None:
+            t0 = self.n_full * self.chunk
+            yield t0, self.duration - t0, self.last_grid
+
+
+def _grid(length: float, dt: float) -> np.ndarray:
+    """Output times in (0, length]: the multiples of dt, and ``length`` if it is not one."""
+    m = int(math.floor(length / dt + _REL))
+    if m and abs(m * dt - length) <= _REL * length:
+        return length * np.arange(1, m + 1) / m
+    return np.concatenate([dt * np.arange(1, m + 1), [length]])
+
+
+@dataclass(frozen=True)
+class ResourceEstimate:
+    """Memory a simulation will hold, by part (bytes), and its size.
+
+    Attributes
+    ----------
+    n_states, samples_per_chunk, n_samples, n_chunks, n_periods : int
+    buffer_bytes : int
+        One chunk's state and output buffers (states × samples per chunk).
+    signal_bytes : int
+        The stored signals over the whole horizon (twice: pieces and joined result).
+    period_bytes : int
+        The per-period weight means (learning mode) and the averaging window.
+    """
+
+    n_states: int
+    samples_per_chunk: int
+    n_samples: int
+    n_chunks: int
+    n_periods: int
+    buffer_bytes: int
+    signal_bytes: int
+    period_bytes: int
+
+    @property
+    def total_bytes(self) -> int:
+        return self.buffer_bytes + self.signal_bytes + self.period_bytes
+
+    @property
+    def total_gb(self) -> float:
+        return self.total_bytes / 1e9
+
+    def summary(self) -> str:
+        """One line: the total and its parts."""
+        return (f"~{self.total_gb:.3g} GB (output buffers {self.buffer_bytes / 1e9:.3g} GB: "
+                f"{self.n_states} states x {self.samples_per_chunk} samples per chunk; stored "
+                f"signals {self.signal_bytes / 1e9:.3g} GB: {self.n_samples} samples; "
+                f"per-period means {self.period_bytes / 1e9:.3g} GB: {self.n_periods} periods)")
+
+
+def estimate_resources(scenario, duration: float, settings=None,
+                       mode: str = "learning") -> ResourceEstimate:
+    """Memory :func:`~formlearn_sym.simulate.simulate` needs for ``duration`` seconds.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    duration : float
+        Simulated seconds (positive, finite).
+    settings : SolverSettings, optional
+        Default: the scenario's.
+    mode : {"learning", "experience", "oracle"}
+
+    Returns
+    -------
+    ResourceEstimate
+    """
+    so = settings or scenario.solver
+    N, nn = scenario.n_agents, scenario.lattice.size
+    lay = StateLayout(N, nn, with_weights=(mode == "learning"))
+    n_params = N * nn * 3 if mode == "experience" else 0
+    plan = ChunkPlan.of(duration, so)
+    m = plan.max_samples_per_chunk
+    # the state block (and |X| and the envelope test on it), the parameters tiled over
+    # the samples, the six 3×N outputs
+    buffers = m * (8 * (2 * lay.size + n_params + 18 * N) + lay.size)
+    signals = 2 * 8 * plan.n_samples * (1 + 6 + SAMPLE_FLOATS_PER_AGENT * N)
+    n_periods = int(math.floor(duration / scenario.leader.period + _REL)) if lay.with_weights else 0
+    periods = 8 * lay.n_weights * (2 * n_periods + 3)
+    return ResourceEstimate(lay.size, m, plan.n_samples, plan.n_chunks, n_periods,
+                            int(buffers), int(signals), int(periods))
+
+
+def check_resources(estimate: ResourceEstimate, max_memory_gb: float | None = None) -> None:
+    """Raise :class:`ResourceLimitError` if ``estimate`` exceeds the limit.
+
+    The limit is ``max_memory_gb``, else ``$FORMLEARN_MAX_MEMORY_GB``, else
+    :data:`DEFAULT_MAX_MEMORY_GB`.
+    """
+    if max_memory_gb is None:
+        env = os.environ.get("FORMLEARN_MAX_MEMORY_GB")
+        try:
+            max_memory_gb = float(env) if env else DEFAULT_MAX_MEMORY_GB
+        except ValueError:
+            raise ScenarioError("FORMLEARN_MAX_MEMORY_GB", f"must be a number, got {env!r}") from None
+    if estimate.total_gb <= max_memory_gb:
+        return
+    parts = {"solver.output_dt": estimate.buffer_bytes, "duration": estimate.signal_bytes,
+             "duration ": estimate.period_bytes}
+    path = max(parts, key=parts.get).strip()
+    raise ResourceLimitError(path, f"the run would need {estimate.summary()}, above the limit "
+                             f"of {max_memory_gb:g} GB (raise it with max_memory_gb or "
+                             "$FORMLEARN_MAX_MEMORY_GB, or shorten the run / coarsen "
+                             "solver.output_dt / shorten solver.chunk_s)")
