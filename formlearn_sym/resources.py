@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -43,6 +44,9 @@ class ResourceLimitError(ScenarioError):
 class ChunkPlan:
     """Chunks of one run and their output grids, relative to each chunk's start.
 
+    The grids are built on first use, so a plan (and an estimate from it) costs nothing
+    however many samples it describes.
+
     Attributes
     ----------
     duration : float
@@ -50,17 +54,19 @@ class ChunkPlan:
         Length of a full chunk.
     n_full : int
         Number of full chunks.
-    grid : (n,) array
-        Output times of a full chunk (last = ``chunk``).
-    last_grid : (m,) array or None
-        Output times of the final, shorter chunk, if there is one.
+    samples_per_chunk : int
+        Samples of a full chunk (its grid ends at ``chunk``).
+    rest : float
+        Length of the final, shorter chunk (0 if there is none).
+    output_dt : float
     """
 
     duration: float
     chunk: float
     n_full: int
-    grid: np.ndarray
-    last_grid: np.ndarray | None
+    samples_per_chunk: int
+    rest: float
+    output_dt: float
 
     @classmethod
     def of(cls, duration: float, settings) -> "ChunkPlan":
@@ -72,7 +78,7 @@ class ChunkPlan:
         equal = duration / k
         n = round(equal / dt)
         if n >= 1 and abs(n * dt - equal) <= _REL * equal:
-            return cls(duration, equal, k, equal * np.arange(1, n + 1) / n, None)
+            return cls(duration, equal, k, n, 0.0, dt)
         # ... else full chunks of a whole number of samples and a shorter last one
         n = max(1, int(math.floor(cs / dt + _REL)))
         chunk = cs if abs(n * dt - cs) <= _REL * cs else n * dt
@@ -81,31 +87,50 @@ class ChunkPlan:
         if rest <= _REL * max(duration, 1.0):
             rest = 0.0
         if n_full == 0 and rest == 0.0:  # shorter than round-off of one chunk
-            return cls(duration, duration, 1, _grid(duration, dt), None)
-        return cls(duration, chunk, n_full, chunk * np.arange(1, n + 1) / n,
-                   _grid(rest, dt) if rest else None)
+            return cls(duration, duration, 1, _count(duration, dt), 0.0, dt)
+        return cls(duration, chunk, n_full, n, rest, dt)
+
+    @cached_property
+    def grid(self) -> np.ndarray:
+        """Output times of a full chunk."""
+        n = self.samples_per_chunk
+        if abs(n * self.output_dt - self.chunk) <= _REL * self.chunk:
+            return self.chunk * np.arange(1, n + 1) / n
+        return _grid(self.chunk, self.output_dt)
+
+    @cached_property
+    def last_grid(self) -> np.ndarray | None:
+        """Output times of the shorter last chunk, or None."""
+        return _grid(self.rest, self.output_dt) if self.rest else None
 
     @property
     def n_chunks(self) -> int:
-        return self.n_full + (self.last_grid is not None)
+        return self.n_full + (self.rest > 0)
 
     @property
     def max_samples_per_chunk(self) -> int:
-        return max(self.grid.size if self.n_full else 0,
-                   0 if self.last_grid is None else self.last_grid.size)
+        last = _count(self.rest, self.output_dt) if self.rest else 0
+        return max(self.samples_per_chunk if self.n_full else 0, last)
 
     @property
     def n_samples(self) -> int:
         """Samples of the whole run, t = 0 included."""
-        return 1 + self.n_full * self.grid.size + (0 if self.last_grid is None else self.last_grid.size)
+        last = _count(self.rest, self.output_dt) if self.rest else 0
+        return 1 + self.n_full * self.samples_per_chunk + last
 
     def chunks(self):
         """(t_start, length, grid) of every chunk in order."""
         for k in range(self.n_full):
             yield k * self.chunk, self.chunk, self.grid
-        if self.last_grid is not None:
+        if self.rest:
             t0 = self.n_full * self.chunk
             yield t0, self.duration - t0, self.last_grid
+
+
+def _count(length: float, dt: float) -> int:
+    """Samples of :func:`_grid` (length, dt)."""
+    m = int(math.floor(length / dt + _REL))
+    return m if (m and abs(m * dt - length) <= _REL * length) else m + 1
 
 
 def _grid(length: float, dt: float) -> np.ndarray:
