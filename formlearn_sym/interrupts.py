@@ -7,8 +7,11 @@ returns with status ``"interrupted"`` and every sample so far. A second signal r
 caller exits with ``128 + signal`` (:class:`formlearn_sym.errors.ExitCode`).
 
 Handlers are installed only in the main thread and only over the default disposition
-(a signal a caller ignores or handles itself is left alone); the previous handlers
-are restored on exit.
+or an enclosing :class:`StopSignals` (a signal a caller ignores or handles otherwise is
+left alone); the previous handlers are restored on exit. So a caller can wrap a whole
+pipeline in ``StopSignals(defer=False)`` (a signal between simulations raises
+:class:`SignalInterrupt` at once) while each simulation inside still stops at the end
+of its chunk.
 """
 
 from __future__ import annotations
@@ -63,7 +66,7 @@ class StopSignals:
         if threading.current_thread() is threading.main_thread():
             for s in STOP_SIGNALS:
                 old = signal.getsignal(s)
-                if _is_default(s, old):
+                if _is_default(s, old) or isinstance(getattr(old, "__self__", None), StopSignals):
                     self._old[s] = signal.signal(s, self._handler)
         return self
 

@@ -259,3 +259,68 @@ def test_handlers_only_in_the_main_thread_and_restored(scaled):
     assert res["r"].ok
     assert simulate(net, 0.2, settings=so).ok
     assert [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)] == before
+
+
+def test_stop_signals_nest_and_restore():
+    from formlearn_sym.interrupts import SignalInterrupt, StopSignals
+
+    if signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+        pytest.skip("SIGTERM is not at its default disposition here")
+    with StopSignals(defer=False) as outer:
+        with StopSignals() as inner:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)  # the handler runs between bytecodes of the main thread
+            assert inner.received == signal.SIGTERM and inner.name == "SIGTERM"
+        assert signal.getsignal(signal.SIGTERM) == outer._handler
+        with pytest.raises(SignalInterrupt) as exc:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+        assert exc.value.signum == signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+# ------------------------------------------------------------- route of the layers
+
+
+def test_newton_differentiates_the_networks_blocks_without_rebuilding_them(scaled, monkeypatch):
+    import casadi as ca
+
+    from formlearn_sym import network as network_mod
+    from formlearn_sym.newton import NewtonJacobian
+
+    net = build_network(scaled, "learning")
+
+    def forbidden(*a, **k):
+        raise AssertionError("the graph was built a second time")
+
+    from formlearn_sym import newton as newton_mod
+
+    for mod in (network_mod, newton_mod):  # wherever a name for the graph builders exists
+        monkeypatch.setattr(mod, "observer_graph", forbidden, raising=False)
+        monkeypatch.setattr(mod, "lower_graph", forbidden, raising=False)
+    nj = NewtonJacobian(net)
+    x = net.initial_state()
+    J = ca.DM(nj.function()(x, []))
+    assert J.sparsity() == nj.sparsity
+
+
+def test_simulate_leaves_the_network_as_built(scaled):
+    net = build_network(scaled, "oracle")
+    before = dict(net.__dict__)
+    assert simulate(net, 0.2, settings=_solver(scaled, compile=False)).ok
+    assert net.__dict__.keys() == before.keys()  # no private solver keys written into it
+    assert all(net.__dict__[k] is v for k, v in before.items())
+
+
+def test_backends_die_with_their_network(scaled):
+    import gc
+
+    from formlearn_sym import backend
+
+    net = build_network(scaled, "oracle")
+    simulate(net, 0.2, settings=_solver(scaled, compile=False))
+    key = id(net)
+    assert key in backend._BACKENDS
+    del net
+    gc.collect()
+    assert key not in backend._BACKENDS  # the backend holds no reference to its network
