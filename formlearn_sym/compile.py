@@ -202,7 +202,11 @@ def _writable(root: Path) -> Path:
         return root
     except OSError as exc:
         if _fallback_root is None:
-            _fallback_root = Path(tempfile.mkdtemp(prefix="formlearn_sym-cache-"))
+            try:
+                _fallback_root = Path(tempfile.mkdtemp(prefix="formlearn_sym-cache-"))
+            except OSError as exc2:
+                raise CompileError(f"compile cache {root} is not writable and no temporary "
+                                   f"folder can be made ({exc2.strerror or exc2})") from None
             warnings.warn(f"compile cache {root} is not writable ({exc.strerror or exc}); "
                           f"using the temporary cache {_fallback_root} for this process",
                           CacheWarning, stacklevel=4)
@@ -272,8 +276,11 @@ def compile_functions(functions: Sequence[ca.Function], name: str,
 
 def _load(parts, name, flags, directory, symbols) -> tuple[dict[str, ca.Function], CompileInfo]:
     """Build or reuse the library of ``parts`` and load ``symbols`` from it (one rebuild on failure)."""
-    info = _build_library(parts, name, flags, directory)
     for attempt in (0, 1):
+        try:
+            info = _build_library(parts, name, flags, directory, force=bool(attempt))
+        except OSError as exc:  # e.g. no writable temporary folder for the generated C
+            raise CompileError(f"cannot build the library {name}: {exc.strerror or exc}") from None
         try:
             return {s: ca.external(s, str(info.library)) for s in symbols}, info
         except RuntimeError as exc:
@@ -282,7 +289,6 @@ def _load(parts, name, flags, directory, symbols) -> tuple[dict[str, ca.Function
                                    f"{str(exc).strip().splitlines()[-1][:200]}") from None
             warnings.warn(f"cached library {info.library} does not load; rebuilding it",
                           CacheWarning, stacklevel=3)
-            info = _build_library(parts, name, flags, directory, force=True)
     raise AssertionError("unreachable")
 
 
@@ -310,7 +316,8 @@ def _build_library(functions: Sequence[ca.Function], name: str, flags: Sequence[
         for folder in dict.fromkeys([root, *([_fallback_root] if _fallback_root else [])]):
             state = None if force else _verified(folder / lib_name)
             if state:
-                return CompileInfo(folder / lib_name, True, codegen_s, 0.0, len(src))
+                return CompileInfo(folder / lib_name, True, codegen_s, 0.0, len(src),
+                                   [f.name() for f in functions])
             if state is False:
                 warnings.warn(f"cached library {folder / lib_name} failed its checksum "
                               "(truncated or replaced); rebuilding it", CacheWarning, stacklevel=4)

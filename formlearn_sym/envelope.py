@@ -100,7 +100,8 @@ def diagnose_failure(network: Network, backend, x, p, t_start: float, chunk: flo
     flag = _cvodes_flag(message)
     tcur = stats.get("tcur", math.nan)
     info = {"time": float(t_start + tcur) if math.isfinite(tcur) else float(t_start),
-            "agent": None, "state": None, "value": None, "reason": f"CVODES failed: {flag}",
+            "agent": None, "state": None, "value": None,
+            "reason": f"{'CVODES' if so.method in ('bdf', 'adams') else so.method} failed: {flag}",
             "solver_stats": {k: stats[k] for k in ("nsteps", "nfevals", "netfails", "nncfails")
                              if k in stats}}
     if flag.startswith(("CV_TOO_MUCH_WORK", "CV_TOO_MUCH_ACC")):

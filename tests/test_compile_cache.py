@@ -210,3 +210,34 @@ def test_no_compiler_warns_once_and_suggests_adams_only_when_not_set(scaled, mon
         assert r1.ok and r2.ok
         assert len(msgs) == 1, msgs
         assert ('method = "adams"' in msgs[0]) is hint
+
+
+def test_a_failing_compiler_falls_back_to_the_vm(scaled, monkeypatch, tmp_path):
+    import dataclasses
+
+    from formlearn_sym.network import build_network
+    from formlearn_sym.simulate import simulate
+
+    monkeypatch.setenv("FORMLEARN_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")  # found on the PATH, fails on every input
+    net = build_network(scaled, "oracle")
+    so = dataclasses.replace(scaled.solver, compile=True)
+    with pytest.warns(RuntimeWarning, match="compiling the network failed") as rec:
+        r = simulate(net, 0.2, settings=so)
+        simulate(net, 0.2, settings=so)
+    assert r.ok and "compile_s" not in r.stats  # the VM ran it
+    assert len([w for w in rec if "compiling" in str(w.message)]) == 1  # not retried
+
+
+@needs_cc
+def test_a_240_character_scenario_name_compiles(scaled, monkeypatch, tmp_path):
+    import dataclasses
+
+    from formlearn_sym.network import build_network
+    from formlearn_sym.simulate import simulate
+
+    monkeypatch.setenv("FORMLEARN_CACHE", str(tmp_path))
+    sc = dataclasses.replace(scaled, name="n" * 240)
+    r = simulate(build_network(sc, "oracle"), 0.2, settings=dataclasses.replace(sc.solver, compile=True))
+    assert r.ok and r.stats["compile_cached"] is False
+    assert [len(p.name) for p in tmp_path.glob("*.so")] == [flc.NAME_PREFIX_CHARS + 24]
