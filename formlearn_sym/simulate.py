@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .backend import BufferedCall as _Buffered  # noqa: F401  (kept for callers)
 from .backend import rhs_backend
 from .envelope import EnvelopeCheck, diagnose_failure
 from .integrators import integrator_options

@@ -15,7 +15,8 @@ from formlearn_sym.compile import compile_network_rhs, compiler_available
 from formlearn_sym.network import MODES, build_network
 from formlearn_sym.newton import (_index_sets, newton_jacobian_function, newton_sparsity,
                                   rhs_with_newton_jacobian)
-from formlearn_sym.simulate import _Buffered, simulate
+from formlearn_sym.backend import BufferedCall
+from formlearn_sym.simulate import simulate
 
 
 @pytest.fixture(scope="module", params=MODES)
@@ -126,7 +127,7 @@ def test_buffered_call_equals_casadi_call(shapes):
                     [f"o{j}" for j in range(len(outs))])
     rng = np.random.default_rng(0)
     args = {f"a{i}": rng.normal(size=s) for i, s in enumerate(shapes)}
-    call = _Buffered(f)
+    call = BufferedCall(f)
     got = call(**args)
     want = f(**args)
     for k in want:
@@ -140,7 +141,7 @@ def test_buffered_call_equals_casadi_call(shapes):
 def test_buffered_stats_are_per_call():
     x = ca.MX.sym("x", 20)
     integ = ca.integrator("I", "cvodes", {"x": x, "ode": -x + ca.sin(x) ** 2}, 0, [1.0, 2.0])
-    call = _Buffered(integ)
+    call = BufferedCall(integ)
     counts = []
     for _ in range(3):
         call(x0=np.ones(20))
@@ -155,7 +156,7 @@ def test_buffered_stats_are_per_call():
 def test_buffered_call_refuses_a_changed_input_set():
     x = ca.MX.sym("x", 2)
     y = ca.MX.sym("y", 2)
-    call = _Buffered(ca.Function("f", [x, y], [x + y], ["x", "y"], ["s"]))
+    call = BufferedCall(ca.Function("f", [x, y], [x + y], ["x", "y"], ["s"]))
     np.testing.assert_array_equal(call(x=[1, 2], y=[3, 4])["s"].ravel(), [4, 6])
     with pytest.raises(ValueError, match="same inputs"):
         call(x=[1, 2])
