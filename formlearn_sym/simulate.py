@@ -253,7 +253,9 @@ def _integrate(run: _Run, stop: StopSignals, progress: bool) -> None:
             if bar is not None:
                 bar.update(round(length, 6))
     except KeyboardInterrupt as exc:  # a second signal, or one a caller's handler raised
-        signum = exc.signum if isinstance(exc, SignalInterrupt) else int(signal.SIGINT)
+        # any KeyboardInterrupt that names its signal (SignalInterrupt, or a caller's own
+        # class with a ``signum``) keeps it; a bare one is Ctrl-C
+        signum = int(getattr(exc, "signum", signal.SIGINT))
         run.recorder.trim()
     finally:
         if bar is not None:

@@ -324,3 +324,30 @@ def test_backends_die_with_their_network(scaled):
     del net
     gc.collect()
     assert key not in backend._BACKENDS  # the backend holds no reference to its network
+
+
+def test_a_callers_interrupt_keeps_its_signal_number(scaled):
+    # a caller (the CLI) whose SIGTERM handler raises its own KeyboardInterrupt subclass
+    # carrying ``signum``: the run still ends "interrupted", naming SIGTERM
+    class CallerInterrupt(KeyboardInterrupt):
+        def __init__(self, signum):
+            super().__init__(signum)
+            self.signum = signum
+
+    def raise_it(signum, frame):
+        raise CallerInterrupt(signum)
+
+    net = build_network(scaled, "oracle")
+    so = _solver(scaled, compile=False, method="adams", chunk_s=0.5)
+    simulate(net, 0.5, settings=so)  # integrators built: the run below starts at once
+    old = signal.signal(signal.SIGTERM, raise_it)
+    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
+    try:
+        timer.start()
+        r = simulate(net, 400.0, settings=so)
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGTERM, old)
+    assert r.status == "interrupted"
+    assert r.diagnosis["signal"] == signal.SIGTERM and "SIGTERM" in r.diagnosis["reason"]
+    assert 0.0 < r.time[-1] < 400.0 and r.eta.shape[0] == r.time.size == r.tau.shape[0]
