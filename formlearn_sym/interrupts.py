@@ -6,12 +6,13 @@ returns with status ``"interrupted"`` and every sample so far. A second signal r
 :class:`SignalInterrupt` (a KeyboardInterrupt carrying the signal number) at once. A
 caller exits with ``128 + signal`` (:class:`formlearn_sym.errors.ExitCode`).
 
-Handlers are installed only in the main thread and only over the default disposition
-or an enclosing :class:`StopSignals` (a signal a caller ignores or handles otherwise is
-left alone); the previous handlers are restored on exit. So a caller can wrap a whole
+Handlers are installed only in the main thread, over any disposition but "ignore" (a
+caller's own handler, e.g. one that raises to end a command, is suspended: inside
+CasADi an exception from it would surface as an integrator failure and lose the signal);
+the previous handlers are restored on exit. Blocks nest: a caller can wrap a whole
 pipeline in ``StopSignals(defer=False)`` (a signal between simulations raises
-:class:`SignalInterrupt` at once) while each simulation inside still stops at the end
-of its chunk.
+:class:`SignalInterrupt` at once) while each simulation inside stops at the end of its
+chunk.
 """
 
 from __future__ import annotations
@@ -31,12 +32,6 @@ class SignalInterrupt(KeyboardInterrupt):
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
-
-
-def _is_default(signum: int, handler) -> bool:
-    if signum == signal.SIGINT:
-        return handler is signal.default_int_handler
-    return handler == signal.SIG_DFL
 
 
 class StopSignals:
@@ -66,7 +61,7 @@ class StopSignals:
         if threading.current_thread() is threading.main_thread():
             for s in STOP_SIGNALS:
                 old = signal.getsignal(s)
-                if _is_default(s, old) or isinstance(getattr(old, "__self__", None), StopSignals):
+                if old is not None and old != signal.SIG_IGN:
                     self._old[s] = signal.signal(s, self._handler)
         return self
 

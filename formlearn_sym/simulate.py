@@ -277,8 +277,10 @@ def _chunk(run: _Run, stop: StopSignals, t_start: float, length: float, grid: np
     try:
         X = integ(x0=run.x, p=run.p)["xf"]
     except RuntimeError as exc:
-        if stop.received is not None:  # a second signal inside the RHS: CasADi reports CV_RHSFUNC_FAIL
-            raise SignalInterrupt(stop.received) from None
+        # a second signal inside the RHS, or a KeyboardInterrupt from a handler this run
+        # could not take over: CasADi reports CV_RHSFUNC_FAIL
+        if stop.received is not None or "KeyboardInterrupt" in str(exc):
+            raise SignalInterrupt(stop.received or signal.SIGINT) from None
         _failed(run, integ.stats(), str(exc), t_start, length)
         return
     st = integ.stats()
