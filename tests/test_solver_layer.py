@@ -213,7 +213,7 @@ _CHILD = """
     W = np.zeros((sc.n_agents, sc.lattice.size, 3))
     simulate(net, 0.1, weights=W, settings=so)  # builds the integrators: the run starts at once
     print("ready", flush=True)
-    r = simulate(net, 400.0, weights=W, settings=so)
+    r = simulate(net, 4000.0, weights=W, settings=so)
     lengths = {len(getattr(r, k)) for k in ("time", *SIGNALS, "chi_hat", "chi0")}
     print(json.dumps({"status": r.status, "signal": r.diagnosis.get("signal"),
                       "reason": r.diagnosis["reason"], "t_end": float(r.time[-1]),
@@ -243,7 +243,7 @@ def test_every_stop_signal_keeps_the_samples(sig):
     assert out["status"] == "interrupted"
     assert out["signal"] == int(sig)
     assert signal.Signals(sig).name in out["reason"]
-    assert 0.0 < out["t_end"] < 400.0
+    assert 0.0 < out["t_end"] < 4000.0
     assert len(out["lengths"]) == 1  # every signal has the same samples
     assert out["restored"] == [True, True, True]
 
@@ -341,13 +341,13 @@ def test_a_callers_interrupt_keeps_its_signal_number(scaled):
     so = _solver(scaled, compile=False, method="adams", chunk_s=0.5)
     simulate(net, 0.5, settings=so)  # integrators built: the run below starts at once
     old = signal.signal(signal.SIGTERM, raise_it)
-    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
     try:
         timer.start()
-        r = simulate(net, 400.0, settings=so)
+        r = simulate(net, 10000.0, settings=so)  # ~1.7 ms per simulated second: never ends first
     finally:
         timer.cancel()
         signal.signal(signal.SIGTERM, old)
     assert r.status == "interrupted"
     assert r.diagnosis["signal"] == signal.SIGTERM and "SIGTERM" in r.diagnosis["reason"]
-    assert 0.0 < r.time[-1] < 400.0 and r.eta.shape[0] == r.time.size == r.tau.shape[0]
+    assert 0.0 < r.time[-1] < 10000.0 and r.eta.shape[0] == r.time.size == r.tau.shape[0]
