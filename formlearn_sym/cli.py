@@ -53,7 +53,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from .errors import DivergenceError, Interrupted
     from .pipeline import format_summary, run_pipeline
-    from .signals import signal_name, signal_of
+    from .interrupts import signal_name, signal_of
 
     sc = load_from_args(args)
     for flag, val in (("--duration", args.duration), ("--experience-duration", args.experience_duration)):
@@ -212,7 +212,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``formlearn`` console script."""
     from .errors import DivergenceError, FormlearnError, ScenarioError
     from .scenario import ScenarioWarning
-    from .signals import ending_signals, signal_name, signal_of
+    from .interrupts import StopSignals, signal_name, signal_of
 
     warnings.simplefilter("always", ScenarioWarning)
     warnings.filterwarnings("ignore", category=FutureWarning, module="casadi")
@@ -220,7 +220,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     old_show = warnings.showwarning
     warnings.showwarning = _show_warning
     try:
-        with ending_signals():
+        # a signal outside a simulation ends the command at once (exit 128 + n); inside
+        # one, simulate() stops at the end of its chunk and keeps the samples
+        with StopSignals(defer=False):
             return int(args.func(args) or 0)
     except DivergenceError as exc:
         print(f"formlearn: DIVERGED: {exc}", file=sys.stderr)

@@ -101,5 +101,11 @@ class Interrupted(KeyboardInterrupt):
     """
 
     def __init__(self, signum: int):
+        import signal
+
         self.signum = int(signum)
-        super().__init__(signum)
+        try:
+            name = signal.Signals(self.signum).name
+        except ValueError:
+            name = f"signal {self.signum}"
+        super().__init__(name)

@@ -20,18 +20,30 @@ from __future__ import annotations
 import signal
 import threading
 
-__all__ = ["STOP_SIGNALS", "SignalInterrupt", "StopSignals"]
+from .errors import Interrupted
+
+__all__ = ["STOP_SIGNALS", "SignalInterrupt", "StopSignals", "signal_of", "signal_name"]
 
 #: The signals that end a run, where the platform has them.
 STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
 
 
-class SignalInterrupt(KeyboardInterrupt):
-    """A stop signal that must take effect at once; ``signum`` is its number."""
+#: A stop signal that must take effect at once (``signum`` is its number): the one
+#: exception type of :mod:`formlearn_sym.errors`, so callers catch a single class.
+SignalInterrupt = Interrupted
 
-    def __init__(self, signum: int):
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
+
+def signal_of(exc: BaseException) -> int:
+    """The signal number behind a ``KeyboardInterrupt`` (SIGINT unless it names another)."""
+    return int(getattr(exc, "signum", signal.SIGINT))
+
+
+def signal_name(signum: int) -> str:
+    """``"SIGTERM"`` for 15, and so on."""
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
 
 
 class StopSignals:

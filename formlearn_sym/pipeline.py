@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +32,7 @@ from .network import Network
 from .outdir import (OutputLock, commit_run_set, new_staging_dir, prepare_output_dir,
                      remove_stale_staging, resume_commit)
 from .scenario import Scenario, scenario_to_dict
-from .signals import signal_name, signal_of
+from .interrupts import signal_name, signal_of
 from .simulate import SimulationResult
 
 __all__ = ["STEPS", "RunOutput", "run_pipeline", "phase_summary", "format_summary", "RUN_FILES"]
@@ -229,7 +230,7 @@ def _interrupted(name: str, res: SimulationResult, summary: dict, phases: dict, 
     if res.status == "interrupted":
         phases[name] = res
         summary[name] = phase_summary(res, periods)
-        raise KeyboardInterrupt
+        raise Interrupted(int((res.diagnosis or {}).get("signal", signal.SIGINT)))
 
 
 def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, summary, files,
@@ -280,7 +281,8 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, 
     if "baseline" in steps and eres.ok:
         log(f"[formlearn] {sc.name}: baseline (27) with W_bar = 0, {t_exp:g} s simulated")
         t0 = time.perf_counter()
-        zres = reuse(sc, np.zeros_like(know.W_bar), t_exp, progress=progress,
+        zres = reuse(sc, np.zeros_like(know.W_bar), t_exp,
+                     progress=f"{sc.name}:baseline W_bar=0" if progress else False,
                      network=nets.get("experience"))
         _interrupted("experience_zero", zres, summary, phases, periods)
         summary["experience_zero"] = phase_summary(zres, periods)

@@ -159,7 +159,7 @@ class _Run:
 
 def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
              weights: np.ndarray | None = None, window: tuple[float, float] | None = None,
-             progress: bool = False, rhs=None, settings=None,
+             progress: bool | str = False, rhs=None, settings=None,
              max_memory_gb: float | None = None) -> SimulationResult:
     """Integrate the network over [0, duration].
 
@@ -175,8 +175,9 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         W̄ for the experience network (27); initial Ŵ for the learning network.
     window : (t_a, t_b), optional
         Averaging window of eq. (24); the mean of Ŵ over it is returned.
-    progress : bool
-        Show a progress bar (tqdm) over chunks.
+    progress : bool or str
+        Show a progress bar (tqdm) over chunks; a string is its label (default
+        ``"<scenario>:<mode>"``).
     rhs : casadi.Function, optional
         A replacement right-hand side with the signature of ``network.rhs`` (e.g. a
         compiled one).
@@ -235,14 +236,15 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
     return _result(run, window)
 
 
-def _integrate(run: _Run, stop: StopSignals, progress: bool) -> None:
+def _integrate(run: _Run, stop: StopSignals, progress: bool | str) -> None:
     """Integrate chunk after chunk until the end, a divergence, a failure or a signal."""
     sc = run.network.scenario
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=round(run.plan.duration, 6), unit="s", desc=f"{sc.name}:{run.network.mode}",
+        label = progress if isinstance(progress, str) else f"{sc.name}:{run.network.mode}"
+        bar = tqdm(total=round(run.plan.duration, 6), unit="s", desc=label,
                    leave=False, bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]")
     signum = None
     try:
