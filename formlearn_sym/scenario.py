@@ -704,7 +704,7 @@ def _build(data: Any) -> Scenario:
     so = root.sub("solver")
     ds = SolverSettings()
     solver = SolverSettings(
-        method=so.string("method", ds.method, choices=("bdf", "adams")),
+        method=so.string("method", ds.method, choices=("bdf", "adams", "lowrank")),
         rtol=so.number("rtol", ds.rtol),
         atol=so.number("atol", ds.atol),
         output_dt=so.number("output_dt", ds.output_dt),

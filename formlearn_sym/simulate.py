@@ -305,38 +305,47 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
 
     t_create = time.perf_counter()
     compile_info = None
-    if rhs is not None:
-        f = rhs
-    elif getattr(so, "compile", False) and not compiler_available():
-        import warnings
+    # ---- hook (issue 17): solver.method = "lowrank" runs the low-rank DP5(4) loop of
+    # formlearn_sym.lowrank instead of CVODES (without a C compiler: CVODES Adams on the
+    # VM, with a warning). f, the VM right-hand side, serves only the failure diagnosis.
+    if so.method == "lowrank":
+        from .lowrank.hook import lowrank_hook
 
-        warnings.warn("solver.compile = true but no C compiler ($CC or gcc) was found; "
-                      "using CasADi's virtual machine (there, solver.method = \"adams\" "
-                      "is the faster method, docs/speed.md)", RuntimeWarning, stacklevel=2)
-        f = rhs_with_newton_jacobian(network)
-    elif getattr(so, "compile", False):
-        # one compiled library for the whole composed graph, cached by the hash of its C
-        from .compile import compile_network_rhs
+        so, integ_call, compile_info = lowrank_hook(network, grid, so)
+        f = network.rhs
+    if so.method != "lowrank":  # ---- end of hook; CVODES below
+        if rhs is not None:
+            f = rhs
+        elif getattr(so, "compile", False) and not compiler_available():
+            import warnings
 
-        if "_compiled_rhs" not in network.__dict__:
-            network.__dict__["_compiled_rhs"] = compile_network_rhs(network)
-        f, compile_info = network.__dict__["_compiled_rhs"]
-    else:
-        f = rhs_with_newton_jacobian(network)
-    # the network is autonomous, so one integrator serves every chunk and every later
-    # call with the same right-hand side, grid and options
-    opts = integrator_options(so)
-    key = (id(f), tuple(np.round(grid, 12)), repr(sorted(opts.items())))
-    cache = network.__dict__.setdefault("_integrators", {})
-    integ = cache.get(key, (None, None, None))[1]
-    if integ is None:
-        xs = ca.MX.sym("x", lay.size)
-        ps = ca.MX.sym("p", network.n_params)
-        integ = ca.integrator("formation", "cvodes", {"x": xs, "p": ps, "ode": f(xs, ps)},
-                              0.0, grid, opts)
-        cache.clear()  # keep one: an integrator holds work memory of the state size
-        cache[key] = (f, integ, _Buffered(integ))  # f kept alive so id(f) stays unique
-    integ_call = cache[key][2]
+            warnings.warn("solver.compile = true but no C compiler ($CC or gcc) was found; "
+                          "using CasADi's virtual machine (there, solver.method = \"adams\" "
+                          "is the faster method, docs/speed.md)", RuntimeWarning, stacklevel=2)
+            f = rhs_with_newton_jacobian(network)
+        elif getattr(so, "compile", False):
+            # one compiled library for the whole composed graph, cached by the hash of its C
+            from .compile import compile_network_rhs
+
+            if "_compiled_rhs" not in network.__dict__:
+                network.__dict__["_compiled_rhs"] = compile_network_rhs(network)
+            f, compile_info = network.__dict__["_compiled_rhs"]
+        else:
+            f = rhs_with_newton_jacobian(network)
+        # the network is autonomous, so one integrator serves every chunk and every later
+        # call with the same right-hand side, grid and options
+        opts = integrator_options(so)
+        key = (id(f), tuple(np.round(grid, 12)), repr(sorted(opts.items())))
+        cache = network.__dict__.setdefault("_integrators", {})
+        integ = cache.get(key, (None, None, None))[1]
+        if integ is None:
+            xs = ca.MX.sym("x", lay.size)
+            ps = ca.MX.sym("p", network.n_params)
+            integ = ca.integrator("formation", "cvodes", {"x": xs, "p": ps, "ode": f(xs, ps)},
+                                  0.0, grid, opts)
+            cache.clear()  # keep one: an integrator holds work memory of the state size
+            cache[key] = (f, integ, _Buffered(integ))  # f kept alive so id(f) stays unique
+        integ_call = cache[key][2]
     outputs = _Buffered(network.outputs.map(n_out))
     create_s = time.perf_counter() - t_create
 

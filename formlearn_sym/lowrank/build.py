@@ -1,0 +1,150 @@
+"""Compile the low-rank integrator: CasADi kernels and the hand-written loop, cached.
+
+Two shared libraries, both in the compile cache (:func:`formlearn_sym.compile.cache_dir`):
+
+* the kernels ``lr_axes`` and ``lr_rest`` (:mod:`formlearn_sym.lowrank.kernels`), generated
+  by CasADi's CodeGenerator and built by :mod:`formlearn_sym.compile` (its key is the
+  SHA-256 of the C, the compiler command and CasADi's version);
+* the loop ``lowrank.c`` of this package, rendered with the lattice shape (``-DLR_N1=…``,
+  so its innermost loops have a fixed length and vectorize; every other size is a run-time
+  argument): one build per lattice shape, keyed by the SHA-256 of the source and the
+  compiler command with those defines.
+
+Native code generation (``-O3 -march=native``, the default here) is a property of the
+machine, so the flags carry a tag of the host CPU and with it the cache key: a cache
+directory shared between different machines never hands one a library built for another.
+The loop is 2.4× faster at -O3 -march=native than at -O2 generic (docs/speed.md).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+from ..compile import CompileInfo, _build_library, cache_dir
+from ..network import Network
+from .kernels import lowrank_kernels
+
+__all__ = ["LowRankLibrary", "build_lowrank", "native_flags", "GENERIC_FLAGS"]
+
+GENERIC_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
+_SOURCE = Path(__file__).with_name("lowrank.c")
+
+
+def _host_tag() -> str:
+    cpu = platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("model name", "flags")):
+                cpu += line
+    except OSError:
+        pass
+    return hashlib.sha256(cpu.encode()).hexdigest()[:12]
+
+
+def native_flags() -> tuple[str, ...]:
+    """``-O3 -march=native`` with a host-CPU tag (a no-op define) that enters the cache key."""
+    return ("-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno",
+            f"-DFL_HOST_{_host_tag()}")
+
+
+def _build_source(src: Path, name: str, flags: Sequence[str], directory: Path | None) -> CompileInfo:
+    """Compile one hand-written C file to a cached shared object (same scheme as compile.py)."""
+    cc = os.environ.get("CC", "gcc")
+    root = Path(directory) if directory is not None else cache_dir()
+    root.mkdir(parents=True, exist_ok=True)
+    code = src.read_bytes()
+    key = hashlib.sha256(code + " ".join([cc, *flags]).encode()).hexdigest()[:20]
+    lib = root / f"{name}_{key}.so"
+    if lib.exists():
+        return CompileInfo(lib, True, 0.0, 0.0, len(code), [])
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(dir=root) as tmp:
+        tmp_lib = Path(tmp, f"{name}.so")
+        proc = subprocess.run([cc, *flags, str(src), "-o", str(tmp_lib), "-lm"],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{cc} failed on {src.name}:\n{proc.stderr[-4000:]}")
+        os.replace(tmp_lib, lib)  # atomic: concurrent runs never load half a file
+    return CompileInfo(lib, False, 0.0, time.perf_counter() - t0, len(code), [])
+
+
+@dataclass
+class LowRankLibrary:
+    """The loaded pieces of the low-rank integrator for one network.
+
+    Attributes
+    ----------
+    loop : ctypes.CDLL
+        The DP5 loop (``lr_create``, ``lr_run``, ``lr_step``, ``lr_dense``, ``lr_free``).
+    kernels : ctypes.CDLL
+        The CasADi-generated ``lr_axes`` / ``lr_rest`` (and their ``_work`` functions).
+    info : CompileInfo
+        Combined: ``cached`` if both came from the cache, ``compile_s`` summed.
+    flags : tuple of str
+    """
+
+    loop: ctypes.CDLL
+    kernels: ctypes.CDLL
+    info: CompileInfo
+    flags: tuple[str, ...]
+
+    def address(self, name: str) -> int:
+        """Address of a kernel symbol (passed to ``lr_create`` as a function pointer)."""
+        return ctypes.cast(getattr(self.kernels, name), ctypes.c_void_p).value
+
+
+def _declare(loop: ctypes.CDLL) -> None:
+    vp, dp, i, d = ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+    loop.lr_create.restype = vp
+    loop.lr_create.argtypes = [i, i, i, i, i, i, d, d, vp, vp, vp, vp]
+    loop.lr_free.restype = None
+    loop.lr_free.argtypes = [vp]
+    loop.lr_run.restype = i
+    loop.lr_run.argtypes = [vp, dp, dp, dp, i, dp, dp, dp, ctypes.c_char_p, i]
+    loop.lr_step.restype = i
+    loop.lr_step.argtypes = [vp, dp, dp, d, d, d, dp, dp]
+    loop.lr_dense.restype = i
+    loop.lr_dense.argtypes = [vp, d, d, dp]
+
+
+def build_lowrank(network: Network, native: bool = True,
+                  directory: Path | None = None) -> LowRankLibrary:
+    """Generate, compile (or load from the cache) and load the pieces for ``network``.
+
+    Cached on the network object per flag set, so repeated simulations reuse them.
+
+    Parameters
+    ----------
+    network : Network
+    native : bool
+        ``-O3 -march=native`` (default) or the project's generic ``-O2``.
+    directory : Path, optional
+        Cache folder (default :func:`formlearn_sym.compile.cache_dir`).
+    """
+    flags = native_flags() if native else GENERIC_FLAGS
+    memo = network.__dict__.setdefault("_lowrank_libs", {})
+    if flags in memo:
+        return memo[flags]
+    name = f"{network.scenario.name}_{network.mode}_lowrank".replace("-", "_")
+    kinfo = _build_library(lowrank_kernels(network), name, flags, directory)
+    n1, n2, n3 = network.scenario.lattice.nodes
+    shape = ("-fopenmp-simd", f"-DLR_N1={n1}", f"-DLR_N2={n2}", f"-DLR_N3={n3}")
+    linfo = _build_source(_SOURCE, f"lowrank_loop_{n1}x{n2}x{n3}", (*flags, *shape), directory)
+    loop = ctypes.CDLL(str(linfo.library))
+    _declare(loop)
+    kern = ctypes.CDLL(str(kinfo.library))
+    info = CompileInfo(kinfo.library, kinfo.cached and linfo.cached,
+                       kinfo.codegen_s, kinfo.compile_s + linfo.compile_s,
+                       kinfo.source_bytes + linfo.source_bytes, ["lr_axes", "lr_rest"])
+    lib = LowRankLibrary(loop, kern, info, flags)
+    memo[flags] = lib
+    return lib
