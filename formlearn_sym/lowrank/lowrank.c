@@ -492,18 +492,22 @@ int lr_run(lr_ctx *c, const double *x0, const double *p, const double *t_out, in
     double hmax = t_end - t;
     int last = 0;
     if (h >= hmax * (1 - 1e-12)) { h = hmax; last = 1; }
-    if (h_fixed <= 0 && h < min_step) {
-      set_msg(msg, msg_len, "lowrank DP5: step size %.3g s below solver.min_step = %.3g s at "
-              "t = %.9g s (error test failed repeatedly)", h, min_step, t);
-      rc = fails_nonfinite ? 1 : 2;
+    if (h_fixed <= 0 && reject && h < min_step) {
+      /* like CVODES' hmin: steps are never below min_step, a rejection there fails */
       if (fails_nonfinite)
         set_msg(msg, msg_len, "lowrank DP5: non-finite state or derivative; the step shrank to "
                 "%.3g s (solver.min_step = %.3g s) at t = %.9g s", h, min_step, t);
+      else
+        set_msg(msg, msg_len, "lowrank DP5: step size %.3g s below solver.min_step = %.3g s at "
+                "t = %.9g s (error test failed repeatedly)", h, min_step, t);
+      rc = fails_nonfinite ? 1 : 2;
       goto done;
     }
+    if (h_fixed <= 0 && h < min_step && !last) h = min_step;
     if (steps_here >= max_steps) {
       set_msg(msg, msg_len, "lowrank DP5: more than solver.max_num_steps = %.0f steps in one "
-              "output interval (%.0f) at t = %.9g s", (double)max_steps, (double)k_out, t);
+              "output interval (before output point %.0f) at t = %.9g s", (double)max_steps,
+              (double)(k_out + 1), t);
       rc = 3;
       goto done;
     }
