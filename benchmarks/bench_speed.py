@@ -1,4 +1,4 @@
-"""Speed benchmark of issue 5: NumPy/SciPy baseline vs the toolkit's simulation paths.
+"""Speed benchmark: NumPy/SciPy baseline vs the toolkit's simulation paths, side by side.
 
 One run, same scenario and horizon for every path:
 
@@ -9,15 +9,23 @@ One run, same scenario and horizon for every path:
                   formlearn_sym.newton, right-hand side and Jacobian compiled to C, cached);
 (c) ``adams``     Adams with functional iteration (no Jacobian), compiled;
     ``bdf_vm``    the default method on CasADi's virtual machine (no C compiler);
-    ``adams_vm``  Adams on the virtual machine.
+    ``adams_vm``  Adams on the virtual machine;
+    ``lowrank``   Dormand–Prince 5(4) with the weights in low-rank stage form, the loop in C
+                  (formlearn_sym.lowrank); its "loop s" column is the time inside the C loop,
+                  the rest of its wall time is simulate()'s own per-sample work.
 
 Accuracy: every path is also run over the first ``--acc-s`` seconds (≤ 20 s, where
-trajectories still agree, see /work/shared/facts.md) and compared with a tight-tolerance
-run (CVODES Adams, rtol 1e-10, atol 1e-12, compiled) — max |η − η_tight| over all agents and samples.
+trajectories still agree: beyond it the closed loop amplifies round-off, docs/speed.md) and
+compared with a tight-tolerance run (CVODES Adams, rtol 1e-10, atol 1e-12, compiled) — max
+|η − η_tight| over all agents and samples.
+
+``--experience S`` also times the experience network (27) over S seconds, W̄ the final
+weights of the learning run of the first path.
 
 Usage::
 
     python benchmarks/bench_speed.py            # 300 s, 3 repeats (medians)
+    python benchmarks/bench_speed.py --horizon 1000 --paths default,lowrank
     python benchmarks/bench_speed.py --quick    # 20 s, 1 repeat, CI (< 2 min)
     python benchmarks/bench_speed.py --json     # one JSON object on stdout
 """
@@ -51,7 +59,13 @@ PATHS = {
     "adams": {"method": "adams", "compile": True},
     "bdf_vm": {"method": "bdf", "compile": False},
     "adams_vm": {"method": "adams", "compile": False},
+    "lowrank": {"method": "lowrank"},
 }
+
+
+def _loop_seconds(net) -> float:
+    """Seconds spent inside the low-rank C loop so far (0 for CVODES paths)."""
+    return sum(i.total_wall_s for i in net.__dict__.get("_lowrank_integrators", {}).values())
 
 
 def rhs_agreement(scenario, net, n_states: int = 5, seed: int = 0) -> float:
@@ -83,23 +97,26 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def run_path(sc, net, horizon, overrides, repeats):
+def run_path(sc, net, horizon, overrides, repeats, weights=None):
     so = dataclasses.replace(sc.solver, **overrides)
-    walls, res = [], None
+    walls, loops, res = [], [], None
     first = None
     for k in range(repeats + 1):
         # the first call includes integrator creation (and compilation on a cold cache)
+        loop0 = _loop_seconds(net)
         t0 = time.perf_counter()
-        res = simulate(net, horizon, settings=so)
+        res = simulate(net, horizon, settings=so, weights=weights)
         w = time.perf_counter() - t0
         if k == 0:
             first = w
         else:
             walls.append(w)
+            loops.append(_loop_seconds(net) - loop0)
     st = res.stats
     return {
         "wall_s": statistics.median(walls),
         "walls_s": walls,
+        "loop_s": statistics.median(loops) if any(loops) else None,
         "first_run_s": first,
         "steps": int(st.get("nsteps", 0)),
         "rhs_evals": int(st.get("nfevals", 0)),
@@ -118,13 +135,19 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=None, help="timed repeats per path (3; quick 1)")
     ap.add_argument("--paths", default=None, help="comma list of " + ",".join(PATHS))
     ap.add_argument("--acc-s", type=float, default=None, help="accuracy horizon (20; quick 5)")
+    ap.add_argument("--experience", type=float, default=None,
+                    help="also time the experience network over this many seconds")
+    ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy baseline run")
     ap.add_argument("--quick", action="store_true", help="CI mode: 20 s, 1 repeat, 5 s accuracy")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args(argv)
     horizon = a.horizon or (20.0 if a.quick else 300.0)
     repeats = a.repeats or (1 if a.quick else 3)
     acc_s = min(a.acc_s or (5.0 if a.quick else 20.0), horizon)
-    paths = (a.paths or ("default,adams" if a.quick else ",".join(PATHS))).split(",")
+    paths = (a.paths or ("default,adams,lowrank" if a.quick else ",".join(PATHS))).split(",")
+    for name in paths:
+        if name not in PATHS:
+            ap.error(f"--paths: unknown path {name!r} (one of {', '.join(PATHS)})")
     log = (lambda *m: print(*m, file=sys.stderr, flush=True)) if a.json else \
         (lambda *m: print(*m, flush=True))
 
@@ -144,7 +167,11 @@ def main(argv=None) -> dict:
     for _ in range(200):
         nb.rhs(0.0, x0)
     out["numpy_rhs_us"] = (time.perf_counter() - t0) / 200 * 1e6
-    xf_np, st_np = solve_ivp_baseline(sc, x0, horizon, rtol=sc.solver.rtol, atol=sc.solver.atol)
+    if a.no_numpy:
+        xf_np, st_np = None, {"wall_s": float("nan"), "nfev": 0}
+    else:
+        xf_np, st_np = solve_ivp_baseline(sc, x0, horizon, rtol=sc.solver.rtol,
+                                          atol=sc.solver.atol)
     out["numpy_wall_s"] = st_np["wall_s"]
     out["numpy_rhs_evals"] = st_np["nfev"]
     log(f"(a) numpy RK45: {st_np['wall_s']:.2f} s, {st_np['nfev']} evals, "
@@ -157,7 +184,8 @@ def main(argv=None) -> dict:
     for name in paths:
         r = run_path(sc, net, horizon, PATHS[name], repeats)
         results[name] = r
-        log(f"({'b' if name == 'default' else 'c'}) {name}: {r['wall_s']:.2f} s median "
+        loop = "" if r["loop_s"] is None else f" (C loop {r['loop_s']:.2f} s)"
+        log(f"({'b' if name == 'default' else 'c'}) {name}: {r['wall_s']:.2f} s median{loop} "
             f"(first {r['first_run_s']:.2f} s), {r['steps']} steps, {r['rhs_evals']} evals, "
             f"{r['rhs_us']:.0f} µs/eval, status {r['status']}")
 
@@ -175,8 +203,8 @@ def main(argv=None) -> dict:
     for name, r in results.items():
         d = {k: v for k, v in r.items() if k not in ("final_state", "result")}
         d["ratio_vs_numpy"] = out["numpy_wall_s"] / r["wall_s"]
-        d["eta_final_diff_vs_numpy_m"] = float(np.max(np.abs(r["final_state"][eta_idx]
-                                                             - xf_np[eta_idx])))
+        d["eta_final_diff_vs_numpy_m"] = float("nan") if xf_np is None else float(np.max(
+            np.abs(r["final_state"][eta_idx] - xf_np[eta_idx])))
         if base is not None:
             d["eta_final_diff_vs_default_m"] = float(np.max(np.abs(
                 r["final_state"][eta_idx] - base["final_state"][eta_idx])))
@@ -188,20 +216,40 @@ def main(argv=None) -> dict:
     fastest = min(out["paths"], key=lambda k: out["paths"][k]["wall_s"])
     out["fastest_path"] = fastest
 
+    if a.experience:
+        first = results[paths[0]]["result"]
+        W = first.final_state[: lay.n_weights].reshape(sc.n_agents, 3, -1).transpose(0, 2, 1)
+        enet = build_network(sc, "experience")
+        out["experience"] = {"horizon_s": a.experience, "paths": {}}
+        for name in paths:
+            r = run_path(sc, enet, a.experience, PATHS[name], repeats, weights=W)
+            out["experience"]["paths"][name] = {k: v for k, v in r.items()
+                                                if k not in ("final_state", "result")}
+            log(f"(e) experience {name}: {r['wall_s']:.3f} s median, {r['steps']} steps")
+
     if a.json:
         print(json.dumps(out, indent=1, default=float))
     else:
         print(f"\n{a.preset}, {horizon:g} s simulated, {out['n_states']} states, "
               f"medians of {repeats}; {out['machine']}")
-        hdr = (f"{'path':<13}{'wall s':>8}{'first s':>9}{'steps':>8}{'evals':>8}{'µs/RHS':>8}"
-               f"{'× numpy':>8}{'Δη end vs np':>14}{'Δη vs tight':>13}")
+        hdr = (f"{'path':<13}{'wall s':>8}{'loop s':>8}{'first s':>9}{'steps':>8}{'evals':>8}"
+               f"{'µs/RHS':>8}{'× numpy':>8}{'× dflt':>8}{'Δη end vs np':>14}{'Δη vs tight':>13}")
         print(hdr)
-        print(f"{'numpy RK45':<13}{out['numpy_wall_s']:>8.2f}{'':>9}{'':>8}"
+        print(f"{'numpy RK45':<13}{out['numpy_wall_s']:>8.2f}{'':>8}{'':>9}{'':>8}"
               f"{out['numpy_rhs_evals']:>8}{out['numpy_rhs_us']:>8.0f}{1.0:>8.2f}")
         for name, d in out["paths"].items():
-            print(f"{name:<13}{d['wall_s']:>8.2f}{d['first_run_s']:>9.2f}{d['steps']:>8}"
-                  f"{d['rhs_evals']:>8}{d['rhs_us']:>8.0f}{d['ratio_vs_numpy']:>8.2f}"
+            loop = "" if d["loop_s"] is None else f"{d['loop_s']:.2f}"
+            rhs_us = f"{d['rhs_us']:.0f}" if d["rhs_us"] else ""  # CVODES' RHS timer only
+            vs_default = base["wall_s"] / d["wall_s"] if base is not None else float("nan")
+            print(f"{name:<13}{d['wall_s']:>8.2f}{loop:>8}{d['first_run_s']:>9.2f}{d['steps']:>8}"
+                  f"{d['rhs_evals']:>8}{rhs_us:>8}"
+                  f"{d['ratio_vs_numpy']:>8.2f}{vs_default:>8.2f}"
                   f"{d['eta_final_diff_vs_numpy_m']:>14.2e}{d['eta_err_vs_tight_m']:>13.2e}")
+        if "experience" in out:
+            print(f"experience network, {out['experience']['horizon_s']:g} s:")
+            for name, d in out["experience"]["paths"].items():
+                print(f"{name:<13}{d['wall_s']:>8.3f}{'':>8}{d['first_run_s']:>9.3f}{d['steps']:>8}"
+                      f"{d['rhs_evals']:>8}")
         print(f"(Δη vs tight: max |η − η(rtol 1e-10)| over the first {acc_s:g} s; "
               f"Δη end: at {horizon:g} s, where the closed loop amplifies round-off)")
     return out

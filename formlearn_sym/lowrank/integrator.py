@@ -11,6 +11,7 @@ module docstring of :mod:`formlearn_sym.lowrank` for the method.
 from __future__ import annotations
 
 import ctypes
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,6 +113,8 @@ class LowRankIntegrator:
                                s.fixed_step, s.first_step])
         self._stats = np.zeros(6)
         self._msg = ctypes.create_string_buffer(512)
+        #: seconds spent inside the C loop, summed over all calls (benchmarks)
+        self.total_wall_s = 0.0
 
     def __del__(self):
         ctx = getattr(self, "_ctx", None)
@@ -138,9 +141,11 @@ class LowRankIntegrator:
         """
         x, pp = self._inputs(x0, p)
         X = np.empty((self.n, self.grid.size), order="F")
+        t0 = time.perf_counter()
         rc = self.library.loop.lr_run(self._ctx, _ptr(x), _ptr(pp), _ptr(self.grid),
                                       self.grid.size, _ptr(X), _ptr(self._opts),
                                       _ptr(self._stats), self._msg, len(self._msg))
+        self.total_wall_s += time.perf_counter() - t0
         if rc:
             raise RuntimeError(f"{self._msg.value.decode()} [{_FAILURES.get(rc, rc)}]")
         return {"xf": X}
