@@ -238,6 +238,20 @@ def test_integrator_reused_and_stats(scaled, nets):
     assert set(st) >= {"nsteps", "nfevals", "netfails"} and st["tcur"] == pytest.approx(1.0)
 
 
+def test_pickled_network_keeps_working(scaled):
+    """Sweep workers may receive pickled networks: the cached library and integrator
+    are rebuilt from the cache files, not copied as process memory."""
+    import pickle
+
+    net = build_network(scaled, "learning")
+    integ = lowrank_integrator(net, np.array([0.2]), scaled.solver)
+    X = integ(x0=net.initial_state())["xf"]
+    net2 = pickle.loads(pickle.dumps(net))
+    integ2 = next(iter(net2.__dict__["_lowrank_integrators"].values()))
+    assert integ2 is not integ and integ2.network is net2
+    np.testing.assert_array_equal(integ2(x0=net2.initial_state())["xf"], X)
+
+
 def test_scenario_accepts_method(scaled):
     from formlearn_sym.scenario import scenario_to_dict
 

@@ -97,6 +97,10 @@ class LowRankLibrary:
     info: CompileInfo
     flags: tuple[str, ...]
 
+    def __reduce__(self):
+        # the libraries are files in the cache: a pickled network (a sweep worker) reloads them
+        return (_load_library, (str(self.loop._name), str(self.kernels._name), self.info, self.flags))
+
     def address(self, name: str) -> int:
         """Address of a kernel symbol (passed to ``lr_create`` as a function pointer)."""
         return ctypes.cast(getattr(self.kernels, name), ctypes.c_void_p).value
@@ -114,6 +118,13 @@ def _declare(loop: ctypes.CDLL) -> None:
     loop.lr_step.argtypes = [vp, dp, dp, d, d, d, dp, dp]
     loop.lr_dense.restype = i
     loop.lr_dense.argtypes = [vp, d, d, dp]
+
+
+def _load_library(loop_path: str, kernels_path: str, info: CompileInfo,
+                  flags: tuple[str, ...]) -> LowRankLibrary:
+    loop = ctypes.CDLL(loop_path)
+    _declare(loop)
+    return LowRankLibrary(loop, ctypes.CDLL(kernels_path), info, flags)
 
 
 def build_lowrank(network: Network, native: bool = True,
@@ -139,12 +150,9 @@ def build_lowrank(network: Network, native: bool = True,
     n1, n2, n3 = network.scenario.lattice.nodes
     shape = ("-fopenmp-simd", f"-DLR_N1={n1}", f"-DLR_N2={n2}", f"-DLR_N3={n3}")
     linfo = _build_source(_SOURCE, f"lowrank_loop_{n1}x{n2}x{n3}", (*flags, *shape), directory)
-    loop = ctypes.CDLL(str(linfo.library))
-    _declare(loop)
-    kern = ctypes.CDLL(str(kinfo.library))
     info = CompileInfo(kinfo.library, kinfo.cached and linfo.cached,
                        kinfo.codegen_s, kinfo.compile_s + linfo.compile_s,
                        kinfo.source_bytes + linfo.source_bytes, ["lr_axes", "lr_rest"])
-    lib = LowRankLibrary(loop, kern, info, flags)
+    lib = _load_library(str(linfo.library), str(kinfo.library), info, flags)
     memo[flags] = lib
     return lib

@@ -95,26 +95,44 @@ class LowRankIntegrator:
         if self.grid.ndim != 1 or self.grid.size == 0 or self.grid[0] <= 0 or \
                 np.any(np.diff(self.grid) <= 0):
             raise ValueError("grid must be increasing output times > 0 (relative to the start)")
-        sc, lay = network.scenario, network.layout
+        lay = network.layout
         self.n = lay.size
         self.n_params = network.n_params
+        s = settings
+        self._opts = np.array([s.rtol, s.atol, s.min_step, float(s.max_num_steps),
+                               s.fixed_step, s.first_step])
+        self._stats = np.zeros(6)
+        #: seconds spent inside the C loop, summed over all calls (benchmarks)
+        self.total_wall_s = 0.0
+        self._ctx = None
+        self._context()
+
+    def _context(self):
+        """The C context (created on first use, so a pickled copy rebuilds its own)."""
+        if self._ctx:
+            return self._ctx
+        network, lib = self.network, self.library
+        sc, lay = network.scenario, network.layout
         n1, n2, n3 = sc.lattice.nodes
         g = sc.gains
-        lib = library
         self._ctx = lib.loop.lr_create(
             sc.n_agents, n1, n2, n3, lay.size - lay.n_weights, WEIGHT_MODES[network.mode],
             float(g.Gamma), float(g.sigma),
             lib.address("lr_axes"), lib.address("lr_axes_work"),
             lib.address("lr_rest"), lib.address("lr_rest_work"))
         if not self._ctx:
-            raise RuntimeError("lowrank: lr_create failed (out of memory or kernel work query)")
-        s = settings
-        self._opts = np.array([s.rtol, s.atol, s.min_step, float(s.max_num_steps),
-                               s.fixed_step, s.first_step])
-        self._stats = np.zeros(6)
+            raise RuntimeError("lowrank: lr_create failed (out of memory, a kernel work query, "
+                               "or a loop built for another lattice)")
         self._msg = ctypes.create_string_buffer(512)
-        #: seconds spent inside the C loop, summed over all calls (benchmarks)
-        self.total_wall_s = 0.0
+        return self._ctx
+
+    def __getstate__(self):
+        # the C context is process memory: a copy builds its own on first use
+        return {k: v for k, v in self.__dict__.items() if k not in ("_ctx", "_msg")}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._ctx = None
 
     def __del__(self):
         ctx = getattr(self, "_ctx", None)
@@ -142,7 +160,7 @@ class LowRankIntegrator:
         x, pp = self._inputs(x0, p)
         X = np.empty((self.n, self.grid.size), order="F")
         t0 = time.perf_counter()
-        rc = self.library.loop.lr_run(self._ctx, _ptr(x), _ptr(pp), _ptr(self.grid),
+        rc = self.library.loop.lr_run(self._context(), _ptr(x), _ptr(pp), _ptr(self.grid),
                                       self.grid.size, _ptr(X), _ptr(self._opts),
                                       _ptr(self._stats), self._msg, len(self._msg))
         self.total_wall_s += time.perf_counter() - t0
@@ -163,7 +181,7 @@ class LowRankIntegrator:
         x, pp = self._inputs(x0, p)
         x1 = np.empty(self.n)
         err = np.zeros(1)
-        rc = self.library.loop.lr_step(self._ctx, _ptr(x), _ptr(pp), float(h),
+        rc = self.library.loop.lr_step(self._context(), _ptr(x), _ptr(pp), float(h),
                                        self.settings.rtol, self.settings.atol, _ptr(x1), _ptr(err))
         if rc:
             raise RuntimeError(f"lowrank: step failed ({_FAILURES.get(rc, rc)})")
@@ -172,7 +190,7 @@ class LowRankIntegrator:
     def dense(self, h: float, theta: float) -> np.ndarray:
         """The continuous extension of the last :meth:`step` at t0 + θh. For tests."""
         out = np.empty(self.n)
-        self.library.loop.lr_dense(self._ctx, float(h), float(theta), _ptr(out))
+        self.library.loop.lr_dense(self._context(), float(h), float(theta), _ptr(out))
         return out
 
 
