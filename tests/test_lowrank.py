@@ -285,3 +285,13 @@ def test_long_run_statistics_match_cvodes(scaled, nets):
         return np.sqrt(np.mean(np.sum(e * e, axis=2), axis=0))
 
     np.testing.assert_allclose(rms(b), rms(a), rtol=1e-2)
+
+
+@pytest.mark.xfail(strict=True, raises=ValueError,
+                   reason="simulate()'s failure diagnosis re-integrates the failed chunk with "
+                          "integrator_options(settings), which rejects method 'lowrank' "
+                          "(the fix belongs to simulate.py)")
+def test_divergence_is_diagnosed(paper):
+    net = build_network(paper, "learning")  # leaves every envelope at t ≈ 0.011 s
+    r = simulate(net, 1.0, settings=dataclasses.replace(paper.solver, method="lowrank"))
+    assert r.status == "diverged" and r.diagnosis["time"] < 0.02
