@@ -13,7 +13,7 @@ Two shared libraries, both in the compile cache (:func:`formlearn_sym.compile.ca
 Native code generation (``-O3 -march=native``, the default here) is a property of the
 machine, so the flags carry a tag of the host CPU and with it the cache key: a cache
 directory shared between different machines never hands one a library built for another.
-The loop is 2.4× faster at -O3 -march=native than at -O2 generic (docs/speed.md).
+The loop is 2.6× faster at -O3 -march=native than at -O2 generic (docs/speed.md).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The CasADi pieces of the low-rank integrator: everything but the weights.
 
-The explicit loop (:mod:`formlearn_sym.lowrank.loop`) never forms Ŵ̇ or ŴᵀS from the
+The explicit loop (``lowrank.c`` of this package) never forms Ŵ̇ or ŴᵀS from the
 weight matrix of a stage; it needs from the physics only
 
 ``lr_axes(xr) -> (E)``

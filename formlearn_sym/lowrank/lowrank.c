@@ -46,8 +46,8 @@ typedef int (*lr_work)(lr_int *sz_arg, lr_int *sz_res, lr_int *sz_iw, lr_int *sz
  * slower); needs -fopenmp-simd, no OpenMP runtime */
 #define SIMD _Pragma("omp simd")
 
-/* Dormand & Prince (1980) 5(4), as in Hairer–Nørsett–Wanner and SciPy's RK45 */
-static const double C_[NS] = {0.0, 1.0 / 5, 3.0 / 10, 4.0 / 5, 8.0 / 9, 1.0, 1.0};
+/* Dormand & Prince (1980) 5(4), as in Hairer–Nørsett–Wanner and SciPy's RK45 (the network
+ * is autonomous, so the nodes c_i are not needed) */
 static const double A_[NS][NS] = {
     {0},
     {1.0 / 5},
