@@ -61,8 +61,7 @@ def main(argv=None):
             compile_total_s = time.perf_counter() - t0
             vm = simulate(net, a.horizon, settings=dataclasses.replace(sc.solver, compile=False))
             so = dataclasses.replace(sc.solver, compile=True)
-            net.__dict__["_compiled_rhs"] = (f, info)
-            cp = simulate(net, a.horizon, settings=so)
+            cp = simulate(net, a.horizon, settings=so, rhs=f)
         row = {"n_agents": n, "n_states": net.layout.size, "build_s": build_s,
                "compile_s": compile_total_s, "c_bytes": info.source_bytes,
                "vm_create_s": vm.stats["create_s"], "vm_sim_s": vm.stats["wall_s"],

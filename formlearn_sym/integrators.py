@@ -137,3 +137,13 @@ class CvodesIntegrator:
 
 register_integrator("bdf", CvodesIntegrator)
 register_integrator("adams", CvodesIntegrator)
+
+
+def _lowrank(network, backend, grid, settings):
+    # imported when first used: it generates and compiles its own C (issue 17)
+    from .lowrank.integrator import lowrank_factory
+
+    return lowrank_factory(network, backend, grid, settings)
+
+
+register_integrator("lowrank", _lowrank)

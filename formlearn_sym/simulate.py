@@ -13,9 +13,11 @@ signal (:mod:`formlearn_sym.interrupts`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -210,9 +212,13 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         if x0 is None else np.asarray(x0, float).copy()
     # a stop signal while the backend is built (compiling can take seconds) interrupts
     # at once; once chunks run, the first one stops the run at the end of its chunk
+    if so.method == "lowrank" and rhs is None:
+        so = _lowrank_settings(so)
     with StopSignals(defer=False) as stop:
         t_create = time.perf_counter()
-        backend = rhs_backend(network, so, rhs)
+        # lowrank compiles its own kernels: the VM right-hand side serves the diagnosis only
+        backend = rhs_backend(network, dataclasses.replace(so, compile=False)
+                              if so.method == "lowrank" else so, rhs)
         for _, _, grid in plan.chunks():  # built once per distinct grid, then cached
             backend.integrator(network, grid, so)
             backend.outputs(network, grid.size)
@@ -234,6 +240,17 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
                    "n_states": network.layout.size, "method": so.method, "rtol": so.rtol,
                    "atol": so.atol})
     return _result(run, window)
+
+
+def _lowrank_settings(so):
+    """``so`` itself, or CVODES Adams on the VM (with a warning) where no C compiler exists."""
+    from .compile import compiler_available
+
+    if compiler_available():
+        return so
+    warnings.warn("solver.method = \"lowrank\" needs a C compiler ($CC or gcc), none found; "
+                  "using CVODES Adams on CasADi's virtual machine", RuntimeWarning, stacklevel=3)
+    return dataclasses.replace(so, method="adams", compile=False)
 
 
 def _integrate(run: _Run, stop: StopSignals, progress: bool | str) -> None:

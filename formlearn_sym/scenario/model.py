@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 #: The linear multistep methods of CVODES that ``solver.method`` may name.
-SOLVER_METHODS: tuple[str, ...] = ("bdf", "adams")
+SOLVER_METHODS: tuple[str, ...] = ("bdf", "adams", "lowrank")
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 Vec3 = tuple[float, float, float]
@@ -280,15 +280,17 @@ class SolverSettings:
 
     Attributes
     ----------
-    method : {"bdf", "adams"}
-        Linear multistep method (default ``bdf``, one of :data:`SOLVER_METHODS`). ``bdf``:
+    method : {"bdf", "adams", "lowrank"}
+        Integration method (default ``bdf``, one of :data:`SOLVER_METHODS`). ``bdf``:
         Newton iteration with a sparse LU of the Newton matrix built from the block
         Jacobian of :mod:`formlearn_sym.newton`; it steps over the stiff error loops
         (eigenvalues to −114 1/s on ``scaled``) and is the measured fastest with
         ``compile = true`` (1000 s of learning in 9.4 s vs 17.1 s, docs/speed.md).
         ``adams``: functional iteration, no Jacobian, stability-limited to ~8 ms steps;
         the faster choice on CasADi's virtual machine (``compile = false`` or no C
-        compiler).
+        compiler). ``lowrank``: Dormand–Prince 5(4) in C with the weights in low-rank
+        stage form (:mod:`formlearn_sym.lowrank`; needs a C compiler, else Adams on the
+        virtual machine with a warning).
     rtol, atol : float
         Tolerances.
     output_dt : float
