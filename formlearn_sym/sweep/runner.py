@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
 
-from ..errors import DivergenceError, ExitCode, ScenarioError
+from ..errors import DivergenceError, ExitCode, Interrupted, ScenarioError
+from ..interrupts import signal_of
 from ..io import atomic_write_json
 from ..scenario import scenario_from_dict
 from .estimate import estimate_sweep
@@ -180,9 +181,10 @@ def run_point(payload: Mapping[str, Any]) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         _run_steps(payload, out)
         rec["status"] = "ok"
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         rec["status"] = "interrupted"
         rec["message"] = _INTERRUPTED_MESSAGE
+        rec["signal"] = signal_of(exc)  # the simulation stops on TERM/HUP itself and names it
     except DivergenceError as exc:
         rec["status"] = "diverged"
         rec["message"] = str(exc)
@@ -248,7 +250,7 @@ def _run_serial(payloads, progress: "_Progress") -> None:
         rec = run_point(p)
         progress(rec)
         if rec["status"] == "interrupted":
-            raise KeyboardInterrupt
+            raise Interrupted(rec.get("signal", signal.SIGINT))
 
 
 def _failed_record(key: str, exc: BaseException | None, status: str | None = None) -> dict:
@@ -461,8 +463,8 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path | None = None, *
     with _stop_signals() as received:
         try:
             return _sweep(spec, out, scheduler, workers, client, serial, force, progress, plots, log)
-        except KeyboardInterrupt:
-            raise SweepInterrupted(received[0] if received else signal.SIGINT) from None
+        except KeyboardInterrupt as exc:
+            raise SweepInterrupted(received[0] if received else signal_of(exc)) from None
 
 
 def _sweep(spec, out, scheduler, workers, client, serial, force, progress, plots, log) -> SweepResult:
