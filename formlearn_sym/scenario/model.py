@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from .schema import (POSITIVE, Rule, boolean, custom, expressions, gain_matrix, integer, integers,
-                     matrix, number, string, table, vector)
+                     limits, matrix, number, string, table, vector)
 
 __all__ = [
     "Hydrodynamics",
@@ -30,6 +30,7 @@ __all__ = [
     "Phases",
     "SolverSettings",
     "Envelope",
+    "ActuatorSettings",
     "Scenario",
     "SOLVER_METHODS",
 ]
@@ -145,6 +146,10 @@ class Agent:
                        doc="Initial body velocity ν_i(0) = [u, v, r].")
     offset: Vec3 = vector(3, (0.0, 0.0, 0.0), unit="m, m, rad",
                           doc="Formation offset d_i: the agent tracks η_0 + d_i.")
+    tau_max: Vec3 | None = limits(3, None, unit="N, N, N m", optional=True, omit_default=True,
+                                  default_text="actuators.tau_max",
+                                  doc="This agent's thrust limits |τ_k| ≤ τ_max,k (X, Y, N), "
+                                      "replacing actuators.tau_max.")
 
 
 @dataclass(frozen=True)
@@ -344,6 +349,32 @@ class Envelope:
     max_abs: float = number(1e6, rule=POSITIVE, doc="Any state with |x| above this counts as diverged.")
 
 
+_NO_LIMIT = (math.inf, math.inf, math.inf)
+
+
+@dataclass(frozen=True)
+class ActuatorSettings:
+    """Thrust limits of the thrusters, beyond the paper (docs/at_sea.md).
+
+    The plant receives sat(τ) where the controller (16)/(27) computes τ; the adaptation law
+    (17) is unchanged (no anti-windup). With every limit ``inf`` (the default) the network
+    is exactly the paper's.
+
+    Attributes
+    ----------
+    tau_max : Vec3
+        Limits |τ_k| ≤ τ_max,k on surge force X (N), sway force Y (N) and yaw moment N (N·m)
+        of every agent (``[[agents]] tau_max`` overrides it per agent); ``inf`` means no
+        limit on that axis.
+    smooth : bool
+        Saturate with τ_max tanh(τ/τ_max) instead of the clamp min(max(τ, −τ_max), τ_max).
+    """
+
+    tau_max: Vec3 = limits(3, _NO_LIMIT, unit="N, N, N m",
+                           doc="Thrust limits |τ_k| ≤ τ_max,k (X, Y, N) of every agent; inf: no limit.")
+    smooth: bool = boolean(False, doc="Smooth saturation τ_max tanh(τ/τ_max) instead of the clamp.")
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A complete study: agents, digraph, leader, gains, lattice, phases, solver.
@@ -357,7 +388,7 @@ class Scenario:
     edges : tuple of (int, int, float)
         Digraph edges ``(j, i, a_ij)``: agent i hears node j with weight a_ij > 0;
         node 0 is the leader.
-    leader, gains, lattice, phases, solver, envelope
+    leader, gains, lattice, phases, solver, envelope, actuators
         See the respective classes.
     description : str
         Free text.
@@ -378,12 +409,25 @@ class Scenario:
     phases: Phases = table(Phases, doc="Learning (16)(17), averaging (24) and experience (27) phases.")
     solver: SolverSettings = table(SolverSettings, doc="CVODES settings.")
     envelope: Envelope = table(Envelope, doc="A run stops cleanly when a state leaves this envelope.")
+    actuators: ActuatorSettings = table(ActuatorSettings, omit_default=True,
+                                        doc="Thrust limits (beyond the paper; default: none).")
     description: str = string("", doc="Free text.")
 
     @property
     def n_agents(self) -> int:
         """Number of AUVs N."""
         return len(self.agents)
+
+    def thrust_limits(self) -> np.ndarray:
+        """τ_max per agent and axis (N, 3) in N, N, N·m: the agent's own ``tau_max`` if
+        given, else ``actuators.tau_max``; ``inf`` where unlimited."""
+        return np.array([a.tau_max if a.tau_max is not None else self.actuators.tau_max
+                         for a in self.agents], float).reshape(self.n_agents, 3)
+
+    @property
+    def thrust_limited(self) -> bool:
+        """True when some agent has a finite thrust limit on some axis."""
+        return bool(np.isfinite(self.thrust_limits()).any())
 
     def replace(self, **changes: Any) -> "Scenario":
         """A copy with top-level fields replaced, re-validated."""

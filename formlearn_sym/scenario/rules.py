@@ -37,6 +37,7 @@ __all__ = [
     "min_step_is_below_output_step",
     "deltas_are_finite_at_start",
     "lattice_contains_leader_orbit",
+    "smooth_saturation_has_limits",
 ]
 
 #: Largest number of neurons over all agents (N × lattice size). Every neuron carries 3
@@ -218,6 +219,13 @@ def lattice_contains_leader_orbit(sc: Scenario) -> None:
         )
 
 
+def smooth_saturation_has_limits(sc: Scenario) -> None:
+    """``actuators.smooth`` needs a finite thrust limit (actuators.tau_max or an agent's tau_max)."""
+    if sc.actuators.smooth and not sc.thrust_limited:
+        raise ScenarioError("actuators.smooth", "needs a finite actuators.tau_max or agents[].tau_max "
+                                                "(every limit is inf: nothing to smooth)")
+
+
 #: The cross-field rules in the order they are checked (the first broken one is reported).
 RULES: tuple[Callable[[Scenario], None], ...] = (
     mass_matrices_are_spd,
@@ -231,6 +239,7 @@ RULES: tuple[Callable[[Scenario], None], ...] = (
     min_step_is_below_output_step,
     deltas_are_finite_at_start,
     lattice_contains_leader_orbit,
+    smooth_saturation_has_limits,
 )
 
 

@@ -1,7 +1,7 @@
 """The declaration of a scenario field, and everything derived from it.
 
 Each field of the scenario dataclasses is declared once, with one of the helpers below
-(:func:`number`, :func:`integer`, :func:`vector`, ...). The helper returns a
+(:func:`number`, :func:`integer`, :func:`vector`, :func:`limits`, ...). The helper returns a
 ``dataclasses.field`` whose metadata holds a :class:`FieldSpec`: the TOML key, the kind
 (type and shape), the unit, the default, the per-field rule and a one-line doc. From it:
 
@@ -22,6 +22,7 @@ Rules that involve several fields live in :mod:`formlearn_sym.scenario.rules`.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import MISSING, dataclass
 from typing import Any, Callable, Mapping
 
@@ -41,6 +42,7 @@ __all__ = [
     "boolean",
     "string",
     "vector",
+    "limits",
     "integers",
     "matrix",
     "gain_matrix",
@@ -198,6 +200,12 @@ def vector(n: int, default: Any = MISSING, *, doc: str, unit: str = "", rule: Ru
     return _field(FieldSpec("vector", doc, unit, toml, n=n, rule=rule, **options), default)
 
 
+def limits(n: int, default: Any = MISSING, *, doc: str, unit: str = "", toml: str = "",
+           **options: Any) -> Any:
+    """An array of ``n`` limits: each a positive number or ``inf`` (no limit on that entry)."""
+    return _field(FieldSpec("limits", doc, unit, toml, n=n, **options), default)
+
+
 def integers(n: int, default: Any = MISSING, *, doc: str, rule: Rule | None = None, toml: str = "",
              **options: Any) -> Any:
     """An array of ``n`` integers; ``rule`` applies to each element."""
@@ -290,6 +298,26 @@ def _read_integers(val: Any, path: str, s: FieldSpec) -> tuple[int, ...]:
     return _each(s.rule, tuple(int(n) for n in val), path)
 
 
+def _read_limits(val: Any, path: str, s: FieldSpec) -> tuple[float, ...]:
+    """Each entry > 0, ``inf`` allowed (``nan`` and ``-inf`` refused)."""
+    if not isinstance(val, (list, tuple)):
+        raise ScenarioError(path, f"must be an array of {s.n} numbers, got {type_name(val)}")
+    if len(val) != s.n:
+        raise ScenarioError(path, f"must have length {s.n}, got {len(val)}")
+    out = []
+    for k, v in enumerate(val):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ScenarioError(f"{path}[{k}]", f"must be a number, got {type_name(v)}")
+        try:
+            x = float(v)
+        except OverflowError:
+            x = math.inf  # an integer beyond the float range is no limit either
+        if not x > 0:  # also refuses nan
+            raise ScenarioError(f"{path}[{k}]", f"must be positive or inf (no limit), got {x}")
+        out.append(x)
+    return tuple(out)
+
+
 def _read_gain_matrix(val: Any, path: str, s: FieldSpec) -> tuple:
     """Scalar k → k·I, list of n → diag, n×n → as given."""
     n = s.n
@@ -339,6 +367,7 @@ _READERS: dict[str, Callable[[Any, str, FieldSpec], Any]] = {
     "boolean": lambda v, p, s: read_bool(v, p),
     "string": _read_string,
     "vector": lambda v, p, s: _each(s.rule, read_vector(v, p, s.n), p),
+    "limits": _read_limits,
     "integers": _read_integers,
     "matrix": lambda v, p, s: read_matrix(v, p, s.n),
     "gain_matrix": _read_gain_matrix,
@@ -451,7 +480,7 @@ def write_fields(obj: Any, path: str = "",
 def _type_text(s: FieldSpec) -> str:
     kinds = {
         "number": "float", "integer": "integer", "boolean": "boolean", "string": "string",
-        "vector": f"{s.n} floats", "integers": f"{s.n} integers", "matrix": f"{s.n}×{s.n} floats",
+        "vector": f"{s.n} floats", "limits": f"{s.n} floats (inf allowed)", "integers": f"{s.n} integers", "matrix": f"{s.n}×{s.n} floats",
         "gain_matrix": f"{s.n}×{s.n} floats, {s.n} floats (diagonal) or a float (× I)",
         "expressions": f"{s.n} expressions", "table": "table",
     }
@@ -462,6 +491,8 @@ def _rule_text(s: FieldSpec) -> str:
     parts = []
     if s.kind in ("number", "vector", "matrix", "gain_matrix"):
         parts.append("finite")
+    if s.kind == "limits":
+        parts.append("each > 0 or inf (no limit)")
     if s.rule is not None:
         parts.append(("each " if s.kind in ("vector", "integers") else "") + s.rule.text)
     if s.minimum is not None:
