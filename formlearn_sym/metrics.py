@@ -20,7 +20,8 @@ from .simulate import SimulationResult
 
 __all__ = ["AXES", "UNITS", "tracking_rms", "observer_error_final", "weight_drift",
            "weight_drift_windows", "rbf_basis_numpy", "approximation_rel_rms", "ControlEffort",
-           "control_effort", "StepCost", "step_cost", "compute_cost", "phase_summary",
+           "control_effort", "StepCost", "step_cost", "compute_cost", "saturated_fraction",
+           "SATURATION_UNITS", "phase_summary",
            "summary_legend"]
 
 #: Names of the three body axes of ν, τ, F and of the columns of W̄ (surge, sway, yaw).
@@ -48,6 +49,9 @@ UNITS: dict[str, str] = {
     "weight_drift_windows_s": "s",
     "compute_cost": "operations per control step (ratio: 1)",
 }
+
+#: Units of the keys a thrust-limited scenario adds (``[actuators]`` / ``[[agents]] tau_max``).
+SATURATION_UNITS: dict[str, str] = {"saturated_fraction": "1 (fraction of the phase's samples)"}
 
 
 def tracking_rms(result: SimulationResult, periods: float = 2.0) -> np.ndarray:
@@ -240,8 +244,34 @@ def compute_cost(scenario: Scenario, W_bar: np.ndarray) -> dict[str, Any]:
 
 # ----------------------------------------------------------------------------- summaries
 
-def phase_summary(res: SimulationResult, periods: float) -> dict[str, Any]:
-    """Tracking, observer, effort and solver figures of one phase."""
+def saturated_fraction(res: SimulationResult, tau_max: np.ndarray) -> np.ndarray:
+    """Fraction of the phase's samples at which each agent's axis sits at its thrust limit.
+
+    ``res.tau`` is the force the plant received (saturated), on the uniform output grid,
+    so this is the fraction of time saturated (:func:`formlearn_sym.sea.actuators.saturation_fraction`).
+
+    Parameters
+    ----------
+    res : SimulationResult
+    tau_max : (N, 3) or (3,) array
+        Limits (N, N, N·m); ``inf`` gives 0.
+
+    Returns
+    -------
+    (N, 3) array in [0, 1]
+    """
+    from .sea.actuators import saturation_fraction
+
+    return saturation_fraction(res.tau, tau_max)
+
+
+def phase_summary(res: SimulationResult, periods: float,
+                  tau_max: np.ndarray | None = None) -> dict[str, Any]:
+    """Tracking, observer, effort and solver figures of one phase.
+
+    With ``tau_max`` (N, 3), the scenario's finite thrust limits, the summary also holds
+    ``saturated_fraction`` (N, 3), the fraction of the phase's samples at the limit.
+    """
     d: dict[str, Any] = {
         "status": res.status,
         "duration_s": float(res.time[-1]),
@@ -262,6 +292,8 @@ def phase_summary(res: SimulationResult, periods: float) -> dict[str, Any]:
         w = weight_drift_windows(res)
         if w is not None:
             d["weight_drift_windows_s"] = w
+    if tau_max is not None:
+        d["saturated_fraction"] = saturated_fraction(res, tau_max).tolist()
     if res.diagnosis is not None:
         d["diagnosis"] = res.diagnosis
     return d
@@ -273,4 +305,7 @@ def summary_legend(scenario: Scenario) -> dict[str, Any]:
     Per-agent arrays run over ``agents`` (the scenario's agent ids, in order); the
     last dimension of (N, 3) arrays runs over ``axes``.
     """
-    return {"agents": [int(a.id) for a in scenario.agents], "axes": list(AXES), "units": dict(UNITS)}
+    units = dict(UNITS)
+    if scenario.thrust_limited:  # only then do the phases hold it (default summaries unchanged)
+        units.update(SATURATION_UNITS)
+    return {"agents": [int(a.id) for a in scenario.agents], "axes": list(AXES), "units": units}

@@ -36,6 +36,7 @@ from .lower.controller import controller_core_function
 from .lower.plant import plant_function, unknown_dynamics_function
 from .lower.rbf import nn_output, rbf_function
 from .scenario import Scenario
+from .sea.actuators import saturation_function
 from .upper.graph import Digraph
 from .upper.observer import leader_message, observer_function
 
@@ -141,7 +142,8 @@ class Network:
     rhs : casadi.Function
         ``network_rhs(x, p) -> (x_dot)``: the ODE right-hand side.
     outputs : casadi.Function
-        ``network_outputs(x, p) -> (tau, z1, z2, WS, F, eta_ref)``, each 3×N (one column per agent).
+        ``network_outputs(x, p) -> (tau, z1, z2, WS, F, eta_ref)``, each 3×N (one column per
+        agent); ``tau`` is the force the plant receives (saturated under thrust limits).
     n_params : int
         Length of p (N·N_n·3 in experience mode, else 0).
     kernels : dict
@@ -269,8 +271,9 @@ def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, re
     Returns
     -------
     dict
-        ``eta_dot``, ``nu_dot``, ``S``, ``tau``, ``z1``, ``z2``, ``WS``, ``F`` (MX,
-        one column per agent).
+        ``eta_dot``, ``nu_dot``, ``S``, ``tau`` (what the plant receives: sat(τ_cmd) with
+        the scenario's thrust limits, else τ_cmd), ``tau_cmd`` (the controller's (16)),
+        ``z1``, ``z2``, ``WS``, ``F`` (MX, one column per agent).
     """
     sc = scenario
     N, nn = sc.n_agents, sc.lattice.size
@@ -282,15 +285,25 @@ def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, re
     Ms = _repeat([a.hydro.mass_matrix() for a in sc.agents])
     K1s = _repeat([g.K1] * N)
     K2s = _repeat([g.K2] * N)
-    tau, z1, z2, _, _ = kern["controller_core"].map(N)(
+    tau_cmd, z1, z2, _, _ = kern["controller_core"].map(N)(
         eta, nu, ref, ref_dot, ref_ddot, offsets, WS, Ms, K1s, K2s)
+    # the plant receives sat(τ); law (17) keeps training on z2 (no anti-windup). Without
+    # finite limits no node is added: the graph is exactly the paper's.
+    tau = _saturated(sc, tau_cmd) if sc.thrust_limited else tau_cmd
     eta_dots, nu_dots = [], []
     for k, a in enumerate(sc.agents):
         ed, nd = kern[f"plant_{a.id}"](eta[:, k], nu[:, k], tau[:, k])
         eta_dots.append(ed)
         nu_dots.append(nd)
     return {"eta_dot": ca.horzcat(*eta_dots), "nu_dot": ca.horzcat(*nu_dots), "S": S,
-            "tau": tau, "z1": z1, "z2": z2, "WS": WS, "F": Fs}
+            "tau": tau, "tau_cmd": tau_cmd, "z1": z1, "z2": z2, "WS": WS, "F": Fs}
+
+
+def _saturated(scenario: Scenario, tau_cmd):
+    """sat(τ_cmd) per agent (3×N) with each agent's τ_max compiled in (``fmin``/``fmax``,
+    or ``tanh`` with ``actuators.smooth``; :func:`formlearn_sym.sea.actuators.saturation_function`)."""
+    sat = saturation_function(scenario.actuators.smooth).map(scenario.n_agents)
+    return sat(tau_cmd, ca.DM(scenario.thrust_limits().T))[0]
 
 
 def upper_function(scenario: Scenario, kern: dict[str, ca.Function]) -> ca.Function:

@@ -226,10 +226,17 @@ def _staged(scenario: Scenario, out: Path, duration, experience_duration, progre
         raise Interrupted(signum) from None
 
 
-def _interrupted(name: str, res: SimulationResult, summary: dict, phases: dict, periods: float) -> None:
+def _limits(sc) -> np.ndarray | None:
+    """The scenario's thrust limits (N, 3) when any is finite (summaries add the saturated
+    fraction), else None."""
+    return sc.thrust_limits() if sc.thrust_limited else None
+
+
+def _interrupted(name: str, res: SimulationResult, summary: dict, phases: dict, periods: float,
+                 tau_max: np.ndarray | None = None) -> None:
     if res.status == "interrupted":
         phases[name] = res
-        summary[name] = phase_summary(res, periods)
+        summary[name] = phase_summary(res, periods, tau_max)
         raise Interrupted(int((res.diagnosis or {}).get("signal", signal.SIGINT)))
 
 
@@ -237,11 +244,12 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, 
          phases) -> RunOutput:
 
     log(f"[formlearn] {sc.name}: learning phase (16)(17), {t_learn:g} s simulated")
+    lim = _limits(sc)
     t0 = time.perf_counter()
     run = learn(sc, t_learn, progress=progress, network=nets.get("learning"))
     lres = run.result
-    _interrupted("learning", lres, summary, phases, periods)
-    summary["learning"] = phase_summary(lres, periods)
+    _interrupted("learning", lres, summary, phases, periods, lim)
+    summary["learning"] = phase_summary(lres, periods, lim)
     summary["learning"]["wall_s"] = time.perf_counter() - t0
     phases["learning"] = lres
     if not lres.ok:
@@ -273,8 +281,8 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, 
     log(f"[formlearn] {sc.name}: experience phase (27) with W_bar, {t_exp:g} s simulated")
     t0 = time.perf_counter()
     eres = reuse(sc, know, t_exp, progress=progress, network=nets.get("experience"))
-    _interrupted("experience", eres, summary, phases, periods)
-    summary["experience"] = phase_summary(eres, periods)
+    _interrupted("experience", eres, summary, phases, periods, lim)
+    summary["experience"] = phase_summary(eres, periods, lim)
     summary["experience"]["wall_s"] = time.perf_counter() - t0
     phases["experience"] = eres
     zres = None
@@ -284,8 +292,8 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, 
         zres = reuse(sc, np.zeros_like(know.W_bar), t_exp,
                      progress=f"{sc.name}:baseline W_bar=0" if progress else False,
                      network=nets.get("experience"))
-        _interrupted("experience_zero", zres, summary, phases, periods)
-        summary["experience_zero"] = phase_summary(zres, periods)
+        _interrupted("experience_zero", zres, summary, phases, periods, lim)
+        summary["experience_zero"] = phase_summary(zres, periods, lim)
         summary["experience_zero"]["wall_s"] = time.perf_counter() - t0
         phases["experience_zero"] = zres
     if eres.ok and lres.ok:

@@ -108,7 +108,8 @@ def lower_layer_function(scenario: Scenario, kernels: dict | None = None,
     -------
     casadi.Function
         Inputs ``eta``, ``nu``, ``eta_ref``, ``eta_ref_dot``, ``eta_ref_ddot`` (3×N). Outputs
-        ``eta_dot``, ``nu_dot``, ``tau`` (16) with Ŵ = 0, ``F`` (14) (3×N), ``S2`` = |S(ν_i)|²
+        ``eta_dot``, ``nu_dot`` (the plant receives sat(τ) under the scenario's thrust
+        limits), ``tau`` the command (16) with Ŵ = 0 (before saturation), ``F`` (14) (3×N), ``S2`` = |S(ν_i)|²
         (1×N) and ``J`` (6N×6N), the Jacobian of (η̇, ν̇) in the states ordered agent by agent
         [η_1; ν_1; η_2; …] (block diagonal: agents couple only through the observers);
         without ``J`` when ``jacobian`` is false.
@@ -119,7 +120,8 @@ def lower_layer_function(scenario: Scenario, kernels: dict | None = None,
     eta, nu = ca.MX.sym("eta", 3, N), ca.MX.sym("nu", 3, N)
     ref, rd, rdd = (ca.MX.sym(n, 3, N) for n in ("eta_ref", "eta_ref_dot", "eta_ref_ddot"))
     low = lower_graph(sc, kern, eta, nu, ca.MX.zeros(nn, 3 * N), ref, rd, rdd)
-    outs = [low["eta_dot"], low["nu_dot"], low["tau"], low["F"], ca.sum1(low["S"] ** 2)]
+    # the command (16), not the saturated force: the thrust check compares it with τ_max
+    outs = [low["eta_dot"], low["nu_dot"], low["tau_cmd"], low["F"], ca.sum1(low["S"] ** 2)]
     names = ["eta_dot", "nu_dot", "tau", "F", "S2", "J"]
     if jacobian:
         xdot = ca.vertcat(ca.vec(low["eta_dot"]), ca.vec(low["nu_dot"]))  # [vec η̇; vec ν̇]
@@ -275,7 +277,8 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
     ----------
     scenario : Scenario
     tau_max : array_like, optional
-        Thrust limits |τ_k| ≤ tau_max (N, N, N·m): shape (3,) for every agent or (N, 3).
+        Thrust limits |τ_k| ≤ tau_max (N, N, N·m): shape (3,) for every agent or (N, 3)
+        (``formlearn check`` passes the scenario's :meth:`~formlearn_sym.scenario.Scenario.thrust_limits`).
         With them each axis gets a margin tau_max − max|τ_ref| and a failure when negative.
         ``ValueError`` for another shape or a limit that is not positive.
     samples : int
@@ -313,7 +316,8 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
         if limits is not None:
             lim = tuple(float(v) for v in limits[k])
             margin = tuple(lv - m for lv, m in zip(lim, mx))
-            if min(margin) < 0 or not all(math.isfinite(m) for m in margin):
+            # an unlimited axis has margin inf; a need that is not finite fails
+            if min(margin) < 0 or not all(math.isfinite(m) for m in mx):
                 fails.append(Finding(
                     f"thrust.agent[{a.id}]",
                     f"agent {a.id} needs max |tau| = {fmt_reals(mx)} (N, N, N m) to hold the "

@@ -77,7 +77,9 @@ def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
     orbit_samples : int
         Samples of the reference orbit for the lower-layer eigenvalues.
     tau_max : array_like, optional
-        Thrust limits (3,) or (N, 3) in N, N, N·m: the thrust part then has margins and can fail.
+        Thrust limits (3,) or (N, 3) in N, N, N·m: the thrust part then has margins and can
+        fail. Default: the scenario's own limits (``[actuators] tau_max``, ``[[agents]]
+        tau_max``) when any is finite, else none.
 
     Returns
     -------
@@ -97,6 +99,8 @@ def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
     pe = None
     if results_path is not None:
         pe = _partial_pe_from_file(sc, results_path, pe_threshold, phase)
+    if tau_max is None and sc.thrust_limited:
+        tau_max = sc.thrust_limits()  # the scenario's [actuators] / [[agents]] tau_max
     lower, thrust = _lower_parts(sc, orbit_samples, tau_max)
     return CheckReport(
         scenario=sc.name, n_agents=sc.n_agents, tolerance=tol,
