@@ -59,6 +59,55 @@ def test_newton_jacobian_is_exact_on_the_non_weight_block(net, seed):
         assert ca.DM(J[nw:, :nw]).nnz() == 0  # ∂ν̇/∂Ŵ is the part that is left out
 
 
+@pytest.fixture(scope="module", params=["hard", "smooth"])
+def saturated_net(request, scaled):
+    """Learning network with limits low enough that most commands saturate at random states."""
+    sc = scaled.with_updates({"actuators.tau_max": [20.0, 20.0, 2.0],
+                              "actuators.smooth": request.param == "smooth"})
+    return build_network(sc, "learning")
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_newton_jacobian_is_exact_with_thrust_limits(saturated_net, seed):
+    """The clamp (derivative 0 or 1) and tanh enter the Newton block exactly as AD of the rhs."""
+    net = saturated_net
+    x, p = _state(net, seed)
+    tau = np.asarray(net.outputs(x=x, p=p)["tau"])
+    if not net.scenario.actuators.smooth:  # the state really saturates some axes
+        assert np.sum(np.abs(tau) == np.array([[20.0], [20.0], [2.0]])) >= 3
+    J = ca.DM(newton_jacobian_function(net)(x, p))
+    nw = net.layout.n_weights
+    ref = _exact_non_weight_block(net, x, p)
+    # AD of the same graph on both sides: round-off (as the unsaturated test above)
+    np.testing.assert_allclose(J[nw:, nw:].full(), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+
+
+def test_fully_saturated_agent_is_open_loop_in_the_newton_matrix(scaled):
+    """Hand-derived: with every axis clamped, τ is a constant, so ν̇ no longer depends on the
+    observer (the controller's references) and ∂ν̇/∂ν is the plant's own, at τ = ±τ_max."""
+    from formlearn_sym.lower.plant import plant_function
+
+    lim = np.array([1e-3, 1e-3, 1e-4])
+    sc = scaled.with_updates({"actuators.tau_max": lim.tolist()})
+    net = build_network(sc, "learning")
+    x, p = _state(net, 3)
+    lay = net.layout
+    tau = np.asarray(net.outputs(x=x, p=p)["tau"])
+    assert np.array_equal(np.abs(tau), np.repeat(lim[:, None], sc.n_agents, axis=1))
+    J = ca.DM(newton_jacobian_function(net)(x, p)).full()
+    for k, a in enumerate(sc.agents):
+        rows = np.arange(lay.field(a.id, "nu").start, lay.field(a.id, "nu").stop)
+        obs = np.arange(lay.field(a.id, "chi_hat").start, lay.field(a.id, "A_hat").stop)
+        assert np.all(J[np.ix_(rows, obs)] == 0.0), a.id
+        eta_s, nu_s = ca.SX.sym("eta", 3), ca.SX.sym("nu", 3)
+        nd = plant_function(a)(eta_s, nu_s, ca.DM(tau[:, k]))[1]
+        Jp = ca.Function("jp", [eta_s, nu_s], [ca.jacobian(nd, ca.vertcat(eta_s, nu_s))])
+        Jp = np.asarray(Jp(x[lay.field(a.id, "eta")], x[lay.field(a.id, "nu")]))
+        cols = np.arange(lay.field(a.id, "eta").start, lay.field(a.id, "nu").stop)
+        # the same plant graph differentiated two ways: round-off
+        np.testing.assert_allclose(J[np.ix_(rows, cols)], Jp, rtol=1e-12, atol=1e-12)
+
+
 def test_newton_sparsity_covers_the_values(net):
     x, p = _state(net, 3)
     J = ca.DM(newton_jacobian_function(net)(x, p))
