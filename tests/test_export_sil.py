@@ -115,3 +115,41 @@ def test_single_precision_against_double(scaled, W_bar, lib, lib32):
     r64 = run_sil(scaled, lib, 0.01, T, "learning", initial=init)
     r32 = run_sil(scaled, lib32, 0.01, T, "learning", initial=init)
     assert np.abs(r32.eta - r64.eta).max() < 1e-3
+
+
+#: Thrust limits below the orbit's need in sway and yaw (the reference needs up to
+#: 135-163 N and 15-21 N m, check's reference thrust), so the clamp acts on the orbit.
+TAU_MAX = [20.0, 100.0, 12.0]
+
+
+@pytest.fixture(scope="module")
+def saturated(scaled):
+    return scaled.with_updates({"actuators.tau_max": TAU_MAX})
+
+
+@pytest.fixture(scope="module")
+def lib_saturated(tmp_path_factory, saturated):
+    out = tmp_path_factory.mktemp("generated_saturated")
+    generate(saturated, out, source={"preset": "scaled"})
+    text = (out / "fl_firmware.c").read_text()
+    assert "fmin(" in text and "fmax(" in text  # the clamp is in the C step
+    return FirmwareLibrary(build_shared(out, ["fl_firmware"]), "double")
+
+
+def test_sil_with_thrust_limits_tracks_continuous(saturated, W_bar, lib_saturated):
+    """The clamped firmware step against the clamped CVODES network: the same tolerance
+    logic as the unsaturated SIL (first order in h, millimetres at 10 ms). Measured: sway
+    clamped 35-52 % and yaw 22-35 % of the samples; max |Δη| 2.9 mm at 10 ms, 1.4 mm at
+    5 ms (ratio 0.49)."""
+    init = on_orbit_initial(saturated, W_bar)
+    ref = continuous_reference(saturated, np.arange(0.0, T + 1e-9, 0.1), "learning",
+                               initial=init)
+    r10 = run_sil(saturated, lib_saturated, 0.01, T, "learning", initial=init)
+    lim = np.array(TAU_MAX)
+    assert np.all(np.abs(r10.tau) <= lim + 1e-12)
+    at_limit = np.isclose(np.abs(r10.tau), lim, rtol=0, atol=1e-9)
+    assert at_limit[:, :, 1].mean() > 0.1  # sway is clamped during a good part of the run
+    d10 = _max_diff(r10, ref)
+    d5 = _max_diff(run_sil(saturated, lib_saturated, 0.005, T, "learning", initial=init), ref)
+    assert d5 < 0.65 * d10, (d10, d5)
+    assert d10 < 0.01, d10

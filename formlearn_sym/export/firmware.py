@@ -11,6 +11,8 @@ Discretization (:data:`DISCRETIZATION` is the same text, copied into the C heade
 
 * **Controller (16)/(27)**: evaluated at t_k from the measured η, ν and the observer
   state; τ_k is held over [t_k, t_k+h) (zero-order hold, the actuator's behaviour).
+  With thrust limits (``[actuators] tau_max``) the step returns sat(τ_k), clamped in C
+  (:func:`saturated_command`); (17) still trains on z2.
   χ̂̇ and χ̂̈ come from the observer right-hand side at t_k with the neighbours'
   messages, exactly as in the continuous loop.
 * **Observer (3)(4)**: classical RK4 over [t_k, t_k+h] on (χ̂, Â) with the neighbours'
@@ -45,6 +47,7 @@ from ..lower.plant import plant_function
 from ..lower.rbf import rbf_function
 from ..scenario import Agent, Scenario
 from ..upper.graph import Digraph
+from ..sea.actuators import saturation_function
 from ..upper.observer import MESSAGE_SIZE, leader_message, message_layout, observer_function
 
 __all__ = [
@@ -56,6 +59,7 @@ __all__ = [
     "controller_block_function",
     "experience_controller_function",
     "firmware_step_function",
+    "saturated_command",
     "message_function",
     "leader_step_function",
     "leader_message_function",
@@ -195,6 +199,22 @@ def experience_controller_function(scenario: Scenario, agent_id: int, W_bar: np.
                        ["tau", "z1", "z2", "alpha", "alpha_dot", "WS"])
 
 
+def saturated_command(scenario: Scenario, agent_id: int, tau):
+    """τ as the thrusters deliver it: sat(τ) with the agent's limits compiled in.
+
+    The same Function as the network's clamp
+    (:func:`formlearn_sym.sea.actuators.saturation_function`), so the generated C holds
+    ``fmin``/``fmax`` (``tanh`` with ``actuators.smooth``). Without finite limits ``tau``
+    is returned as it is: no node, the generated code unchanged. The adaptation update
+    keeps the controller's z2 (no anti-windup).
+    """
+    if not scenario.thrust_limited:
+        return tau
+    k = [a.id for a in scenario.agents].index(agent_id)
+    sat = saturation_function(scenario.actuators.smooth)
+    return sat(tau, ca.DM(scenario.thrust_limits()[k]))[0]
+
+
 def _slot_inputs(K: int):
     msgs = ca.MX.sym("nbr_msgs", MESSAGE_SIZE, K)
     weights = ca.MX.sym("nbr_weights", K)
@@ -270,6 +290,7 @@ def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learn
     tau, z1, z2, _, _ = kern.controller_core(
         eta, nu, chi[0:3], k1c[0:3], chi_ddot[0:3], ca.DM(a.offset), WS,
         ca.DM(a.hydro.mass_matrix()), ca.DM(g.K1), ca.DM(g.K2))
+    tau = saturated_command(scenario, agent_id, tau)
 
     # observer: RK4 with the neighbours' information extrapolated from their messages
     half = h / 2
