@@ -118,7 +118,8 @@ def test_a_declared_table_reads_writes_and_documents():
 class _Extended(Scenario):
     """A scenario with a section added later, declared with omit_default."""
 
-    actuators: _Thruster = table(_Thruster, doc="Thrusters.", omit_default=True)
+    # (named thrusters: the real [actuators] section exists since the thrust limits)
+    thrusters: _Thruster = table(_Thruster, doc="Thrusters.", omit_default=True)
 
 
 def _extended(**changes) -> _Extended:
@@ -128,10 +129,10 @@ def _extended(**changes) -> _Extended:
 
 def test_a_section_added_with_omit_default_keeps_the_hashes():
     assert _extended().structure_hash() == HASHES["scaled"]
-    assert "actuators" not in scenario_to_dict(_extended())
-    changed = _extended(actuators=_Thruster(max_force=20.0))
+    assert "thrusters" not in scenario_to_dict(_extended())
+    changed = _extended(thrusters=_Thruster(max_force=20.0))
     d = scenario_to_dict(changed)
-    assert list(d)[-1] == "actuators" and d["actuators"]["max_force"] == 20.0
+    assert list(d)[-1] == "thrusters" and d["thrusters"]["max_force"] == 20.0
     assert changed.structure_hash() != HASHES["scaled"]
 
 

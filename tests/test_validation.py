@@ -343,6 +343,27 @@ TOML_CASES: list[Case] = [
       "must be smaller than solver.output_dt (0.1), got 1.0", {"solver.min_step": 1.0}),
     T("envelope-zero", "a zero divergence envelope", "envelope.nu_factor", "must be positive, got 0.0",
       {"envelope.nu_factor": 0.0}),
+    # thrust limits
+    T("tau-max-zero", "a zero thrust limit", "actuators.tau_max[1]",
+      "must be positive or inf (no limit), got 0.0", {"actuators": {"tau_max": [100.0, 0.0, 20.0]}}),
+    T("tau-max-negative-inf", "a thrust limit of -inf", "actuators.tau_max[2]",
+      "must be positive or inf (no limit), got -inf",
+      {"actuators": {"tau_max": [100.0, 100.0, float("-inf")]}}),
+    T("tau-max-nan", "a thrust limit that is nan", "actuators.tau_max[0]",
+      "must be positive or inf (no limit), got nan",
+      {"actuators": {"tau_max": [float("nan"), 100.0, 20.0]}}),
+    T("tau-max-length", "two thrust limits instead of three", "actuators.tau_max",
+      "must have length 3, got 2", {"actuators": {"tau_max": [100.0, 100.0]}}),
+    T("tau-max-string", "a thrust limit written as a string", "actuators.tau_max[0]",
+      "must be a number, got string", {"actuators": {"tau_max": ["100", 100.0, 20.0]}}),
+    T("agent-tau-max-negative", "a negative per-agent thrust limit", "agents[2].tau_max[0]",
+      "must be positive or inf (no limit), got -5.0", {"agents[2].tau_max": [-5.0, 100.0, 20.0]}),
+    T("smooth-without-limits", "smooth saturation without a finite limit", "actuators.smooth",
+      "needs a finite actuators.tau_max or agents[].tau_max", {"actuators": {"smooth": True}}),
+    T("smooth-not-bool", "actuators.smooth not a boolean", "actuators.smooth",
+      "must be true or false, got integer", {"actuators": {"smooth": 1}}),
+    T("unknown-actuators-key", "unknown key in [actuators]", "actuators.rate_max",
+      "unknown key", {"actuators": {"rate_max": [1.0, 1.0, 1.0]}}),
 ]
 
 

@@ -220,7 +220,7 @@ def lattice_contains_leader_orbit(sc: Scenario) -> None:
 
 
 def smooth_saturation_has_limits(sc: Scenario) -> None:
-    """``actuators.smooth`` needs a finite thrust limit (actuators.tau_max or an agent's tau_max)."""
+    """`actuators.smooth` needs a finite thrust limit (`actuators.tau_max` or an agent's `tau_max`)."""
     if sc.actuators.smooth and not sc.thrust_limited:
         raise ScenarioError("actuators.smooth", "needs a finite actuators.tau_max or agents[].tau_max "
                                                 "(every limit is inf: nothing to smooth)")
