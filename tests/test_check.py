@@ -7,12 +7,14 @@ import dataclasses
 import json
 import time
 import warnings
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+import formlearn_sym
 from formlearn_sym.check import (
     ResultsFileError,
     add_check_arguments,
@@ -519,6 +521,25 @@ class TestCommand:
         assert data["theorem1"]["observer_max_real"] < 0
         assert data["theorem1"]["estimator_max_real"] < 0
         assert data["failures"] == []
+
+    def test_thrust_limits_of_the_scenario_are_checked(self, tmp_path, capsys):
+        # scaled needs max |Y| = 134-163 N on its orbit (agent 4 the most, 162.7 N): a
+        # scenario-wide 200 N passes, agent 4's own 150 N fails, naming agent 4 and sway
+        preset = Path(formlearn_sym.__file__).parent / "presets" / "scaled.toml"
+        text = preset.read_text(encoding="utf-8") + "\n[actuators]\ntau_max = [inf, 200.0, inf]\n"
+        f = tmp_path / "limits.toml"
+        f.write_text(text)
+        assert check_command(_args(scenario=f)) == ExitCode.OK
+        assert "margin to tau_max" in capsys.readouterr().out
+        f.write_text(text.replace("id = 4\n", "id = 4\ntau_max = [inf, 150.0, inf]\n"))
+        assert check_command(_args(scenario=f, json=True)) == ExitCode.FAILS
+        out = json.loads(capsys.readouterr().out)
+        (fail,) = [x for x in out["failures"] if x["condition"].startswith("thrust.")]
+        assert fail["condition"] == "thrust.agent[4]"
+        assert "agent 4, axis Y (sway force)" in fail["message"]
+        th = {a["id"]: a for a in out["thrust"]["agents"]}
+        assert th[4]["margin"][1] == pytest.approx(150.0 - th[4]["max_abs"][1], rel=1e-12)
+        assert th[4]["margin"][1] < 0 < th[1]["margin"][1]
 
     def test_unstable_leader_file_exits_1(self, tmp_path, capsys):
         A0 = np.asarray(load_preset("scaled").leader.A0) + 0.05 * np.eye(6)

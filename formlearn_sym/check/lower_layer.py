@@ -40,7 +40,7 @@ from .inputs import leader_matrix, leader_state, scenario_graph
 from .report import AgentLowerLayer, AgentThrust, Finding, LowerLayerReport, ThrustReport
 from .text import fmt_c, fmt_rate, fmt_reals
 
-__all__ = ["DEFAULT_ORBIT_SAMPLES", "DEFAULT_THRUST_SAMPLES", "LEARNING_MARGIN",
+__all__ = ["DEFAULT_ORBIT_SAMPLES", "DEFAULT_THRUST_SAMPLES", "LEARNING_MARGIN", "THRUST_AXES",
            "observer_reference_function", "reference_state_function", "lower_layer_function",
            "reference_orbit", "check_lower_layer", "reference_thrust"]
 
@@ -49,6 +49,8 @@ DEFAULT_ORBIT_SAMPLES = 16
 #: Samples of the reference orbit for max |τ_ref| and its RMS (uniform samples of a smooth
 #: periodic signal: the RMS converges spectrally, the max is within 1 − cos(π/128) ≈ 3e-4).
 DEFAULT_THRUST_SAMPLES = 128
+#: Names of the axes of τ in the thrust findings.
+THRUST_AXES = ("X (surge force)", "Y (sway force)", "N (yaw moment)")
 #: Failure when growth rate × learning time 1/ω_learn exceeds this.
 LEARNING_MARGIN = 1.0
 
@@ -318,9 +320,12 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
             margin = tuple(lv - m for lv, m in zip(lim, mx))
             # an unlimited axis has margin inf; a need that is not finite fails
             if min(margin) < 0 or not all(math.isfinite(m) for m in mx):
+                short = [name for name, m, need in zip(THRUST_AXES, margin, mx)
+                         if m < 0 or not math.isfinite(need)]
                 fails.append(Finding(
                     f"thrust.agent[{a.id}]",
-                    f"agent {a.id} needs max |tau| = {fmt_reals(mx)} (N, N, N m) to hold the "
+                    f"agent {a.id}, axis {', '.join(short)}: needs max |tau| = {fmt_reals(mx)} "
+                    f"(N, N, N m) to hold the "
                     f"reference orbit, beyond tau_max = {fmt_reals(lim)} (margin "
                     f"{fmt_reals(margin)}): no controller holds this orbit (NECESSARY condition)"))
         agents.append(AgentThrust(id=a.id, max_abs=mx, rms=rms, tau_max=lim, margin=margin))
