@@ -341,6 +341,9 @@ def format_summary(summary: dict) -> str:
             s = summary[ph]
             lines.append(f"  {ph:16s} tracking RMS (m) {fmt(s.get('tracking_rms'))}  "
                          f"wall {s['wall_s']:.1f} s")
+            if "saturated_fraction" in s:  # thrust limits only: the worst axis per agent
+                worst = np.asarray(s["saturated_fraction"]).max(axis=1)
+                lines.append(f"  {'':16s} saturated (fraction, worst axis) {fmt(worst)}")
     if "learning" in summary and "approx_rel_rms" in summary["learning"]:
         a = np.asarray(summary["learning"]["approx_rel_rms"])
         lines.append(f"  W_bar^T S vs F relative RMS per axis: min {np.nanmin(a):.3g}, max {np.nanmax(a):.3g}")

@@ -452,6 +452,15 @@ def need(obj: Any, cls: type, path: str) -> Any:
     return obj
 
 
+def _is_default(value: Any, f: dataclasses.Field) -> bool:
+    """``value`` equals the field's default (a numpy array, or a table holding one, is
+    compared without raising: it is written and then checked like any other value)."""
+    try:
+        return bool(value == default_of(f))
+    except (ValueError, TypeError):
+        return False
+
+
 def write_fields(obj: Any, path: str = "",
                  writers: Mapping[str, Callable[[Any], Any]] | None = None) -> dict:
     """``obj`` as the TOML-shaped dict the loader reads (plain Python values, lists).
@@ -463,7 +472,7 @@ def write_fields(obj: Any, path: str = "",
     out: dict[str, Any] = {}
     for f, s, key in specs(obj):
         value = getattr(obj, f.name)
-        if s.omit_default and value == default_of(f):
+        if s.omit_default and _is_default(value, f):
             continue
         if s.kind == "custom":
             out[key] = writers[f.name](value)
