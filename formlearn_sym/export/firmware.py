@@ -46,8 +46,8 @@ from ..lower.controller import controller_core_function
 from ..lower.plant import plant_function
 from ..lower.rbf import rbf_function
 from ..scenario import Agent, Scenario
-from ..upper.graph import Digraph
 from ..sea.actuators import saturation_function
+from ..upper.graph import Digraph
 from ..upper.observer import MESSAGE_SIZE, leader_message, message_layout, observer_function
 
 __all__ = [
