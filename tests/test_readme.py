@@ -70,13 +70,17 @@ def test_bash_command_is_valid(cmd):
         pytest.fail(f"unexpected command in a README bash block: {cmd}")
 
 
+# what the README says these commands do (the paper preset fails its lower-layer check)
+EXPECTED_EXIT = {"formlearn check --preset paper": 1}
+
+
 @pytest.mark.parametrize("cmd", [c for c in _commands()
                                  if re.match(r"formlearn (check|presets|cache info|--version)", c)])
 def test_cheap_commands_run(cmd):
     argv = shlex.split(cmd)
     r = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", *argv[1:]], cwd=REPO,
                        capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == EXPECTED_EXIT.get(cmd, 0), r.stderr
     assert "Traceback" not in r.stderr
 
 
