@@ -20,32 +20,13 @@ import warnings
 from pathlib import Path
 from typing import Sequence
 
+from .cliargs import add_scenario_arguments, load_from_args
 from .errors import ExitCode
 
 __all__ = ["main", "build_parser", "load_from_args", "add_scenario_arguments"]
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_DIVERGED = (ExitCode.OK, ExitCode.FAILS, ExitCode.BAD_INPUT,
                                                  ExitCode.DIVERGED)
-
-
-def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
-    """``--preset NAME | --scenario FILE`` (mutually exclusive; default preset ``scaled``)."""
-    from .scenario import PRESETS
-
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--preset", default=None, metavar="NAME",
-                   help=f"shipped preset: {', '.join(PRESETS)} (default scaled)")
-    g.add_argument("--scenario", type=Path, default=None, metavar="FILE",
-                   help="scenario TOML file")
-
-
-def load_from_args(args: argparse.Namespace):
-    """The scenario named by ``--preset``/``--scenario``; raises ScenarioError."""
-    from .scenario import load_preset, load_scenario
-
-    if getattr(args, "scenario", None) is not None:
-        return load_scenario(args.scenario)
-    return load_preset(args.preset or "scaled")
 
 
 def _cmd_run(args: argparse.Namespace) -> int:

@@ -39,7 +39,7 @@ from typing import Any, Callable, Protocol
 import casadi as ca
 import numpy as np
 
-from .backend import BufferedCall
+from .buffered import BufferedCall
 
 __all__ = ["Integrator", "IntegratorFactory", "CvodesIntegrator", "integrator_options",
            "register_integrator", "integrator_methods", "make_integrator"]

@@ -18,7 +18,7 @@ import numpy as np
 from .scenario import Lattice, Scenario
 from .simulate import SimulationResult
 
-__all__ = ["AXES", "UNITS", "tracking_rms", "observer_error_final", "weight_drift",
+__all__ = ["FIGURES_OF_MERIT", "AXES", "UNITS", "tracking_rms", "observer_error_final", "weight_drift",
            "weight_drift_windows", "rbf_basis_numpy", "approximation_rel_rms", "ControlEffort",
            "control_effort", "StepCost", "step_cost", "compute_cost", "phase_summary",
            "summary_legend"]
@@ -274,3 +274,14 @@ def summary_legend(scenario: Scenario) -> dict[str, Any]:
     last dimension of (N, 3) arrays runs over ``axes``.
     """
     return {"agents": [int(a.id) for a in scenario.agents], "axes": list(AXES), "units": dict(UNITS)}
+
+
+#: The summary figures a sweep tabulates and plots against every axis (column, label).
+FIGURES_OF_MERIT: tuple[tuple[str, str], ...] = (
+    ("learning.tracking_rms.max", "learning tracking RMS (m), worst agent"),
+    ("experience.tracking_rms.max", "experience (27) tracking RMS (m), worst agent"),
+    ("experience_zero.tracking_rms.max", "baseline W̄ = 0 tracking RMS (m), worst agent"),
+    ("experience.ratio_to_learning.max", "experience / learning RMS, worst agent"),
+    ("learning.approx_rel_rms.max", "W̄ᵀS vs F relative RMS, worst"),
+    ("learning.weight_drift.max", "weight drift per period, worst agent"),
+)

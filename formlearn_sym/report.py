@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 from .io import atomic_write_text
-from .metrics import AXES
+from .metrics import AXES, FIGURES_OF_MERIT
 
 __all__ = ["RUN_REPORT", "SWEEP_REPORT", "FIGURE_CAPTIONS", "render_run_report",
            "write_run_report", "render_sweep_report", "write_sweep_report"]
@@ -219,7 +219,6 @@ def render_sweep_report(columns: Sequence[str], rows: Sequence[Mapping[str, str]
     axes = list(columns[columns.index("key") + 1: columns.index("status")]) \
         if "key" in columns and "status" in columns else []
     if merit is None:
-        from .sweep import FIGURES_OF_MERIT
 
         merit = [c for c, _ in FIGURES_OF_MERIT]
     merit = [c for c in merit if c in columns]

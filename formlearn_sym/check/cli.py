@@ -8,7 +8,7 @@ import sys
 import warnings
 from typing import Any, Sequence
 
-from ..cli import add_scenario_arguments, load_from_args
+from ..cliargs import add_scenario_arguments, load_from_args
 from ..errors import ExitCode, ResultsFileError, ScenarioError
 from ..scenario import ScenarioWarning
 from .excitation import DEFAULT_PE_THRESHOLD

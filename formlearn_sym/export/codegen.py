@@ -465,7 +465,7 @@ def add_codegen_arguments(parser: argparse.ArgumentParser) -> None:
     ``--force`` (write into a folder git tracks, e.g. the committed ``generated/``, or a
     non-empty folder that holds no formlearn manifest).
     """
-    from ..cli import add_scenario_arguments
+    from ..cliargs import add_scenario_arguments
 
     add_scenario_arguments(parser)
     parser.add_argument("--weights", metavar="FILE", default=None,
@@ -510,7 +510,7 @@ def _refuse_foreign(out: Path) -> None:
 
 def codegen_command(args: argparse.Namespace) -> int:
     """Run ``formlearn codegen``; return the exit code (0 ok, 2 bad scenario, weights or folder)."""
-    from ..cli import load_from_args
+    from ..cliargs import load_from_args
 
     out = Path(args.out)
     try:

@@ -19,18 +19,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from ..metrics import FIGURES_OF_MERIT
+
 __all__ = ["FIGURES_OF_MERIT", "CATEGORICAL_AXES", "axis_label", "sweep_figure", "plot_sweep"]
 
-#: Figures of merit plotted against each axis (table columns: max over agents and axes),
-#: with the title of their panel.
-FIGURES_OF_MERIT: tuple[tuple[str, str], ...] = (
-    ("learning.tracking_rms.max", "learning tracking RMS (m), worst agent"),
-    ("experience.tracking_rms.max", "experience (27) tracking RMS (m), worst agent"),
-    ("experience_zero.tracking_rms.max", "baseline W̄ = 0 tracking RMS (m), worst agent"),
-    ("experience.ratio_to_learning.max", "experience / learning RMS, worst agent"),
-    ("learning.approx_rel_rms.max", "W̄ᵀS vs F relative RMS, worst"),
-    ("learning.weight_drift.max", "weight drift per period, worst agent"),
-)
 
 #: Axes drawn as categories even when their values are numbers.
 CATEGORICAL_AXES: tuple[str, ...] = ("seed", "graph")
