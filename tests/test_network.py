@@ -15,7 +15,7 @@ rng = np.random.default_rng(7)
 
 def test_layout_round_trip():
     lay = StateLayout(5, 512)
-    assert lay.size == 7926  # 5·512·3 weights + 5·48 + 6 (facts.md)
+    assert lay.size == 7926  # 5·512·3 weights + 5·48 + 6 (the layout in docs/architecture.md)
     assert lay.weights(1) == slice(0, 1536)
     assert lay.describe(lay.field(3, "nu").start + 2) == (3, "nu[2] (r)")
     assert lay.describe(lay.leader.start)[0] is None
