@@ -114,6 +114,7 @@ def render() -> str:
                 msg = f"(BUG: {type(exc).__name__}: {exc})"
         out.append(f"| {c.id} | {c.what} | {_code(msg)} |")
 
+    out.append(FAULTS)
     out.append("\n## Warnings (`ScenarioWarning`; the scenario is accepted)\n")
     out.append("| id | input | TOML edit | message |")
     out.append("|---|---|---|---|")
@@ -121,6 +122,43 @@ def render() -> str:
         msg = mod.run_warning_case(c)
         out.append(f"| {c.id} | {c.what} | {_edits(mod, c)} | {_code(msg)} |")
     return "\n".join(out) + "\n"
+
+
+FAULTS = """
+## Exit codes and signals (every subcommand)
+
+| exit | meaning | what is on disk |
+|---|---|---|
+| 0 | success | the complete outputs |
+| 1 | a checked condition fails (`formlearn check`) | — |
+| 2 | bad input or an unusable environment: a scenario, weights, results or sweep spec that breaks a rule; an output folder that is a file, read-only, full or in use by another run; a run whose memory estimate exceeds the limit | nothing changed in the output folder |
+| 3 | the simulation diverged or the integrator failed | the partial results; `summary.json` has the diagnosis (time, agent, state) |
+| 4 | an internal error (a bug in formlearn_sym): one line and the path of a log file with the traceback | whatever the run had committed |
+| 130 / 143 / 129 | SIGINT / SIGTERM / SIGHUP (128 + signal) ended a run or a sweep | the samples up to the last complete chunk, `"status": "interrupted"`, `diagnosis.signal`; a sweep point cut short is recorded `interrupted` and redone on resume |
+
+## Faults around the inputs
+
+| fault | answer |
+|---|---|
+| re-run into a folder that holds a complete run, which then diverges or is interrupted | the partial run replaces it; the complete one is kept in `previous/` |
+| a run killed with `kill -9` (or power loss) | the folder is the previous run, untouched; the next run removes the dead run's staging folder and finishes a half-done commit |
+| a second `formlearn run` or `codegen` into a folder in use | exit 2, `<folder> is in use by pid N (formlearn run)` |
+| a re-run with `--no-figures` | the old figures are removed with the old run |
+| `codegen` with an old or crafted `manifest.json` listing `../x` or absolute paths | only plain file names inside the folder with a generated suffix are ever removed |
+| `codegen --out` a folder under git, or a non-empty folder without a formlearn manifest | exit 2 unless `--force` |
+| a scenario name or path containing `*/`, line breaks or non-ASCII, written into the C header | reduced to printable ASCII, comment delimiters broken up |
+| a full disk while writing a run or a generation | exit 2, the folder as it was |
+| a truncated, empty, garbage or swapped library in the compile cache | rebuilt after a one-line warning (each library has a SHA-256 beside it) |
+| a read-only compile cache | a temporary cache, with a one-line warning |
+| weights learned on other plants (hydrodynamics, Δ or lattice) | exit 2 naming both plant hashes; `--accept-foreign-weights` uses them with a warning |
+| a weights file that decompresses to gigabytes | refused from the member's declared size, before reading |
+| a scenario that is `/dev/zero`, a FIFO, a folder or over 1 MiB | exit 2 at once (a FIFO is never opened) |
+| `output_dt = 1e-6`, `--duration 1e9`, a lattice of 10^5 neurons per agent | exit 2 before allocating, with the estimate (`--max-memory-gb` raises the 8 GB limit) |
+| a sweep spec with more points than the limit (`linspace` n = 1e8) | exit 2 with the count before any point is built (`--max-points`) |
+
+Each row has a regression test (`tests/test_faults.py`, `tests/test_compile_cache.py`,
+`tests/test_solver_layer.py`, `tests/test_sweep.py`, `tests/test_validation.py`).
+"""
 
 
 def main(argv: list[str]) -> int:
