@@ -23,7 +23,7 @@ from typing import Any, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from .errors import DivergenceError, Interrupted, OutputError
+from .errors import DivergenceError, Interrupted, OutputError, ScenarioError
 from .io import atomic_savez, atomic_write_json, atomic_write_text
 from .learning import Knowledge, learn, reuse
 from .metrics import (approximation_rel_rms, compute_cost, phase_summary, summary_legend,
@@ -141,6 +141,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     ``out_dir/previous/``. A second run into the same folder meanwhile is refused.
     """
     steps = _select_steps(steps, baseline)
+    _check_memory(scenario, duration, experience_duration, steps)
     out = prepare_output_dir(out_dir)
     with OutputLock(out, "formlearn run"):
         resume_commit(out)
@@ -156,6 +157,9 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
                 raise
             raise OutputError(f"cannot write the run into {out}: {exc.strerror or exc}; "
                               f"the folder is as it was") from None
+        except ScenarioError:
+            shutil.rmtree(stage, ignore_errors=True)  # refused input: nothing was computed
+            raise
         except BaseException:
             _commit(out, stage)
             raise
@@ -163,6 +167,18 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     result.out_dir = out
     result.files = [out / p.relative_to(stage) for p in result.files]
     return result
+
+
+def _check_memory(sc: Scenario, duration, experience_duration, steps) -> None:
+    """Refuse (ScenarioError) before anything is written when a phase would exceed the limit."""
+    from .resources import check_resources, estimate_resources
+
+    t_learn = float(duration if duration is not None else sc.phases.learning_s)
+    check_resources(estimate_resources(sc, t_learn, sc.solver, "learning"))
+    if "reuse" in steps:
+        t_exp = float(experience_duration if experience_duration is not None
+                      else sc.phases.experience_s)
+        check_resources(estimate_resources(sc, t_exp, sc.solver, "experience"))
 
 
 def _commit(out: Path, stage: Path) -> None:

@@ -462,3 +462,12 @@ def test_internal_error_is_one_line_exit_4_with_a_log(tmp_path):
     log = r.stderr.rsplit("traceback in ", 1)[1].strip()
     assert "ZeroDivisionError: simulated bug" in Path(log).read_text()
     Path(log).unlink()
+
+
+@pytest.mark.parametrize("argv", [["--duration", "1e9"], ["--duration", "200", "--max-memory-gb", "0.001"]])
+def test_run_over_the_memory_limit_is_refused_before_anything_is_written(tmp_path, argv):
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    r = _cli("run", "--out", str(out), "--no-figures", *argv)
+    assert r.returncode == ExitCode.BAD_INPUT and "GB" in r.stderr and "Traceback" not in r.stderr
+    assert time.monotonic() - t0 < 60 and not out.exists()
