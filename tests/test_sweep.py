@@ -591,3 +591,16 @@ def test_pipeline_steps_are_a_prefix(scaled, tmp_path, steps):
     with pytest.raises(ValueError, match="prefix"):
         run_pipeline(scaled, tmp_path, steps=steps)
     assert not any(tmp_path.iterdir())  # refused before anything is written
+
+
+def test_method_option_sets_every_point(tmp_path, capsys):
+    """``--method`` overrides solver.method of every point (and so its key)."""
+    spec = write_spec(tmp_path / "s.toml", **LONG_LEARN)
+    assert sweep_command(sweep_args(spec, "--dry-run")) == 0
+    plain = capsys.readouterr().out
+    assert sweep_command(sweep_args(spec, "--dry-run", "--method", "adams")) == 0
+    adams = capsys.readouterr().out
+    def key(text):  # the key ends the one point line
+        return text.splitlines()[1].split()[-1]
+
+    assert len(key(plain)) == 16 and key(plain) != key(adams)

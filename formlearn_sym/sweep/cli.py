@@ -10,12 +10,15 @@ ended it (the complete points are kept, the interrupted one runs again on resume
 from __future__ import annotations
 
 import argparse
+import copy
+import dataclasses
 import json
 import os
 import sys
 from pathlib import Path
 
 from ..errors import ExitCode, ScenarioError
+from ..scenario import SOLVER_METHODS
 from .estimate import estimate_sweep
 from .points import iter_points
 from .runner import COMPLETE, SweepInterrupted, run_sweep
@@ -41,6 +44,9 @@ def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
                    help="list the points and estimate the time, then exit")
     p.add_argument("--max-points", type=int, default=DEFAULT_MAX_POINTS, metavar="N",
                    help=f"refuse a spec with more points (default {DEFAULT_MAX_POINTS})")
+    p.add_argument("--method", default=None, choices=SOLVER_METHODS,
+                   help="integration method of every point (overrides the base scenario's "
+                        "solver.method; part of each point's key)")
     p.add_argument("--no-plots", action="store_true", help="skip plots/*.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -93,6 +99,10 @@ def sweep_command(args: argparse.Namespace) -> int:
         spec = load_sweep_spec(args.spec, max_points=args.max_points)
     except ScenarioError as exc:
         return _bad(f"invalid sweep spec {args.spec}: {exc}")
+    if getattr(args, "method", None) is not None:
+        base = copy.deepcopy(spec.base)
+        base.setdefault("solver", {})["method"] = args.method
+        spec = dataclasses.replace(spec, base=base)
     if args.dry_run:
         return _dry_run_command(spec, args)
     if not args.serial:
