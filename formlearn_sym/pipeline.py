@@ -323,7 +323,7 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, 
     files.append(out / "summary.json")
     from .report import write_run_report
 
-    files.append(write_run_report(out, summary, scenario=sc))
+    files.append(write_run_report(out, summary, scenario=sc, folder=out.parent))
     if not eres.ok:
         raise DivergenceError(_divergence_message(sc, "experience", eres), eres.diagnosis or {})
     return RunOutput(summary, lres, eres, zres, know, out, files)

@@ -174,7 +174,8 @@ def render_run_report(summary: Mapping[str, Any], figures: Sequence[Path] = (),
 
 
 def write_run_report(out_dir: str | Path, summary: Mapping[str, Any] | None = None,
-                     scenario: Any = None, figures: Sequence[Path] | None = None) -> Path:
+                     scenario: Any = None, figures: Sequence[Path] | None = None,
+                     folder: str | Path | None = None) -> Path:
     """Write ``out_dir/report.html`` atomically; returns its path.
 
     Parameters
@@ -187,6 +188,9 @@ def write_run_report(out_dir: str | Path, summary: Mapping[str, Any] | None = No
         Default: ``out_dir/scenario.json``.
     figures : sequence of Path, optional
         PNGs to embed; default ``out_dir/figures/*.png`` in figure order.
+    folder : path, optional
+        The folder the report names (default ``out_dir``; a run writes its report while
+        staging and names the folder it moves into).
     """
     from .scenario import Scenario, scenario_to_dict
 
@@ -199,7 +203,7 @@ def write_run_report(out_dir: str | Path, summary: Mapping[str, Any] | None = No
         scenario = json.loads((out / "scenario.json").read_text(encoding="utf-8"))
     if figures is None:
         figures = sorted((out / "figures").glob("*.png"), key=_fig_key)
-    html = render_run_report(summary, figures, scenario, folder=str(out))
+    html = render_run_report(summary, figures, scenario, folder=str(folder or out))
     return atomic_write_text(out / RUN_REPORT, html)
 
 
