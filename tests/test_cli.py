@@ -62,3 +62,65 @@ def test_examples_run(tmp_path, script, args):
     proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip()
+
+
+# ----------------------------------------------------------------------------- what a newcomer sees
+
+def test_help_names_every_preset_and_no_markup(capsys):
+    from formlearn_sym.scenario import PRESETS
+
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = capsys.readouterr().out
+    assert all(name in text for name in PRESETS) and "--method" in text
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    top = capsys.readouterr().out
+    assert "``" not in top and "exit codes" in top.lower()
+
+
+def test_version(capsys):
+    from formlearn_sym import __version__
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"formlearn_sym {__version__}"
+
+
+def test_presets_columns_align(capsys):
+    assert main(["presets"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    starts = {len(line) - len(line.split(None, 1)[1]) for line in lines}
+    assert len(lines) >= 3 and len(starts) == 1  # every description starts in one column
+
+
+def test_cache_info_and_clear_use_the_cache_folder(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("FORMLEARN_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    (tmp_path / "xdg" / "formlearn_sym").mkdir(parents=True)
+    (tmp_path / "xdg" / "formlearn_sym" / "mine.txt").write_text("not ours")
+    assert main(["cache", "info"]) == 0
+    assert str(tmp_path / "xdg" / "formlearn_sym") in capsys.readouterr().out
+    assert main(["cache", "clear"]) == 0
+    assert "removed 0 libraries" in capsys.readouterr().out
+    assert (tmp_path / "xdg" / "formlearn_sym" / "mine.txt").read_text() == "not ours"
+
+
+def test_progress_labels_the_baseline(tmp_path, monkeypatch):
+    """The W_bar = 0 phase's bar says so (it was labelled like the experience phase)."""
+    import formlearn_sym.simulate as sim
+
+    labels = []
+    real = sim._integrate
+
+    def spy(run, stop, progress):
+        labels.append(progress)
+        return real(run, stop, False)
+
+    monkeypatch.setattr(sim, "_integrate", spy)
+    from formlearn_sym.pipeline import run_pipeline
+    from formlearn_sym.scenario import load_preset
+
+    run_pipeline(load_preset("scaled"), tmp_path / "r", duration=130, experience_duration=2,
+                 progress=True, figures=False, log=lambda *a: None)
+    assert labels[0] is True and labels[1] is True and labels[2] == "scaled:baseline W_bar=0"
