@@ -6,8 +6,11 @@
   connectivity.
 * :mod:`~formlearn_sym.comms.schedule` — the seeded event list of a run and the receivers'
   buffers.
-* :mod:`~formlearn_sym.comms.stability` — the exact period map of the sampled, delayed
-  observer error, its spectral radius and stability boundaries.
+* :mod:`~formlearn_sym.comms.stability` — the sampled-observer check of ``formlearn check``,
+  built from :mod:`~formlearn_sym.comms.error_map` (the exact period map of the sampled,
+  delayed observer error and its spectral radius), :mod:`~formlearn_sym.comms.boundaries`
+  (the largest stable period and delay), :mod:`~formlearn_sym.comms.cycle_maps` (TDMA frames,
+  switching cycles) and :mod:`~formlearn_sym.comms.decay` (a CVODES cross-check).
 """
 
 from .link import (BernoulliLoss, GilbertElliottLoss, LinkModel, LinkOverride, LinkSettings,
