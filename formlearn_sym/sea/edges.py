@@ -139,6 +139,50 @@ def _stats(integ) -> tuple[int, int, int]:
     return int(st.get("nsteps", 0)), int(st.get("nfevals", 0)), int(st.get("netfails", 0))
 
 
+def _exact_recursions(w: np.ndarray, a: float, h: float, n: int):
+    """x(t_k) of the module docstring's problem, exactly: held samples and linear interpolation."""
+    phi = np.exp(-a * h)
+    exact_hold = np.zeros(n + 1)
+    exact_lin = np.zeros(n + 1)
+    for k in range(n):
+        exact_hold[k + 1] = phi * exact_hold[k] + (1 - phi) / a * w[k]
+        s = (w[k + 1] - w[k]) / h
+        exact_lin[k + 1] = phi * exact_lin[k] + ((1 - phi) * w[k] + s * (h - (1 - phi) / a)) / a
+    return exact_hold, exact_lin
+
+
+def _edge_integrator(strat: str, x, a: float, h: float, times: np.ndarray, w: np.ndarray,
+                     rate_hz: float, opts: dict):
+    """The CVODES integrator of one strategy for ẋ = −a x + signal."""
+    grid = times[1:]
+    if strat == "hold_stop":
+        p = ca.MX.sym("p")
+        return ca.integrator("edge_stop", "cvodes", {"x": x, "p": p, "ode": -a * x + p},
+                             0.0, [h], opts)
+    if strat == "hold_u":
+        u = ca.MX.sym("u")
+        return ca.integrator("edge_u", "cvodes", {"x": x, "u": u, "ode": -a * x + u},
+                             0.0, grid, opts)
+    interp = "hold" if strat == "hold_through" else "linear"
+    sig = sampled_signal_function(times, w[:, None], rate_hz, interp)
+    t = ca.MX.sym("t")
+    return ca.integrator("edge_through", "cvodes",
+                         {"x": x, "t": t, "ode": -a * x + sig(t)}, 0.0, grid, opts)
+
+
+def _edge_solve(strat: str, integ, w: np.ndarray, n: int):
+    """x(t_1..t_n) and the CVODES counters (steps, RHS evaluations, error-test failures)."""
+    if strat == "hold_stop":
+        xs, tot = [0.0], np.zeros(3, int)
+        for k in range(n):
+            xs.append(float(integ(x0=xs[-1], p=w[k])["xf"]))
+            tot += _stats(integ)
+        return np.array(xs[1:]), tot
+    if strat == "hold_u":
+        return np.array(integ(x0=0.0, u=w[None, :n])["xf"]).ravel(), _stats(integ)
+    return np.array(integ(x0=0.0)["xf"]).ravel(), _stats(integ)
+
+
 def measure_edges(a: float = 1.0, rate_hz: float = 10.0, duration: float = 20.0, seed: int = 0,
                   rtol: float = 1e-6, atol: float = 1e-8, method: str = "bdf",
                   forcing: float = 0.0, sigma: float = 1.0,
@@ -172,14 +216,7 @@ def measure_edges(a: float = 1.0, rate_hz: float = 10.0, duration: float = 20.0,
     n = int(round(duration * rate_hz))
     w = forcing + sigma * stream(seed, 0).standard_normal(n + 1)
     times = h * np.arange(n + 1)
-    grid = times[1:]
-    phi = np.exp(-a * h)
-    exact_hold = np.zeros(n + 1)
-    exact_lin = np.zeros(n + 1)
-    for k in range(n):
-        exact_hold[k + 1] = phi * exact_hold[k] + (1 - phi) / a * w[k]
-        s = (w[k + 1] - w[k]) / h
-        exact_lin[k + 1] = phi * exact_lin[k] + ((1 - phi) * w[k] + s * (h - (1 - phi) / a)) / a
+    exact_hold, exact_lin = _exact_recursions(w, a, h, n)
     opts = _options(rtol, atol, method)
     x = ca.MX.sym("x")
     rows = []
@@ -189,29 +226,8 @@ def measure_edges(a: float = 1.0, rate_hz: float = 10.0, duration: float = 20.0,
         scale = float(np.sqrt(np.mean((exact[1:] - smooth) ** 2)))
         t0 = time.perf_counter()
         try:
-            if strat == "hold_stop":
-                p = ca.MX.sym("p")
-                integ = ca.integrator("edge_stop", "cvodes", {"x": x, "p": p, "ode": -a * x + p},
-                                      0.0, [h], opts)
-                xs, tot = [0.0], np.zeros(3, int)
-                for k in range(n):
-                    xs.append(float(integ(x0=xs[-1], p=w[k])["xf"]))
-                    tot += _stats(integ)
-                got, (ns, nf, ne) = np.array(xs[1:]), tot
-            elif strat == "hold_u":
-                u = ca.MX.sym("u")
-                integ = ca.integrator("edge_u", "cvodes", {"x": x, "u": u, "ode": -a * x + u},
-                                      0.0, grid, opts)
-                got = np.array(integ(x0=0.0, u=w[None, :n])["xf"]).ravel()
-                ns, nf, ne = _stats(integ)
-            else:
-                interp = "hold" if strat == "hold_through" else "linear"
-                sig = sampled_signal_function(times, w[:, None], rate_hz, interp)
-                t = ca.MX.sym("t")
-                integ = ca.integrator("edge_through", "cvodes",
-                                      {"x": x, "t": t, "ode": -a * x + sig(t)}, 0.0, grid, opts)
-                got = np.array(integ(x0=0.0)["xf"]).ravel()
-                ns, nf, ne = _stats(integ)
+            integ = _edge_integrator(strat, x, a, h, times, w, rate_hz, opts)
+            got, (ns, nf, ne) = _edge_solve(strat, integ, w, n)
         except RuntimeError as exc:
             msg = "CV_ERR_FAILURE" if "CV_ERR_FAILURE" in str(exc) else str(exc).splitlines()[-1][:60]
             rows.append(EdgeRow(strat, False, float("nan"), *_stats(integ),
@@ -221,6 +237,77 @@ def measure_edges(a: float = 1.0, rate_hz: float = 10.0, duration: float = 20.0,
         err = float(np.max(np.abs(got - exact[1:])) / scale)
         rows.append(EdgeRow(strat, True, err, int(ns), int(nf), int(ne), wall))
     return EdgeMeasurement(a, forcing, sigma, rate_hz, duration, rtol, atol, method, tuple(rows))
+
+
+class _AgentLoop:
+    """One agent's closed lower layer (plant (1) + controller (16), ŴᵀS = 0) on the exact
+    leader orbit, its measurements disturbed by a sampled noise signal."""
+
+    def __init__(self, scenario: Scenario, agent_id: int, noise: NavigationNoise,
+                 duration: float, method: str):
+        agent = next(a for a in scenario.agents if a.id == agent_id)
+        g = scenario.gains
+        A0 = np.asarray(scenario.leader.A0, float)
+        chi0 = np.asarray(scenario.leader.chi0, float)
+        self.plant = plant_function(agent)
+        self.ctrl = controller_core_function(constants={
+            "M": agent.hydro.mass_matrix(), "K1": g.K1, "K2": g.K2, "offset": agent.offset,
+            "WS": np.zeros(3)})
+        self.tab = tab = noise_table(noise, [agent_id], duration)
+        self.rate_hz = noise.rate_hz
+        self.h = 1.0 / noise.rate_hz
+        self.n = tab.time.size - 1
+        self.grid = tab.time[1:]
+        self.method = method
+        self.t = ca.MX.sym("t")
+        self.ref = leader_orbit(scenario, self.t)
+        self.x = ca.MX.sym("x", 6)
+        self.nz = ca.MX.sym("noise", 6)
+        x0 = np.r_[chi0[0:3] + np.asarray(agent.offset), chi0[3:6]]
+        # x0 starts on the reference: eta = eta_0 + d, nu = alpha(0) = J^T eta_0_dot
+        psi0 = x0[2]
+        Jt = np.array([[np.cos(psi0), np.sin(psi0), 0], [-np.sin(psi0), np.cos(psi0), 0], [0, 0, 1]])
+        x0[3:6] = Jt @ (A0 @ chi0)[0:3]
+        self.x0 = x0
+
+    def ode(self, noise_expr):
+        """(η̇, ν̇) with the controller reading η + n_η, ν + n_ν."""
+        ref, ref_dot, ref_ddot = self.ref
+        eta, nu = self.x[0:3], self.x[3:6]
+        meas = noise_expr
+        tau = self.ctrl(eta=eta + meas[0:3], nu=nu + meas[3:6], eta_ref=ref, eta_ref_dot=ref_dot,
+                        eta_ref_ddot=ref_ddot)["tau"]
+        ed, nd = self.plant(eta, nu, tau)
+        return ca.vertcat(ed, nd)
+
+    def run(self, strategy: str, rt: float, at: float, values: np.ndarray):
+        """States at the sample times 1..n and the CVODES counters of one strategy."""
+        x, t, nz, tab = self.x, self.t, self.nz, self.tab
+        opts = _options(rt, at, self.method)
+        total = np.zeros(3, int)
+        if strategy == "hold_stop":
+            tl = ca.MX.sym("tl")
+            t0p = ca.MX.sym("t0")
+            f = ca.Function("f", [x, t, nz], [self.ode(nz)])
+            integ = ca.integrator("agent_stop", "cvodes",
+                                  {"x": x, "t": tl, "p": ca.vertcat(t0p, nz),
+                                   "ode": f(x, t0p + tl, nz)}, 0.0, [self.h], opts)
+            xs = [self.x0]
+            for k in range(self.n):
+                xs.append(np.array(integ(x0=xs[-1], p=np.r_[tab.time[k], values[k]])["xf"]).ravel())
+                total += _stats(integ)
+            return np.array(xs[1:]), total
+        interp = "hold" if strategy == "hold_through" else "linear"
+        sig = sampled_signal_function(tab.time, values, self.rate_hz, interp)
+        integ = ca.integrator("agent_through", "cvodes", {"x": x, "t": t, "ode": self.ode(sig(t))},
+                              0.0, self.grid, opts)
+        X = np.array(integ(x0=self.x0)["xf"]).T
+        return X, np.array(_stats(integ))
+
+    def stiffness(self) -> float:
+        """|λ|max of the noise-free loop's Jacobian at t = 0 and x0 (1/s)."""
+        jac = ca.Function("loop_jacobian", [self.x, self.t], [ca.jacobian(self.ode(ca.DM.zeros(6)), self.x)])
+        return float(np.max(np.abs(np.linalg.eigvals(np.array(jac(self.x0, 0.0))))))
 
 
 def measure_edges_agent(scenario: Scenario, agent_id: int = 2,
@@ -254,63 +341,9 @@ def measure_edges_agent(scenario: Scenario, agent_id: int = 2,
         (1/s); ``forcing`` and ``sigma`` are nan.
     """
     noise = noise or NavigationNoise(sigma_eta=(0.05, 0.05, 0.005), sigma_nu=(0.02, 0.02, 0.002))
-    agent = next(a for a in scenario.agents if a.id == agent_id)
-    g = scenario.gains
-    A0 = np.asarray(scenario.leader.A0, float)
-    chi0 = np.asarray(scenario.leader.chi0, float)
-    plant = plant_function(agent)
-    ctrl = controller_core_function(constants={
-        "M": agent.hydro.mass_matrix(), "K1": g.K1, "K2": g.K2, "offset": agent.offset,
-        "WS": np.zeros(3)})
-    tab = noise_table(noise, [agent_id], duration)
-    h = 1.0 / noise.rate_hz
-    n = tab.time.size - 1
-    grid = tab.time[1:]
-
-    t = ca.MX.sym("t")
-    ref, ref_dot, ref_ddot = leader_orbit(scenario, t)
-
-    x = ca.MX.sym("x", 6)
-    nz = ca.MX.sym("noise", 6)
-
-    def ode(noise_expr):
-        eta, nu = x[0:3], x[3:6]
-        meas = noise_expr
-        tau = ctrl(eta=eta + meas[0:3], nu=nu + meas[3:6], eta_ref=ref, eta_ref_dot=ref_dot,
-                   eta_ref_ddot=ref_ddot)["tau"]
-        ed, nd = plant(eta, nu, tau)
-        return ca.vertcat(ed, nd)
-
-    chi_ref0 = chi0
-    x0 = np.r_[chi_ref0[0:3] + np.asarray(agent.offset), chi_ref0[3:6]]
-    # x0 starts on the reference: eta = eta_0 + d, nu = alpha(0) = J^T eta_0_dot
-    psi0 = x0[2]
-    Jt = np.array([[np.cos(psi0), np.sin(psi0), 0], [-np.sin(psi0), np.cos(psi0), 0], [0, 0, 1]])
-    x0[3:6] = Jt @ (A0 @ chi0)[0:3]
-
-    def run(strategy, rt, at, values):
-        opts = _options(rt, at, method)
-        total = np.zeros(3, int)
-        if strategy == "hold_stop":
-            tl = ca.MX.sym("tl")
-            t0p = ca.MX.sym("t0")
-            f = ca.Function("f", [x, t, nz], [ode(nz)])
-            integ = ca.integrator("agent_stop", "cvodes",
-                                  {"x": x, "t": tl, "p": ca.vertcat(t0p, nz),
-                                   "ode": f(x, t0p + tl, nz)}, 0.0, [h], opts)
-            xs = [x0]
-            for k in range(n):
-                xs.append(np.array(integ(x0=xs[-1], p=np.r_[tab.time[k], values[k]])["xf"]).ravel())
-                total += _stats(integ)
-            return np.array(xs[1:]), total
-        interp = "hold" if strategy == "hold_through" else "linear"
-        sig = sampled_signal_function(tab.time, values, noise.rate_hz, interp)
-        integ = ca.integrator("agent_through", "cvodes", {"x": x, "t": t, "ode": ode(sig(t))},
-                              0.0, grid, opts)
-        X = np.array(integ(x0=x0)["xf"]).T
-        return X, np.array(_stats(integ))
-
-    vals = tab.values[:, 0, :]
+    loop = _AgentLoop(scenario, agent_id, noise, duration, method)
+    run = loop.run
+    vals = loop.tab.values[:, 0, :]
     exact, _ = run("hold_stop", 1e-11, 1e-12, vals)
     quiet, _ = run("hold_stop", 1e-11, 1e-12, np.zeros_like(vals))
     exact_lin = run("linear_through", 1e-11, 1e-12, vals)[0] if "linear_through" in strategies else None
@@ -328,10 +361,8 @@ def measure_edges_agent(scenario: Scenario, agent_id: int = 2,
         ref_sol = exact_lin if strat == "linear_through" else exact
         rows.append(EdgeRow(strat, True, float(np.max(np.abs(X - ref_sol)) / scale), int(ns),
                             int(nf), int(ne), wall))
-    jac = ca.Function("loop_jacobian", [x, t], [ca.jacobian(ode(ca.DM.zeros(6)), x)])
-    stiff = float(np.max(np.abs(np.linalg.eigvals(np.array(jac(x0, 0.0))))))
-    return EdgeMeasurement(stiff, float("nan"), float("nan"), noise.rate_hz, duration, rtol, atol,
-                           method, tuple(rows))
+    return EdgeMeasurement(loop.stiffness(), float("nan"), float("nan"), noise.rate_hz, duration,
+                           rtol, atol, method, tuple(rows))
 
 
 __all__ += ["measure_edges_agent"]
