@@ -19,12 +19,12 @@ from .quantize import (FORMATS, HEADER_BYTES, BitRateTable, MessageRanges, Packe
                        bitrate_table, decode, encode, error_bound, message_bytes, quantize)
 from .schedule import (DELIVERED, LOST, OUTAGE, EventChunk, EventSchedule, Outage, OutageSettings,
                        ReceiverBuffers)
-from .stability import (Boundary, RadiusGrid, SampledObserverReport, check_sampled_observer,
-                        radius_grid, FrameMap, tdma_frame_map, ErrorJacobian, PeriodMap, SamplingSettings, SimulatedDecay,
-                        SwitchingReport, error_jacobian, largest_stable_delay,
-                        largest_stable_period, period_map, sampled_observer_error_function,
-                        sampled_observer_error_jacobian_function, simulate_sampled_error,
-                        spectral_radius, switching_map)
+from .stability import (Boundary, ErrorJacobian, FrameMap, PeriodMap, RadiusGrid,
+                        SampledObserverReport, SamplingSettings, SimulatedDecay, SwitchingReport,
+                        check_sampled_observer, error_jacobian, largest_stable_delay,
+                        largest_stable_period, period_map, radius_grid,
+                        sampled_observer_error_function, sampled_observer_error_jacobian_function,
+                        simulate_sampled_error, spectral_radius, switching_map, tdma_frame_map)
 from .topology import (ConnectivityReport, Mode, TopologySchedule, connectivity_report,
                        union_graph)
 
@@ -35,9 +35,10 @@ __all__ = [
     "bitrate_table", "decode", "encode", "error_bound", "message_bytes", "quantize",
     "DELIVERED", "LOST", "OUTAGE", "EventChunk", "EventSchedule", "Outage", "OutageSettings",
     "ReceiverBuffers",
-    "Boundary", "RadiusGrid", "radius_grid", "FrameMap", "tdma_frame_map", "SampledObserverReport", "check_sampled_observer", "ErrorJacobian", "PeriodMap", "SamplingSettings", "SimulatedDecay",
-    "SwitchingReport", "error_jacobian", "largest_stable_delay", "largest_stable_period",
-    "period_map", "sampled_observer_error_function", "sampled_observer_error_jacobian_function",
-    "simulate_sampled_error", "spectral_radius", "switching_map",
+    "Boundary", "ErrorJacobian", "FrameMap", "PeriodMap", "RadiusGrid", "SampledObserverReport",
+    "SamplingSettings", "SimulatedDecay", "SwitchingReport", "check_sampled_observer",
+    "error_jacobian", "largest_stable_delay", "largest_stable_period", "period_map", "radius_grid",
+    "sampled_observer_error_function", "sampled_observer_error_jacobian_function",
+    "simulate_sampled_error", "spectral_radius", "switching_map", "tdma_frame_map",
     "ConnectivityReport", "Mode", "TopologySchedule", "connectivity_report", "union_graph",
 ]

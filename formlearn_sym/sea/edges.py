@@ -52,7 +52,7 @@ from .leader_orbit import leader_orbit
 from .navigation import noise_table, sampled_signal_function
 from .settings import NavigationNoise
 
-__all__ = ["STRATEGIES", "EdgeRow", "EdgeMeasurement", "measure_edges"]
+__all__ = ["STRATEGIES", "EdgeRow", "EdgeMeasurement", "measure_edges", "measure_edges_agent"]
 
 #: The strategies of the module docstring, in report order.
 STRATEGIES = ("hold_stop", "hold_through", "hold_u", "linear_through")
@@ -306,7 +306,8 @@ class _AgentLoop:
 
     def stiffness(self) -> float:
         """|λ|max of the noise-free loop's Jacobian at t = 0 and x0 (1/s)."""
-        jac = ca.Function("loop_jacobian", [self.x, self.t], [ca.jacobian(self.ode(ca.DM.zeros(6)), self.x)])
+        jac = ca.Function("loop_jacobian", [self.x, self.t],
+                          [ca.jacobian(self.ode(ca.DM.zeros(6)), self.x)])
         return float(np.max(np.abs(np.linalg.eigvals(np.array(jac(self.x0, 0.0))))))
 
 
@@ -363,9 +364,6 @@ def measure_edges_agent(scenario: Scenario, agent_id: int = 2,
                             int(nf), int(ne), wall))
     return EdgeMeasurement(loop.stiffness(), float("nan"), float("nan"), noise.rate_hz, duration,
                            rtol, atol, method, tuple(rows))
-
-
-__all__ += ["measure_edges_agent"]
 
 
 def main() -> None:
