@@ -16,7 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_savez"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_savez", "json_text"]
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
@@ -59,8 +59,8 @@ def _jsonable(obj: Any):
     raise TypeError(f"not JSON serializable: {type(obj).__name__}")
 
 
-def atomic_write_json(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
-    """Write ``data`` as indented, key-sorted JSON atomically (NaN written as null)."""
+def json_text(data: Any, sort_keys: bool = True) -> str:
+    """Indented standard JSON: NaN and ±inf written as null (JSON has no such numbers)."""
     def clean(o):
         if isinstance(o, float) and not np.isfinite(o):
             return None
@@ -73,8 +73,13 @@ def atomic_write_json(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
         if isinstance(o, np.floating):
             return clean(float(o))
         return o
-    text = json.dumps(clean(dict(data)), indent=2, sort_keys=True, default=_jsonable)
-    return atomic_write_text(path, text + "\n")
+    return json.dumps(clean(data), indent=2, sort_keys=sort_keys, default=_jsonable,
+                      allow_nan=False)
+
+
+def atomic_write_json(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
+    """Write ``data`` as indented, key-sorted JSON atomically (NaN written as null)."""
+    return atomic_write_text(path, json_text(dict(data)) + "\n")
 
 
 def atomic_savez(path: str | os.PathLike, arrays: Mapping[str, np.ndarray]) -> Path:

@@ -838,3 +838,16 @@ def test_is_spd(K, ok, symmetric):
 def test_tau_max_is_validated(scaled, tau_max, match):
     with pytest.raises(ValueError, match=match):
         reference_thrust(scaled, tau_max=tau_max)
+
+
+def test_json_is_standard_with_infinite_margins(tmp_path, capsys):
+    """An axis without a limit has an infinite margin: the JSON says null, not Infinity."""
+    import json
+
+    from formlearn_sym.check import main as check_main
+
+    p = tmp_path / "limits.toml"
+    p.write_text('preset = "scaled"\n[actuators]\ntau_max = [200.0, inf, 30.0]\n')
+    check_main(["--scenario", str(p), "--json"])
+    text = capsys.readouterr().out
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))

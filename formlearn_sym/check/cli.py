@@ -10,6 +10,7 @@ from typing import Any, Sequence
 
 from ..cliargs import add_scenario_arguments, load_from_args
 from ..errors import ExitCode, ResultsFileError, ScenarioError
+from ..io import json_text
 from ..scenario import ScenarioWarning
 from .excitation import DEFAULT_PE_THRESHOLD
 from .run import run_check
@@ -76,7 +77,7 @@ def check_command(args: argparse.Namespace) -> ExitCode:
         return _bad_input(exc, "scenario", as_json)
     except ResultsFileError as exc:
         return _bad_input(exc, "results", as_json)
-    print(json.dumps(report.to_dict(), indent=2) if as_json else report.format_text())
+    print(json_text(report.to_dict(), sort_keys=False) if as_json else report.format_text())
     return ExitCode.OK if report.ok else ExitCode.FAILS
 
 
