@@ -311,39 +311,11 @@ def run_sil(scenario: Scenario, library: FirmwareLibrary, h: float, duration: fl
     if mode not in ("learning", "experience"):
         raise ValueError(f"mode must be 'learning' or 'experience', got {mode!r}")
     N = scenario.n_agents
-    K = n_slots(scenario)
-    graph = Digraph(N, scenario.edges)
-    real = library.real
-    nn = scenario.lattice.size
-    agents: list[FirmwareAgent] = []
-    plants = []
-    x = {}
-    for a in scenario.agents:
-        nb = graph.neighbours(a.id)
-        nodes = [j for j, _ in nb] + [-1] * (K - len(nb))
-        weights = np.array([w for _, w in nb] + [0.0] * (K - len(nb)))
-        st = (initial or {}).get(a.id, {})
-        agents.append(FirmwareAgent(
-            a.id, library.function(f"step_{mode}_{a.id}"), nodes, weights, mode == "learning",
-            np.asarray(st.get("chi_hat", np.zeros(6)), real),
-            np.asarray(st.get("A_hat", np.zeros((6, 6))), real),
-            np.asarray(st.get("W", np.zeros((nn, 3))), real) if mode == "learning" else None))
-        plants.append(_plant_integrator(a, h, plant_rtol, plant_atol))
-        x[a.id] = np.concatenate([np.asarray(st.get("eta", a.eta0), float),
-                                  np.asarray(st.get("nu", a.nu0), float)])
-    boot = library.function("message")
-
+    agents, plants, x = _fleet(scenario, library, mode, initial, h, plant_rtol, plant_atol)
     A0 = np.asarray(scenario.leader.A0, float)
     Phi = expm(A0 * h)
     chi0 = np.asarray(scenario.leader.chi0, float)
-
-    # boot: one exchange of [chi_hat, vec A_hat, 0], then every agent's exact message
-    pre = {0: leader_message_np(A0, chi0)}
-    for ag in agents:
-        pre[ag.agent_id] = np.concatenate([ag.chi_hat, ag.A_hat.ravel(order="F"), np.zeros(6)])
-    bus = {0: pre[0]}
-    for ag in agents:
-        bus[ag.agent_id] = boot(ag.slots(pre), ag.slot_weights, ag.chi_hat, ag.A_hat)[0].ravel()
+    bus = _boot_bus(agents, library.function("message"), leader_message_np(A0, chi0))
 
     steps = int(round(duration / h))
     out = {k: np.zeros((steps + 1, N, 3)) for k in ("eta", "nu", "tau", "z1")}
@@ -368,6 +340,42 @@ def run_sil(scenario: Scenario, library: FirmwareLibrary, h: float, duration: fl
     t = h * np.arange(steps + 1)
     return SilResult(t, out["eta"], out["nu"], out["tau"], out["z1"], msgs, h,
                      library.precision, mode)
+
+
+def _fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial, h: float,
+           rtol: float, atol: float) -> tuple[list[FirmwareAgent], list, dict[int, np.ndarray]]:
+    """Every agent's firmware (slots, weights, initial internal state), plant integrator and (η, ν)."""
+    K = n_slots(scenario)
+    graph = Digraph(scenario.n_agents, scenario.edges)
+    real, nn = library.real, scenario.lattice.size
+    agents: list[FirmwareAgent] = []
+    plants = []
+    x = {}
+    for a in scenario.agents:
+        nb = graph.neighbours(a.id)
+        nodes = [j for j, _ in nb] + [-1] * (K - len(nb))
+        weights = np.array([w for _, w in nb] + [0.0] * (K - len(nb)))
+        st = (initial or {}).get(a.id, {})
+        agents.append(FirmwareAgent(
+            a.id, library.function(f"step_{mode}_{a.id}"), nodes, weights, mode == "learning",
+            np.asarray(st.get("chi_hat", np.zeros(6)), real),
+            np.asarray(st.get("A_hat", np.zeros((6, 6))), real),
+            np.asarray(st.get("W", np.zeros((nn, 3))), real) if mode == "learning" else None))
+        plants.append(_plant_integrator(a, h, rtol, atol))
+        x[a.id] = np.concatenate([np.asarray(st.get("eta", a.eta0), float),
+                                  np.asarray(st.get("nu", a.nu0), float)])
+    return agents, plants, x
+
+
+def _boot_bus(agents: list[FirmwareAgent], boot, leader_msg: np.ndarray) -> dict[int, np.ndarray]:
+    """The bus after boot: one exchange of [χ̂, vec Â, 0], then every agent's exact message."""
+    pre = {0: leader_msg}
+    for ag in agents:
+        pre[ag.agent_id] = np.concatenate([ag.chi_hat, ag.A_hat.ravel(order="F"), np.zeros(6)])
+    bus = {0: pre[0]}
+    for ag in agents:
+        bus[ag.agent_id] = boot(ag.slots(pre), ag.slot_weights, ag.chi_hat, ag.A_hat)[0].ravel()
+    return bus
 
 
 def continuous_reference(scenario: Scenario, times: np.ndarray, mode: str = "learning",
