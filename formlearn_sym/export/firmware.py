@@ -292,25 +292,14 @@ def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learn
         ca.DM(a.hydro.mass_matrix()), ca.DM(g.K1), ca.DM(g.K2))
     tau = saturated_command(scenario, agent_id, tau)
 
-    # observer: RK4 with the neighbours' information extrapolated from their messages
-    half = h / 2
-    k2c, k2A, _, _ = kern.observer(chi + half * k1c, A + half * k1A, nbr_at(half), deg)
-    k3c, k3A, _, _ = kern.observer(chi + half * k2c, A + half * k2A, nbr_at(half), deg)
-    k4c, k4A, _, _ = kern.observer(chi + h * k3c, A + h * k3A, nbr_at(h), deg)
-    chi_next = chi + (h / 6) * (k1c + 2 * k2c + 2 * k3c + k4c)
-    A_next = A + (h / 6) * (k1A + 2 * k2A + 2 * k3A + k4A)
-    _, _, _, msg_next = kern.observer(chi_next, A_next, nbr_at(h), deg)
+    chi_next, A_next, msg_next = _observer_rk4(kern, chi, A, k1c, k1A, nbr_at, deg, h)
 
     in_names = ["h", "nbr_msgs", "nbr_weights", "eta", "nu", "chi_hat", "A_hat"]
     ins = [h, msgs, weights, eta, nu, chi, A]
     out_names = ["tau", "chi_hat_next", "A_hat_next"]
     outs = [tau, chi_next, A_next]
     if mode == "learning":
-        # eq. (17), exact for the held S(ν_k), z2_k: Ŵ⁺ = φŴ − ((1−φ)/σ) S z2ᵀ
-        gs = g.Gamma * g.sigma
-        phi = ca.exp(-gs * h)
-        one_minus_phi_over_sigma = -ca.expm1(-gs * h) / g.sigma
-        W_next = ca.mac(S, -one_minus_phi_over_sigma * z2.T, phi * W)
+        W_next = _adaptation_step(S, z2, W, g.Gamma, g.sigma, h)
         in_names.append("W")
         ins.append(W)
         out_names.append("W_next")
@@ -318,6 +307,27 @@ def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learn
     out_names += ["msg", "z1"]
     outs += [msg_next, z1]
     return ca.Function(name or f"fl_step_{mode}_{agent_id}", ins, outs, in_names, out_names)
+
+
+def _observer_rk4(kern: Kernels, chi, A, k1c, k1A, nbr_at, deg, h):
+    """Observer (3)(4) over one period: RK4 with the neighbours' information extrapolated
+    from their messages (first stage given); returns χ̂, Â and the message at t_k + h."""
+    half = h / 2
+    k2c, k2A, _, _ = kern.observer(chi + half * k1c, A + half * k1A, nbr_at(half), deg)
+    k3c, k3A, _, _ = kern.observer(chi + half * k2c, A + half * k2A, nbr_at(half), deg)
+    k4c, k4A, _, _ = kern.observer(chi + h * k3c, A + h * k3A, nbr_at(h), deg)
+    chi_next = chi + (h / 6) * (k1c + 2 * k2c + 2 * k3c + k4c)
+    A_next = A + (h / 6) * (k1A + 2 * k2A + 2 * k3A + k4A)
+    _, _, _, msg_next = kern.observer(chi_next, A_next, nbr_at(h), deg)
+    return chi_next, A_next, msg_next
+
+
+def _adaptation_step(S, z2, W, Gamma: float, sigma: float, h):
+    """Eq. (17) over one period, exact for the held S(ν_k), z2_k: Ŵ⁺ = φŴ − ((1−φ)/σ) S z2ᵀ."""
+    gs = Gamma * sigma
+    phi = ca.exp(-gs * h)
+    one_minus_phi_over_sigma = -ca.expm1(-gs * h) / sigma
+    return ca.mac(S, -one_minus_phi_over_sigma * z2.T, phi * W)
 
 
 def message_function(scenario: Scenario, kernels: Kernels | None = None,
