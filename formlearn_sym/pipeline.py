@@ -151,12 +151,18 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
             result = _staged(scenario, stage, duration, experience_duration, progress, figures,
                              steps, networks or {}, log)
         except OSError as exc:
-            # cannot even stage (full disk, quota): leave the folder as it was
-            shutil.rmtree(stage, ignore_errors=True)
-            if isinstance(exc, OutputError):
-                raise
-            raise OutputError(f"cannot write the run into {out}: {exc.strerror or exc}; "
-                              f"the folder is as it was") from None
+            why = exc.strerror or str(exc)
+            if isinstance(exc, OutputError) or not (stage / "results.npz").is_file():
+                # nothing computed could be kept (full disk, quota): the folder as it was
+                shutil.rmtree(stage, ignore_errors=True)
+                if isinstance(exc, OutputError):
+                    raise
+                raise OutputError(f"cannot write the run into {out}: {why}; the folder is "
+                                  f"as it was") from None
+            _mark_failed(stage, why)  # results exist: keep them, say the run did not finish
+            _commit(out, stage)
+            raise OutputError(f"the run could not write all its files ({why}); what it "
+                              f"computed is in {out} with \"status\": \"failed\"") from None
         except ScenarioError:
             shutil.rmtree(stage, ignore_errors=True)  # refused input: nothing was computed
             raise
@@ -167,6 +173,17 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     result.out_dir = out
     result.files = [out / p.relative_to(stage) for p in result.files]
     return result
+
+
+def _mark_failed(stage: Path, why: str) -> None:
+    """Best effort: the staged summary says the run stopped on a file error."""
+    try:
+        summary = json.loads((stage / "summary.json").read_text())
+        summary["status"] = "failed"
+        summary["diagnosis"] = {"reason": f"could not write the outputs: {why}"}
+        atomic_write_json(stage / "summary.json", summary)
+    except (OSError, ValueError, TypeError, AttributeError):
+        pass
 
 
 def _check_memory(sc: Scenario, duration, experience_duration, steps) -> None:

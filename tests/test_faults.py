@@ -471,3 +471,22 @@ def test_run_over_the_memory_limit_is_refused_before_anything_is_written(tmp_pat
     r = _cli("run", "--out", str(out), "--no-figures", *argv)
     assert r.returncode == ExitCode.BAD_INPUT and "GB" in r.stderr and "Traceback" not in r.stderr
     assert time.monotonic() - t0 < 60 and not out.exists()
+
+
+def test_file_error_after_results_keeps_them(tmp_path, monkeypatch):
+    """A file error late in a run (here: writing the figures) keeps what was computed."""
+    import formlearn_sym.plots as plots
+    from formlearn_sym.pipeline import run_pipeline
+
+    def no_space(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(plots, "write_figures", no_space)
+    out = tmp_path / "run"
+    with pytest.raises(OutputError, match="status"):
+        run_pipeline(load_preset("scaled"), out, duration=130, experience_duration=2,
+                     progress=False, log=lambda *a: None)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and "No space" in s["diagnosis"]["reason"]
+    assert (out / "weights.npz").is_file() and (out / "results.npz").is_file()
+    assert not _staging(out)
