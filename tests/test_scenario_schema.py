@@ -29,6 +29,7 @@ HASHES = {
     "scaled": "a58a5bb221b85989",
     "paper": "6b5abbca389f68e1",
     "scaled_original": "7310104debe3496c",
+    "scaled_reuse": "ee3a5ee950c10566",
     "custom_scenario.toml": "cbcf1ab1a3e9301c",
 }
 

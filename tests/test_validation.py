@@ -379,7 +379,7 @@ FILE_CASES: list[Case] = [
     Case("file-not-utf8", "a file that is not UTF-8 text", "", "not valid TOML: not UTF-8 text (byte 0)",
          text=b"\xff\xfe name = 1\n"),
     Case("file-unknown-preset", "an unknown preset", "preset",
-         "unknown preset 'scalde' (known: scaled, paper, scaled_original); did you mean 'scaled'?", text='preset = "scalde"\n'),
+         "unknown preset 'scalde' (known: scaled, paper, scaled_original, scaled_reuse); did you mean 'scaled'?", text='preset = "scalde"\n'),
     Case("file-nan-literal", "TOML's nan literal in a gain", "gains.K1", "must be finite, got nan",
          text='preset = "scaled"\n[gains]\nK1 = nan\n'),
     Case("file-inf-literal", "TOML's inf literal in an offset", "agents[1].offset[0]", "must be finite, got inf",

@@ -28,7 +28,7 @@ __all__ = [
     "validate",
 ]
 
-PRESETS: tuple[str, ...] = ("scaled", "paper", "scaled_original")
+PRESETS: tuple[str, ...] = ("scaled", "paper", "scaled_original", "scaled_reuse")
 
 #: Keys of a scenario file that are not fields of :class:`Scenario`:
 #: ``(TOML path, type, default, rule, meaning)`` (rendered in docs/scenario.md).
@@ -260,5 +260,6 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def load_preset(name: str = "scaled") -> Scenario:
-    """Load a shipped preset (``"scaled"``, the default, ``"paper"`` or ``"scaled_original"``)."""
+    """Load a shipped preset (``"scaled"``, the default, ``"paper"``, ``"scaled_original"`` or
+    ``"scaled_reuse"``)."""
     return scenario_from_dict(_preset_dict(_require_preset(name)), source=f"preset {name}")
