@@ -30,12 +30,17 @@ TARGET = 1.25
 
 #: (Gamma, sigma, learning_s, window_periods); everything else is the `scaled` preset
 GRID: list[tuple[float, float, float, float]] = (
-    [(g, 1e-6, L, 2.0) for g in (15.0, 20.0, 30.0) for L in (1000.0, 1500.0, 2000.0, 3000.0,
-                                                               4000.0)]
+    [(g, 1e-6, L, 2.0) for g in (15.0, 20.0, 30.0)
+     for L in (1000.0, 1500.0, 2000.0, 3000.0, 4000.0)]
+    + [(10.0, 1e-6, 2000.0, 2.0)]
     + [(g, 1e-6, L, 2.0) for g in (50.0, 80.0) for L in (1000.0, 2000.0, 4000.0)]
     + [(g, 1e-7, L, 2.0) for g in (15.0, 30.0) for L in (2000.0, 4000.0)]
-    + [(g, 1e-6, L, w) for g in (15.0, 30.0) for L in (2000.0,) for w in (4.0, 8.0)]
+    + [(15.0, 1e-6, 2000.0, w) for w in (4.0, 8.0)]
+    + [(30.0, 1e-6, 2000.0, w) for w in (4.0, 8.0)] + [(30.0, 1e-6, 4000.0, 4.0)]
 )
+#: points run again with the default integrator (BDF): the winner, its neighbour and `scaled`
+CONFIRM: list[tuple[float, float, float, float]] = [
+    (15.0, 1e-6, 2000.0, 2.0), (15.0, 1e-6, 1500.0, 2.0), (30.0, 1e-6, 1000.0, 2.0)]
 
 
 def scenario_text(gamma: float, sigma: float, learning_s: float, window: float) -> str:
@@ -59,7 +64,7 @@ metric_periods = 2.0
 def run_point(point: tuple[float, float, float, float], work: Path, method: str) -> dict:
     """Run one grid point with ``formlearn run`` and return its record."""
     gamma, sigma, learning_s, window = point
-    tag = f"G{gamma:g}_s{sigma:g}_L{learning_s:g}_w{window:g}"
+    tag = f"G{gamma:g}_s{sigma:g}_L{learning_s:g}_w{window:g}_{method}"
     scn = work / f"{tag}.toml"
     scn.write_text(scenario_text(*point))
     out = work / tag
@@ -84,28 +89,39 @@ def run_point(point: tuple[float, float, float, float], work: Path, method: str)
 
 
 def plot(records: list[dict], path: Path) -> None:
-    """Ratio per agent against learning time, one panel per Gamma (sigma 1e-6, window 2)."""
+    """Ratio per agent against learning time, one panel per Gamma (sigma 1e-6, window 2).
+
+    Lines: the lowrank grid; crosses: the same points with BDF.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     gammas = sorted({r["Gamma"] for r in records if "ratio" in r})
-    fig, axes = plt.subplots(1, len(gammas), figsize=(3.2 * len(gammas), 3.4), sharey=True)
-    for ax, g in zip(axes, gammas):
-        pts = sorted((r for r in records if "ratio" in r and r["Gamma"] == g
-                      and r["sigma"] == 1e-6 and r["window_periods"] == 2.0),
-                     key=lambda r: r["learning_s"])
-        if not pts:
-            continue
-        L = [r["learning_s"] for r in pts]
-        for i in range(len(pts[0]["ratio"])):
-            ax.plot(L, [r["ratio"][i] for r in pts], "o-", ms=3, label=f"agent {i + 1}")
+    ncol = 3
+    nrow = -(-len(gammas) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 3.0 * nrow + 0.4), sharex=True,
+                             sharey=True, squeeze=False)
+    for ax in axes.flat[len(gammas):]:
+        ax.set_visible(False)
+    for ax, g in zip(axes.flat, gammas):
+        base = [r for r in records if "ratio" in r and r["Gamma"] == g
+                and r["sigma"] == 1e-6 and r["window_periods"] == 2.0]
+        pts = sorted((r for r in base if r["method"] != "bdf"), key=lambda r: r["learning_s"])
+        bdf = [r for r in base if r["method"] == "bdf"]
+        for i in range(len(pts[0]["ratio"]) if pts else 0):
+            line, = ax.plot([r["learning_s"] for r in pts], [r["ratio"][i] for r in pts], "o-",
+                            ms=3, label=f"agent {i + 1}")
+            ax.plot([r["learning_s"] for r in bdf], [r["ratio"][i] for r in bdf], "x",
+                    color=line.get_color(), ms=7, label="BDF" if i == 0 and bdf else None)
         ax.axhline(TARGET, color="k", ls="--", lw=0.8)
         ax.set_title(f"Γ = {g:g}, σ = 1e-6")
         ax.set_xlabel("learning time (s)")
+        ax.tick_params(labelbottom=True)  # sharex hides the upper row's ticks
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("(27)/(16) tracking RMS ratio (-)")
-    axes[0].legend(fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("(27)/(16) tracking RMS ratio (-)")
+    axes.flat[0].legend(fontsize=7)
     fig.suptitle("Experience vs learning tracking, last 2 periods (dashed: 1.25 target)",
                  fontsize=9)
     fig.tight_layout()
@@ -116,15 +132,16 @@ def plot(records: list[dict], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plot-only", action="store_true", help="plot the stored JSON again")
-    ap.add_argument("--method", default="lowrank", help="integrator for the grid (default lowrank)")
+    ap.add_argument("--method", default="lowrank",
+                    help="integrator for GRID (default lowrank; CONFIRM always uses bdf)")
     args = ap.parse_args(argv)
     if args.plot_only:
         records = json.loads(JSON_PATH.read_text())
     else:
         records = []
         with tempfile.TemporaryDirectory(prefix="learning_target_") as tmp:
-            for point in GRID:
-                rec = run_point(point, Path(tmp), args.method)
+            for point, method in [(p, args.method) for p in GRID] + [(p, "bdf") for p in CONFIRM]:
+                rec = run_point(point, Path(tmp), method)
                 records.append(rec)
                 print(json.dumps({k: rec.get(k) for k in ("Gamma", "sigma", "learning_s",
                                                           "window_periods", "ratio")}),
