@@ -2,7 +2,7 @@
 
 Regenerates the table and figure of ``docs/learning_study.md`` section G::
 
-    python studies/learning_target.py             # run the grid (lowrank, ~3 min), then plot
+    python studies/learning_target.py             # run the grid (31 lowrank + 3 BDF runs, ~6 min), then plot
     python studies/learning_target.py --plot-only # plot docs/figures/learning_target.json again
 
 Each grid point is one ``formlearn run --no-figures --method lowrank`` of the ``scaled``
