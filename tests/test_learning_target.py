@@ -21,7 +21,7 @@ def test_scaled_reuse_experience_within_1_25_of_learning(tmp_path):
 
     Run with the lowrank integrator (about 6 s of learning instead of about a minute with
     BDF; docs/speed.md); docs/learning_study.md section G measured ratios 0.99-1.10 with
-    lowrank and with BDF, and W̄ᵀS vs F 0.39-0.74 % per axis. The W̄ᵀS bound (1 %) and
+    lowrank (1.01-1.12 with BDF), and W̄ᵀS vs F 0.39-0.74 % per axis. The W̄ᵀS bound (1 %) and
     the absolute experience bound (10 mm, `scaled` reaches 16 mm on agent 3) keep the
     ratio from being met by a learning run that is merely as bad as the experience run.
     """
