@@ -35,31 +35,28 @@ def scenario_graph(sc: Scenario) -> Digraph:
     return Digraph(n, sc.edges)
 
 
+def _bounded(value, path: str, shape: tuple[int, ...], what: str, why: str) -> np.ndarray:
+    """``value`` as a finite float array of ``shape`` with entries ≤ MAX_A0_ENTRY, else ScenarioError."""
+    try:
+        a = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise ScenarioError(path, f"must be {what}") from None
+    if a.shape != shape or not np.all(np.isfinite(a)):
+        raise ScenarioError(path, f"must be {what}")
+    big = float(np.abs(a).max())
+    if big > MAX_A0_ENTRY:
+        raise ScenarioError(path, f"entries must be at most {MAX_A0_ENTRY:g} in magnitude "
+                            f"for the check (got {big:.3g}): {why}")
+    return a
+
+
 def leader_matrix(sc: Scenario) -> np.ndarray:
     """A0 as a float array; raises ScenarioError unless finite, 6×6 and of bounded size."""
-    try:
-        A0 = np.asarray(sc.leader.A0, float)
-    except (TypeError, ValueError):
-        raise ScenarioError("leader.A0", "must be a finite 6x6 matrix") from None
-    if A0.shape != (6, 6) or not np.all(np.isfinite(A0)):
-        raise ScenarioError("leader.A0", "must be a finite 6x6 matrix")
-    big = float(np.abs(A0).max())
-    if big > MAX_A0_ENTRY:
-        raise ScenarioError("leader.A0", f"entries must be at most {MAX_A0_ENTRY:g} in magnitude "
-                            f"for the check (got {big:.3g}): its powers and Jacobians overflow")
-    return A0
+    return _bounded(sc.leader.A0, "leader.A0", (6, 6), "a finite 6x6 matrix",
+                    "its powers and Jacobians overflow")
 
 
 def leader_state(sc: Scenario) -> np.ndarray:
     """χ0(0) as a float array; raises ScenarioError unless 6 finite numbers of bounded size."""
-    try:
-        chi0 = np.asarray(sc.leader.chi0, float)
-    except (TypeError, ValueError):
-        raise ScenarioError("leader.chi0", "must be 6 finite numbers") from None
-    if chi0.shape != (6,) or not np.all(np.isfinite(chi0)):
-        raise ScenarioError("leader.chi0", "must be 6 finite numbers")
-    big = float(np.abs(chi0).max())
-    if big > MAX_A0_ENTRY:
-        raise ScenarioError("leader.chi0", f"entries must be at most {MAX_A0_ENTRY:g} in magnitude "
-                            f"for the check (got {big:.3g}): the Jacobians built from it overflow")
-    return chi0
+    return _bounded(sc.leader.chi0, "leader.chi0", (6,), "6 finite numbers",
+                    "the Jacobians built from it overflow")
