@@ -25,7 +25,6 @@ import warnings
 import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Any
 
 import casadi as ca
 import numpy as np

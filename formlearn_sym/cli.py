@@ -32,7 +32,7 @@ EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_DIVERGED = (ExitCode.OK, ExitCode.FAILS, Ex
 def _cmd_run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from .errors import DivergenceError, Interrupted
+    from .errors import DivergenceError
     from .pipeline import format_summary, run_pipeline
     from .interrupts import signal_name, signal_of
 
@@ -65,7 +65,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"formlearn: partial results written to {out}/ (summary.json has the diagnosis)",
               file=sys.stderr)
         return EXIT_DIVERGED
-    except (KeyboardInterrupt, Interrupted) as exc:
+    except KeyboardInterrupt as exc:  # Ctrl-C, or errors.Interrupted for TERM/HUP
         signum = signal_of(exc)
         print(f"formlearn: interrupted by {signal_name(signum)}; partial results in {out}/ "
               f"(summary.json has \"status\": \"interrupted\")", file=sys.stderr)

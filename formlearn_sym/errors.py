@@ -18,6 +18,7 @@ __all__ = [
     "ResultsFileError",
     "OutputError",
     "Interrupted",
+    "signal_name",
 ]
 
 
@@ -101,11 +102,20 @@ class Interrupted(KeyboardInterrupt):
     """
 
     def __init__(self, signum: int):
-        import signal
-
         self.signum = int(signum)
-        try:
-            name = signal.Signals(self.signum).name
-        except ValueError:
-            name = f"signal {self.signum}"
-        super().__init__(name)
+        super().__init__(signal_name(self.signum))
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal number (130 for SIGINT: :attr:`ExitCode.INTERRUPTED`)."""
+        return 128 + self.signum
+
+
+def signal_name(signum: int) -> str:
+    """``"SIGTERM"`` for 15, and so on."""
+    import signal
+
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"

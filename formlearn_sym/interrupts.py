@@ -20,7 +20,7 @@ from __future__ import annotations
 import signal
 import threading
 
-from .errors import Interrupted
+from .errors import Interrupted, signal_name
 
 __all__ = ["STOP_SIGNALS", "SignalInterrupt", "StopSignals", "signal_of", "signal_name"]
 
@@ -38,12 +38,6 @@ def signal_of(exc: BaseException) -> int:
     return int(getattr(exc, "signum", signal.SIGINT))
 
 
-def signal_name(signum: int) -> str:
-    """``"SIGTERM"`` for 15, and so on."""
-    try:
-        return signal.Signals(signum).name
-    except ValueError:
-        return f"signal {signum}"
 
 
 class StopSignals:

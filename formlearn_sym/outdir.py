@@ -33,6 +33,7 @@ __all__ = ["prepare_output_dir", "member", "new_staging_dir", "remove_stale_stag
 #: is left over from a killed process and is removed.
 STAGING_PREFIX = ".formlearn-staging-"
 
+_STAGING_NAME = re.compile(re.escape(STAGING_PREFIX) + r"[0-9]+-[0-9a-f]{8}$")
 _PLAIN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,200}$")
 
 
@@ -183,8 +184,7 @@ def resume_commit(out: Path) -> None:
     try:
         journal = json.loads((out / _JOURNAL).read_text())
         name = str(journal["stage"])
-        stage = out / name if (name.startswith(STAGING_PREFIX) and "/" not in name
-                               and member(out, name[1:]) is not None) else None
+        stage = out / name if _STAGING_NAME.match(name) else None  # only our own staging
     except FileNotFoundError:
         return
     except (OSError, ValueError, KeyError, TypeError):

@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
 
-from ..errors import DivergenceError, ExitCode, Interrupted, ScenarioError
-from ..interrupts import signal_of
+from ..errors import DivergenceError, Interrupted, ScenarioError
+from ..interrupts import signal_name, signal_of
 from ..io import atomic_write_json
 from ..scenario import scenario_from_dict
 from .estimate import estimate_sweep
@@ -62,23 +62,16 @@ _INTERRUPTED_MESSAGE = "interrupted before the point ended; it runs again when t
 _STOP_SIGNALS = tuple(getattr(signal, s) for s in ("SIGTERM", "SIGHUP") if hasattr(signal, s))
 
 
-class SweepInterrupted(KeyboardInterrupt):
+class SweepInterrupted(Interrupted):
     """A signal ended the sweep; the complete points and the table are on disk.
 
-    Attributes
-    ----------
-    signum : int
-        The signal (``SIGINT``, ``SIGTERM`` or ``SIGHUP``).
+    ``signum`` is the signal (``SIGINT``, ``SIGTERM`` or ``SIGHUP``); ``exit_code`` is
+    128 + it.
     """
 
     def __init__(self, signum: int = signal.SIGINT):
-        self.signum = int(signum)
-        super().__init__(f"interrupted by {signal.Signals(self.signum).name}")
-
-    @property
-    def exit_code(self) -> int:
-        """128 + the signal number (:attr:`ExitCode.INTERRUPTED` for SIGINT)."""
-        return ExitCode.INTERRUPTED if self.signum == signal.SIGINT else 128 + self.signum
+        super().__init__(signum)
+        self.args = (f"interrupted by {signal_name(self.signum)}",)
 
 
 @contextlib.contextmanager
