@@ -40,7 +40,7 @@ import casadi as ca
 
 __all__ = ["CompileInfo", "CompileError", "CacheWarning", "CacheInfo", "cache_dir",
            "cache_info", "clear_cache", "compile_functions", "compiler_available",
-           "compile_network_rhs"]
+           "compile_network_rhs", "install_library", "verified_library"]
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
 #: Longest part of a library file name taken from the (user-chosen) library name.
@@ -191,6 +191,23 @@ def _verified(lib: Path) -> bool | None:
         return False
 
 
+def verified_library(lib: Path) -> bool | None:
+    """Whether a cached library may be loaded: None if absent, True if its ``.sha256``
+    vouches for it, False if it does not (truncated, replaced or without a checksum)."""
+    return _verified(Path(lib))
+
+
+def install_library(built: Path, lib: Path) -> Path:
+    """Install the freshly built ``built`` as ``lib`` (atomically), then its checksum.
+
+    The folder of ``lib`` must be writable; the checksum is written last, so a crash in
+    between leaves an entry that fails :func:`verified_library` and is rebuilt.
+    """
+    _install(built, lib)
+    _install(built, _checksum_file(lib), f"{_sha256(lib)}  {lib.name}\n".encode())
+    return lib
+
+
 def _writable(root: Path) -> Path:
     """``root`` if files can be created in it, else the process's temporary cache (warned once)."""
     global _fallback_root
@@ -332,10 +349,7 @@ def _build_library(functions: Sequence[ca.Function], name: str, flags: Sequence[
             raise CompileError(f"{cc} failed on generated {cfile}:\n{proc.stderr[-4000:]}")
         lib = _writable(root) / lib_name
         try:
-            _install(tmp_lib, lib)
-            # the checksum after the library: a crash in between leaves an entry that
-            # fails verification and is rebuilt, never one that is trusted
-            _install(tmp_lib, _checksum_file(lib), f"{_sha256(lib)}  {lib.name}\n".encode())
+            install_library(tmp_lib, lib)
         except OSError as exc:
             raise CompileError(f"cannot write {lib}: {exc.strerror or exc}") from None
         compile_s = time.perf_counter() - t1

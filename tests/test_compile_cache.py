@@ -241,3 +241,37 @@ def test_a_240_character_scenario_name_compiles(scaled, monkeypatch, tmp_path):
     r = simulate(build_network(sc, "oracle"), 0.2, settings=dataclasses.replace(sc.solver, compile=True))
     assert r.ok and r.stats["compile_cached"] is False
     assert [len(p.name) for p in tmp_path.glob("*.so")] == [flc.NAME_PREFIX_CHARS + 24]
+
+
+_EXPORT_UNIT = "int fl_answer(void) { return 42; }\n"
+
+
+@needs_cc
+@pytest.mark.parametrize("damage", ["truncated", "no_checksum", "garbage"])
+def test_a_bad_export_library_is_rebuilt(tmp_path, monkeypatch, damage):
+    """export.build's own cache (SIL and test libraries) is verified like the network's."""
+    import ctypes
+
+    from formlearn_sym.export.build import build_shared
+
+    monkeypatch.setenv("FORMLEARN_CACHE", str(tmp_path / "cache"))
+    gen = tmp_path / "gen"
+    gen.mkdir()
+    (gen / "fl_unit.c").write_text(_EXPORT_UNIT)
+    lib = build_shared(gen, ["fl_unit"])
+    side = Path(str(lib) + ".sha256")
+    assert side.read_text().split() == [flc._sha256(lib), lib.name]
+    if damage == "truncated":
+        lib.write_bytes(lib.read_bytes()[:100])
+    elif damage == "no_checksum":
+        side.unlink()
+    else:
+        lib.write_bytes(b"\0" * 4096)
+    with pytest.warns(CacheWarning, match="failed its checksum"):
+        again = build_shared(gen, ["fl_unit"])
+    assert again == lib and flc.verified_library(lib)
+    assert ctypes.CDLL(str(again)).fl_answer() == 42
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an intact entry is reused without a word
+        assert build_shared(gen, ["fl_unit"]) == lib
+    assert cache_info().n_libraries == 1

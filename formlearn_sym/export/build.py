@@ -15,6 +15,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -111,13 +112,15 @@ def build_shared(generated: Path, units: Sequence[str], out: Path | None = None,
     out : Path, optional
         Library path. Default: a cache entry under
         :func:`formlearn_sym.compile.cache_dir` ``/export`` named by the SHA-256 of the
-        sources, flags and compiler, reused when it exists.
+        sources, flags and compiler, reused when its ``.sha256`` vouches for it
+        (rebuilt with a :class:`~formlearn_sym.compile.CacheWarning` otherwise).
     flags : sequence of str
         Optimization flags (the warning flags come from :func:`unit_flags`).
     """
     srcs = [Path(generated) / f"{u}.c" for u in units]
-    if out is None:
-        from ..compile import cache_dir
+    cached = out is None
+    if cached:
+        from ..compile import CacheWarning, cache_dir, verified_library
 
         h = hashlib.sha256()
         for src in srcs:
@@ -126,8 +129,12 @@ def build_shared(generated: Path, units: Sequence[str], out: Path | None = None,
             h.update(hdr.read_bytes())
         h.update(" ".join([cc(), *flags, *units]).encode())
         out = cache_dir() / "export" / f"lib{'_'.join(units)}_{h.hexdigest()[:16]}.so"
-        if out.exists():
+        state = verified_library(out)
+        if state:
             return out
+        if state is False:
+            warnings.warn(f"cached library {out} failed its checksum (truncated or replaced); "
+                          "rebuilding it", CacheWarning, stacklevel=2)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
@@ -137,7 +144,12 @@ def build_shared(generated: Path, units: Sequence[str], out: Path | None = None,
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0:
             raise BuildError(f"$ {' '.join(cmd)}\n{p.stderr[-4000:]}")
-        os.replace(tmp_lib, out)  # atomic: concurrent builders never load half a file
+        if cached:  # a checksum beside it, as for the network libraries
+            from ..compile import install_library
+
+            install_library(tmp_lib, out)
+        else:
+            os.replace(tmp_lib, out)  # atomic: concurrent builders never load half a file
     return out
 
 
