@@ -14,8 +14,9 @@ one of two forms:
     compile_network_rhs`), cached on disk and verified.
 
 A backend owns everything derived for its network: the Newton Jacobian pieces, the
-integrators built on it (a few, by output grid and settings) and the buffered output
-maps. :func:`rhs_backend` keeps one backend of each kind per network for as long as the
+integrators built on it (a few, by output grid and settings) and the output maps
+(:class:`OutputMap`: ``network.outputs`` over the samples of a chunk, on the virtual
+machine or compiled with the same cache as the right-hand side). :func:`rhs_backend` keeps one backend of each kind per network for as long as the
 network lives (a weak reference: the network itself holds no solver state).
 """
 
@@ -30,11 +31,12 @@ import casadi as ca
 import numpy as np
 
 from .buffered import BufferedCall
-from .compile import CompileError, CompileInfo, compile_network_rhs, compiler_available
+from .compile import (CompileError, CompileInfo, compile_functions, compile_network_rhs,
+                      compiler_available)
 from .network import Network
 from .newton import NewtonJacobian
 
-__all__ = ["BufferedCall", "RhsBackend", "rhs_backend"]
+__all__ = ["BufferedCall", "OutputMap", "RhsBackend", "rhs_backend", "compiled_outputs"]
 
 #: Integrators kept per backend (a run uses one for its full chunks, one for a shorter
 #: last chunk; each holds work memory of the state size).
@@ -67,6 +69,7 @@ class RhsBackend:
     compile_info: CompileInfo | None = None
     _integrators: OrderedDict = field(default_factory=OrderedDict, repr=False)
     _output_maps: dict = field(default_factory=dict, repr=False)
+    _outputs_external: object = field(default=None, repr=False)
 
     def integrator(self, network: Network, grid: np.ndarray, settings):
         """The integrator of ``settings.method`` on output ``grid`` (built once, then reused).
@@ -86,13 +89,100 @@ class RhsBackend:
             self._integrators.popitem(last=False)
         return integ
 
-    def outputs(self, network: Network, n: int) -> BufferedCall:
-        """``network.outputs`` mapped over ``n`` samples, buffered (the last two sizes kept)."""
-        if n not in self._output_maps:
+    def outputs(self, network: Network, n: int, compiled: bool | None = None) -> "OutputMap":
+        """``network.outputs`` over ``n`` samples (:class:`OutputMap`; the last two sizes kept).
+
+        Parameters
+        ----------
+        network : Network
+        n : int
+            Samples per call.
+        compiled : bool, optional
+            Evaluate the compiled single-sample function (:func:`compiled_outputs`,
+            cached on disk like the right-hand side) instead of CasADi's virtual
+            machine; default: when this backend is compiled. Without a C compiler, or
+            if the library cannot be built, the virtual machine is used.
+        """
+        use = (self.kind == "compiled") if compiled is None else bool(compiled)
+        f = network.outputs
+        if use:
+            if self._outputs_external is None:
+                self._outputs_external = compiled_outputs(network) or False
+            f = self._outputs_external or network.outputs
+        key = (n, f is not network.outputs)
+        if key not in self._output_maps:
             if len(self._output_maps) >= MAX_INTEGRATORS:
                 self._output_maps.pop(next(iter(self._output_maps)))
-            self._output_maps[n] = BufferedCall(network.outputs.map(n))
-        return self._output_maps[n]
+            self._output_maps[key] = OutputMap(f, n)
+        return self._output_maps[key]
+
+
+class OutputMap:
+    """A single-sample function (``network.outputs``) mapped over ``n`` samples, buffered.
+
+    The parameter input ``p`` is the same for every sample: it is passed once (a vector)
+    and not repeated per sample (CasADi ``map`` with ``p`` as a non-mapped input; for the
+    experience network p is W̄, 7,680 values). Every other input is mapped: given as
+    (size, n), column-major, one column per sample. Results are (rows, cols·n), the
+    samples' blocks side by side, as ``Function.map`` returns them.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        ``network.outputs`` or its compiled external (same signature).
+    n : int
+        Samples per call.
+    """
+
+    def __init__(self, f: ca.Function, n: int):
+        names = [f.name_in(i) for i in range(f.n_in())]
+        self.function = f.map(n, [name == "p" for name in names], [False] * f.n_out())
+        self.n = n
+        self._call = BufferedCall(self.function)
+
+    def __call__(self, **kwargs: np.ndarray) -> dict[str, np.ndarray]:
+        """``x=`` (and any other mapped input) (size, n); ``p=`` one parameter vector.
+
+        A ``p`` tiled over the samples ((n_params, n), the form of a plain
+        ``Function.map``) is accepted too; its first column is used.
+        """
+        p = kwargs.get("p")
+        if p is not None:
+            p = np.asarray(p, float)
+            if p.ndim == 2 and p.shape[1] == self.n and p.shape[1] > 1:
+                p = p[:, 0]
+            kwargs["p"] = p.ravel()
+        return self._call(**kwargs)
+
+
+_OUTPUT_FUNCTIONS: dict[int, ca.Function | None] = {}
+
+
+def compiled_outputs(network: Network) -> ca.Function | None:
+    """``network.outputs`` compiled to C (one ``casadi.external``), or None without a compiler.
+
+    Built with :func:`formlearn_sym.compile.compile_functions` (generic ``-O2`` flags, no
+    derivatives), cached on disk by the SHA-256 of the C and verified like the
+    right-hand side's library; kept per network for as long as it lives. A failed build
+    warns once and returns None (the caller stays on the virtual machine). The compiled
+    function evaluates the same graph in the same order as CasADi's virtual machine
+    (equal to it to round-off, ``tests/test_speedpath.py``).
+    """
+    key = id(network)
+    if key in _OUTPUT_FUNCTIONS:
+        return _OUTPUT_FUNCTIONS[key]
+    f = None
+    if compiler_available():
+        name = f"{network.scenario.name}_{network.mode}_outputs"
+        try:
+            loaded, _ = compile_functions([network.outputs], name, with_forward=False)
+            f = loaded[network.outputs.name()]
+        except CompileError as exc:
+            warnings.warn(f"compiling the output map failed, using CasADi's virtual machine: "
+                          f"{str(exc).splitlines()[0]}", RuntimeWarning, stacklevel=3)
+    _OUTPUT_FUNCTIONS[key] = f
+    weakref.finalize(network, _OUTPUT_FUNCTIONS.pop, key, None)
+    return f
 
 
 def _warn_no_compiler(method: str) -> None:

@@ -48,6 +48,30 @@ class EnvelopeCheck:
         self.nu_limit = sc.envelope.nu_factor * half
 
     def __call__(self, ts: np.ndarray, X: np.ndarray) -> dict | None:
+        if self._inside(X):
+            return None
+        return self._first_outside(ts, X)
+
+    def _inside(self, X: np.ndarray) -> bool:
+        """True if every sample of X is inside the envelope (the common case, checked cheaply).
+
+        A sample is outside if any state is non-finite or |state| > ``max_abs``, that
+        is, if its column's maximum is above ``max_abs``, its minimum below −max_abs, or
+        either is not finite (NaN propagates through the reductions). Two reductions
+        over the columns, no temporary of X's size; the velocity test is on the 3N
+        velocities only.
+        """
+        lay = self.layout
+        hi, lo = X.max(axis=0), X.min(axis=0)
+        if not (np.all(hi <= self.max_abs) and np.all(lo >= -self.max_abs)
+                and np.all(np.isfinite(hi)) and np.all(np.isfinite(lo))):
+            return False
+        agents = X[lay.n_weights: lay.leader.start].reshape(self.N, AGENT_BLOCK, -1)
+        nu = agents[:, 3:6, :]
+        return not np.any(np.abs(nu - self.centre[None, :, None]) > self.nu_limit[None, :, None])
+
+    def _first_outside(self, ts: np.ndarray, X: np.ndarray) -> dict | None:
+        """The diagnosis of the first sample outside the envelope (None if there is none)."""
         lay, centre, nu_limit = self.layout, self.centre, self.nu_limit
         bad = ~np.isfinite(X) | (np.abs(X) > self.max_abs)
         agents = X[lay.n_weights: lay.leader.start].reshape(self.N, AGENT_BLOCK, -1)

@@ -82,10 +82,18 @@ def atomic_write_json(path: str | os.PathLike, data: Mapping[str, Any]) -> Path:
     return atomic_write_text(path, json_text(dict(data)) + "\n")
 
 
-def atomic_savez(path: str | os.PathLike, arrays: Mapping[str, np.ndarray]) -> Path:
-    """``numpy.savez_compressed`` to ``path`` atomically."""
+def atomic_savez(path: str | os.PathLike, arrays: Mapping[str, np.ndarray],
+                 compress: bool = False) -> Path:
+    """``numpy.savez`` (or ``savez_compressed``) to ``path`` atomically.
+
+    Uncompressed by default: a run's ``results.npz`` is mostly sampled floating-point
+    signals, which deflate only to about 70 % of their size while compressing costs
+    about 1.2 s per write of a ``scaled`` run (written twice per run) against 0.05 s
+    stored (docs/speed.md). ``numpy.load`` reads both forms.
+    """
     import io
 
     buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    save = np.savez_compressed if compress else np.savez
+    save(buf, **{k: np.asarray(v) for k, v in arrays.items()})
     return atomic_write_bytes(path, buf.getvalue())

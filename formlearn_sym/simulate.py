@@ -221,7 +221,7 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
                               if so.method == "lowrank" else so, rhs)
         for _, _, grid in plan.chunks():  # built once per distinct grid, then cached
             backend.integrator(network, grid, so)
-            backend.outputs(network, grid.size)
+            backend.outputs(network, grid.size, compiled=_compiled_outputs(so))
         create_s = time.perf_counter() - t_create
         run = _Run(network, backend, so, plan, Recorder(network, duration, window),
                    EnvelopeCheck(network), p, x)
@@ -251,6 +251,12 @@ def _lowrank_settings(so):
     warnings.warn("solver.method = \"lowrank\" needs a C compiler ($CC or gcc), none found; "
                   "using CVODES Adams on CasADi's virtual machine", RuntimeWarning, stacklevel=3)
     return dataclasses.replace(so, method="adams", compile=False)
+
+
+def _compiled_outputs(so) -> bool:
+    """Whether the output map runs compiled: with ``solver.compile`` and for ``lowrank``
+    (compiled by construction); equal to the virtual machine's to round-off."""
+    return bool(so.compile) or so.method == "lowrank"
 
 
 def _integrate(run: _Run, stop: StopSignals, progress: bool | str) -> None:
@@ -315,7 +321,7 @@ def _chunk(run: _Run, stop: StopSignals, t_start: float, length: float, grid: np
         run.diagnosis, run.status = diag, "diverged"
         diag["solver_stats"] = dict(totals)
     if ts.size:
-        outs = run.backend.outputs(net, ts.size)(x=X, p=np.tile(run.p[:, None], (1, ts.size)))
+        outs = run.backend.outputs(net, ts.size, compiled=_compiled_outputs(so))(x=X, p=run.p)
         run.recorder.record(ts, X, outs)
         run.x = X[:, -1].copy()
 

@@ -206,3 +206,51 @@ def test_ctrl_c_leaves_complete_files(tmp_path):
         assert 0.0 <= z["learning/time"][-1] < 200.0
     assert not (out / "weights.npz").exists()
     assert not list(out.glob(".*.tmp"))
+
+
+# ----------------------------------------------------------------------------- envelope fast path
+
+
+def _inside_samples(net, m=30, seed=0):
+    rng = np.random.default_rng(seed)
+    x = net.initial_state()
+    return np.asfortranarray(x[:, None] + 0.01 * rng.normal(size=(x.size, m)))
+
+
+@pytest.mark.parametrize("mode", ["learning", "experience"])
+@pytest.mark.parametrize("value, where, reason", [
+    (np.nan, "weight", "non-finite state"), (np.inf, "eta", "non-finite state"),
+    (-np.inf, "leader", "non-finite state"), (2e6, "weight", "envelope.max_abs"),
+    (-2e6, "eta", "envelope.max_abs"), (None, "nu", "nu_factor")])
+def test_envelope_fast_check_finds_the_same_first_sample(scaled, mode, value, where, reason):
+    from formlearn_sym.envelope import EnvelopeCheck
+
+    net = build_network(scaled, mode)
+    check, lay = EnvelopeCheck(net), net.layout
+    X = _inside_samples(net)
+    ts = 0.1 * np.arange(1, X.shape[1] + 1)
+    assert check(ts, X) is None and check._first_outside(ts, X) is None
+    if where == "weight" and not lay.with_weights:
+        where = "eta"
+    k = {"weight": 17, "eta": lay.field(3, "eta").start + 1, "leader": lay.leader.start + 2,
+         "nu": lay.field(2, "nu").start}[where]
+    if value is None:  # ν_x of agent 2 beyond nu_factor lattice half-widths of the centre
+        value = check.centre[0] + 1.01 * check.nu_limit[0]
+    X[k, 11] = value
+    X[k, 20] = value  # a later sample outside too: the first one is reported
+    d = check(ts, X)
+    np.testing.assert_equal(d, check._first_outside(ts, X))  # the full scan (NaN == NaN here)
+    assert d["time"] == ts[11] and d["index"] == k and reason in d["reason"]
+
+
+@pytest.mark.parametrize("compress, method", [(False, 0), (True, 8)])  # ZIP_STORED, ZIP_DEFLATED
+def test_atomic_savez_stores_or_deflates(tmp_path, compress, method):
+    import zipfile
+
+    a = {"learning/time": np.linspace(0.0, 1.0, 11), "learning/status": np.array("ok")}
+    path = atomic_savez(tmp_path / "r.npz", a, compress=compress)
+    with zipfile.ZipFile(path) as z:
+        assert {i.compress_type for i in z.infolist()} == {method}
+    got = np.load(path)
+    np.testing.assert_array_equal(got["learning/time"], a["learning/time"])
+    assert str(got["learning/status"]) == "ok"

@@ -90,3 +90,71 @@ def test_integrator_reused_between_calls(net):
     simulate(net, 2.0)
     r = simulate(net, 2.0)
     assert r.stats["create_s"] < 0.5  # cached integrator, no Jacobian rebuild
+
+
+# ----------------------------------------------------------------------------- per-sample work
+
+
+def _chunk_states(net, r, m=40, seed=3):
+    """m states near a simulated one (weights and the rest perturbed), column-major."""
+    rng = np.random.default_rng(seed)
+    x = r.final_state
+    X = x[:, None] + 0.05 * rng.normal(size=(x.size, m)) * (np.abs(x)[:, None] + 0.1)
+    return np.asfortranarray(X)
+
+
+@needs_cc
+@pytest.mark.parametrize("mode", ["learning", "experience", "oracle"])
+def test_compiled_output_map_equals_the_vm_one(scaled, mode):
+    from formlearn_sym.backend import rhs_backend
+
+    net = build_network(scaled, mode)
+    W = 0.1 * np.random.default_rng(4).normal(size=(5, scaled.lattice.size, 3)) \
+        if mode == "experience" else None
+    r = simulate(net, 1.0, weights=W)
+    p = net.params(W)
+    X = _chunk_states(net, r)
+    b = rhs_backend(net, scaled.solver)
+    vm = b.outputs(net, X.shape[1], compiled=False)(x=X, p=p)
+    cc = b.outputs(net, X.shape[1], compiled=True)(x=X, p=p)
+    assert cc is not vm
+    for k in ("tau", "z1", "z2", "WS", "F", "eta_ref"):
+        assert vm[k].shape == (3, 5 * X.shape[1])
+        # the same graph evaluated in the same order, gcc -O2 without FMA contraction:
+        # equal to the last bit in practice; 4 ulp of the block's scale is the margin for
+        # a libm whose exp differs from the one CasADi's VM calls
+        scale = np.max(np.abs(vm[k])) or 1.0
+        np.testing.assert_allclose(cc[k], vm[k], rtol=0, atol=4 * np.finfo(float).eps * scale)
+    # one sample through the plain Function gives the map's first block (hand-checkable route)
+    one = net.outputs(x=X[:, 0], p=p)
+    np.testing.assert_allclose(cc["tau"][:, :5], np.asarray(one["tau"]), rtol=0,
+                               atol=4 * np.finfo(float).eps * np.max(np.abs(vm["tau"])))
+
+
+def test_output_map_takes_p_once_or_tiled(scaled):
+    from formlearn_sym.backend import rhs_backend
+
+    net = build_network(scaled, "experience")
+    W = 0.1 * np.random.default_rng(5).normal(size=(5, scaled.lattice.size, 3))
+    r = simulate(net, 0.5, weights=W)
+    p = net.params(W)
+    X = _chunk_states(net, r, m=6)
+    om = rhs_backend(net, scaled.solver).outputs(net, 6, compiled=False)
+    once = om(x=X, p=p)
+    tiled = om(x=X, p=np.tile(p[:, None], (1, 6)))
+    for k in once:
+        np.testing.assert_array_equal(once[k], tiled[k])  # the same numbers, not re-read
+
+
+@needs_cc
+def test_simulate_records_the_same_outputs_compiled_or_not(scaled, net, monkeypatch):
+    import formlearn_sym.simulate as sim
+
+    a = simulate(net, 3.0)  # compiled RHS and output map (the shipped settings)
+    monkeypatch.setattr(sim, "_compiled_outputs", lambda so: False)
+    b = simulate(net, 3.0)  # the same integrator, the output map on the VM
+    np.testing.assert_array_equal(a.eta, b.eta)
+    for k in ("tau", "z1", "z2", "WS", "F", "eta_ref"):
+        # same margin as test_compiled_output_map_equals_the_vm_one (4 ulp of the scale)
+        np.testing.assert_allclose(getattr(a, k), getattr(b, k), rtol=0,
+                                   atol=4 * np.finfo(float).eps * np.max(np.abs(getattr(b, k))))
