@@ -53,7 +53,9 @@ class RhsBackend:
     Attributes
     ----------
     kind : str
-        ``vm``, ``compiled`` or ``given`` (a right-hand side passed in by the caller).
+        ``vm``, ``compiled``, ``given`` (a right-hand side passed in by the caller) or
+        ``plain`` (``network.rhs`` without the Newton matrix, for ``solver.method =
+        "lowrank"``, which needs no Jacobian).
     rhs : casadi.Function
         ``network_rhs(x, p) -> (x_dot)``; its Jacobian is the Newton matrix (except for
         ``given``, whose Jacobian is whatever the caller attached).
@@ -213,6 +215,19 @@ def _vm(network: Network, kept: dict[str, RhsBackend]) -> RhsBackend:
     return kept["vm"]
 
 
+def _plain(network: Network, kept: dict[str, RhsBackend]) -> RhsBackend:
+    """``network.rhs`` itself, for methods that never ask for a Jacobian (``lowrank``).
+
+    The low-rank loop compiles its own kernels; its backend's right-hand side serves the
+    failure diagnosis only, so the Newton matrix is not composed (0.2 s per network);
+    ``jacobian`` is there, built on first use.
+    """
+    if "plain" not in kept:
+        nj = next((v.jacobian for v in kept.values()), None) or NewtonJacobian(network)
+        kept["plain"] = RhsBackend("plain", network.rhs, nj)
+    return kept["plain"]
+
+
 def rhs_backend(network: Network, settings, rhs: ca.Function | None = None) -> RhsBackend:
     """The backend ``settings`` asks for, built once per network and kept.
 
@@ -222,6 +237,7 @@ def rhs_backend(network: Network, settings, rhs: ca.Function | None = None) -> R
     settings : SolverSettings
         ``compile`` selects the compiled backend; without a C compiler, or when the
         library cannot be built or loaded, the VM backend is used with a one-line warning.
+        ``method = "lowrank"`` gets the ``plain`` backend (no Jacobian is composed).
     rhs : casadi.Function, optional
         A replacement right-hand side with the signature of ``network.rhs``: a backend of
         kind ``given`` around it (kept only as long as the caller keeps ``rhs``).
@@ -237,6 +253,8 @@ def rhs_backend(network: Network, settings, rhs: ca.Function | None = None) -> R
             nj = next((v.jacobian for v in kept.values()), None) or NewtonJacobian(network)
             b = kept["given"] = RhsBackend("given", rhs, nj)
         return b
+    if getattr(settings, "method", None) == "lowrank":
+        return _plain(network, kept)
     if not getattr(settings, "compile", False):
         return _vm(network, kept)
     if not compiler_available():

@@ -48,6 +48,29 @@ class Window:
         return self.acc / (self.b - self.a)
 
 
+#: Samples per block of :func:`_weight_norms` (16 × 7,680 weights = 1 MB, in cache).
+_NORM_BLOCK = 16
+
+
+def _weight_norms(W: np.ndarray, N: int, nn: int) -> np.ndarray:
+    """‖Ŵ_k,i‖ per sample, agent and output: (m, N, 3) from the (m, N·3·nn) weight rows.
+
+    The same sums as ``np.linalg.norm(W.reshape(m, N, 3, nn), axis=3)`` (squares, then
+    NumPy's pairwise sum along the neurons, then the square root: equal to the last
+    bit), a block of samples at a time, so the squares never leave the cache.
+    """
+    m = W.shape[0]
+    Wr = W.reshape(m, N, 3, nn)
+    out = np.empty((m, N, 3))
+    sq = np.empty((min(_NORM_BLOCK, m), N, 3, nn))
+    for i in range(0, m, _NORM_BLOCK):
+        blk = Wr[i: i + _NORM_BLOCK]
+        q = sq[: blk.shape[0]]
+        np.multiply(blk, blk, out=q)
+        np.sqrt(np.add.reduce(q, axis=3), out=out[i: i + _NORM_BLOCK])
+    return out
+
+
 class Recorder:
     """Collects the samples of one run, chunk by chunk.
 
@@ -95,8 +118,7 @@ class Recorder:
             v = np.asarray(outs[name]).reshape(3, N, m, order="F")
             st[name].append(v.transpose(2, 1, 0).copy())
         if lay.with_weights:
-            Wn = XT[:, : lay.n_weights].reshape(m, N, 3, self.nn)
-            st["weight_norms"].append(np.linalg.norm(Wn, axis=3))
+            st["weight_norms"].append(_weight_norms(XT[:, : lay.n_weights], N, self.nn))
         else:
             st["weight_norms"].append(np.zeros((m, N, 3)))
         self._weights(ts, X)

@@ -351,3 +351,18 @@ def test_a_callers_interrupt_keeps_its_signal_number(scaled):
     assert r.status == "interrupted"
     assert r.diagnosis["signal"] == signal.SIGTERM and "SIGTERM" in r.diagnosis["reason"]
     assert 0.0 < r.time[-1] < 10000.0 and r.eta.shape[0] == r.time.size == r.tau.shape[0]
+
+
+@pytest.mark.parametrize("m", [1, 15, 16, 17, 200])  # around and across the 16-sample block
+def test_blocked_weight_norms_equal_numpy_norm_bitwise(m):
+    from formlearn_sym.recorder import _weight_norms
+
+    rng = np.random.default_rng(m)
+    N, nn = 3, 64
+    # rows of (N, 3, nn) weights; per-sample scales over 7 decades
+    W = rng.normal(size=(m, N * 3 * nn)) * 10.0 ** rng.uniform(-5, 2, size=(m, 1))
+    got = _weight_norms(W, N, nn)
+    np.testing.assert_array_equal(got, np.linalg.norm(W.reshape(m, N, 3, nn), axis=3))
+    # hand check of one entry: agent 1, output 2 of the first sample
+    assert got[0, 1, 2] == pytest.approx(np.sqrt(np.sum(W[0, (3 + 2) * nn:(3 + 3) * nn] ** 2)),
+                                         rel=1e-15)
