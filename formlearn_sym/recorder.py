@@ -10,6 +10,11 @@ grow with the number of periods beyond the finished means themselves.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import glob
+import os
+
 import numpy as np
 
 from .network import AGENT_BLOCK, Network, unpack_weights
@@ -20,6 +25,49 @@ __all__ = ["SIGNALS", "Window", "Recorder"]
 SIGNALS = ("eta", "nu", "tau", "z1", "z2", "WS", "F", "eta_ref")
 _STORED = ("time", *SIGNALS, "chi_hat", "A_hat_error", "chi0", "weight_norms")
 _OUTPUTS = ("tau", "z1", "z2", "WS", "F", "eta_ref")
+
+
+_BLAS_LOCAL: list = []  # [the thread-local setter of NumPy's OpenBLAS, or None], found once
+
+
+def _blas_local_setter():
+    """``openblas_set_num_threads_local`` of the OpenBLAS NumPy loaded, or None."""
+    if not _BLAS_LOCAL:
+        fn = None
+        here = os.path.dirname(np.__file__)
+        for lib in sorted(glob.glob(os.path.join(here, "..", "numpy.libs", "*openblas*"))
+                          + glob.glob(os.path.join(here, ".dylibs", "*openblas*"))):
+            try:
+                fn = getattr(ctypes.CDLL(lib), "openblas_set_num_threads_local")
+            except (OSError, AttributeError):
+                continue
+            fn.restype, fn.argtypes = ctypes.c_int, [ctypes.c_int]
+            break
+        _BLAS_LOCAL.append(fn)
+    return _BLAS_LOCAL[0]
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """NumPy's BLAS on the calling thread only, for this thread, while inside.
+
+    A recorder's matrix–vector products are small (7,680 × 200); OpenBLAS would wake its
+    thread pool for them, and the pool then spins for a while after every call: measured
+    on 2 cores, 1000 s of ``scaled`` with the ``lowrank`` method took 7.0 s of CPU instead
+    of 4.3 s, the C loop itself slowed down 1.6× by the spinning threads
+    (docs/speed.md). The results are the same bits (OpenBLAS splits gemv by rows).
+    Uses OpenBLAS' thread-local setting, so other threads are not affected; without
+    NumPy's OpenBLAS it does nothing.
+    """
+    setter = _blas_local_setter()
+    if setter is None:
+        yield
+        return
+    previous = setter(1)
+    try:
+        yield
+    finally:
+        setter(previous)
 
 
 class Window:
@@ -42,7 +90,8 @@ class Window:
         c = np.zeros(t.size)
         c[:-1] += length * (1 - theta)
         c[1:] += length * theta
-        self.acc += first * c[0] + X @ c[1:]
+        with one_blas_thread():
+            self.acc += first * c[0] + X @ c[1:]
 
     def mean(self) -> np.ndarray:
         return self.acc / (self.b - self.a)

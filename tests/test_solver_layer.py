@@ -366,3 +366,23 @@ def test_blocked_weight_norms_equal_numpy_norm_bitwise(m):
     # hand check of one entry: agent 1, output 2 of the first sample
     assert got[0, 1, 2] == pytest.approx(np.sqrt(np.sum(W[0, (3 + 2) * nn:(3 + 3) * nn] ** 2)),
                                          rel=1e-15)
+
+
+def test_one_blas_thread_is_local_restored_and_keeps_the_bits():
+    from formlearn_sym.recorder import _blas_local_setter, one_blas_thread
+
+    rng = np.random.default_rng(0)
+    X = np.asfortranarray(rng.normal(size=(2000, 200)))
+    c = rng.random(200)
+    a = X[:1900] @ c
+    with one_blas_thread():
+        b = X[:1900] @ c
+        setter = _blas_local_setter()
+        if setter is not None:
+            inside = setter(7)  # what the context set, for this thread
+            setter(inside)
+            assert inside == 1
+    np.testing.assert_array_equal(a, b)  # OpenBLAS splits gemv by rows: the same sums
+    if setter is not None:
+        outside = setter(0)
+        assert outside == 0  # restored to "not set" (the process-wide thread count rules)
