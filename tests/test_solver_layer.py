@@ -375,14 +375,16 @@ def test_one_blas_thread_is_local_restored_and_keeps_the_bits():
     X = np.asfortranarray(rng.normal(size=(2000, 200)))
     c = rng.random(200)
     a = X[:1900] @ c
+    setter = _blas_local_setter()
+    before = None
+    if setter is not None:
+        before = setter(3)  # this thread's setting before (setting 3 meanwhile)
     with one_blas_thread():
         b = X[:1900] @ c
-        setter = _blas_local_setter()
         if setter is not None:
             inside = setter(7)  # what the context set, for this thread
             setter(inside)
             assert inside == 1
     np.testing.assert_array_equal(a, b)  # OpenBLAS splits gemv by rows: the same sums
     if setter is not None:
-        outside = setter(0)
-        assert outside == 0  # restored to "not set" (the process-wide thread count rules)
+        assert setter(before) == 3  # the context restored what it found
