@@ -28,6 +28,7 @@ Usage::
     python benchmarks/bench_speed.py --horizon 1000 --paths default,lowrank
     python benchmarks/bench_speed.py --quick    # 20 s, 1 repeat, CI (< 2 min)
     python benchmarks/bench_speed.py --json     # one JSON object on stdout
+    python benchmarks/bench_speed.py --paths default,lowrank --full-run   # + formlearn run
 """
 
 from __future__ import annotations
@@ -99,25 +100,69 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
+def _last_rms(res, periods: float) -> list[float]:
+    """Tracking RMS per agent over the last ``periods`` leader periods (the summary's figure)."""
+    e = res.tracking_error()[res.last_periods(periods)]
+    return np.sqrt(np.mean(np.sum(e ** 2, axis=2), axis=0)).tolist()
+
+
+def full_run(preset: str, method: str, repeats: int) -> dict:
+    """``formlearn run --preset P --no-figures`` as a user runs it (a child process), warm.
+
+    One untimed run first (it builds and caches every library), then ``repeats`` timed
+    runs; medians of the wall time and of the child's CPU time (user + system, from
+    ``resource.getrusage(RUSAGE_CHILDREN)``), imports included. The command runs from
+    this repository's root with ``python -m``, so it times this checkout's code.
+    """
+    import resource
+    import subprocess
+    import tempfile
+
+    root = Path(__file__).resolve().parents[1]
+    walls, cpus = [], []
+    with tempfile.TemporaryDirectory(prefix="bench-run-") as tmp:
+        cmd = [sys.executable, "-m", "formlearn_sym.cli", "run", "--preset", preset,
+               "--no-figures", "--no-progress", "--out", str(Path(tmp) / "run")]
+        if method != "default":
+            cmd += ["--method", method]
+        for k in range(repeats + 1):
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            subprocess.run(cmd, cwd=root, check=True, capture_output=True)
+            w = time.perf_counter() - t0
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            if k:
+                walls.append(w)
+                cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+        sm = json.loads((Path(tmp) / "run" / "summary.json").read_text())
+    return {"wall_s": statistics.median(walls), "cpu_s": statistics.median(cpus),
+            "phase_wall_s": sm["wall_s"],
+            "learning_rms_m": sm["learning"]["tracking_rms"],
+            "experience_rms_m": sm["experience"]["tracking_rms"],
+            "baseline_rms_m": sm["experience_zero"]["tracking_rms"]}
+
+
 def run_path(sc, net, horizon, overrides, repeats, weights=None):
     so = dataclasses.replace(sc.solver, **overrides)
-    walls, loops, res = [], [], None
+    walls, cpus, loops, res = [], [], [], None
     first = None
     for k in range(repeats + 1):
         # the first call includes integrator creation (and compilation on a cold cache)
         loop0 = _loop_seconds(net)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = simulate(net, horizon, settings=so, weights=weights)
-        w = time.perf_counter() - t0
+        w, c = time.perf_counter() - t0, time.process_time() - c0
         if k == 0:
             first = w
         else:
             walls.append(w)
+            cpus.append(c)
             loops.append(_loop_seconds(net) - loop0)
     st = res.stats
     return {
         "wall_s": statistics.median(walls),
         "walls_s": walls,
+        "cpu_s": statistics.median(cpus),
         "loop_s": statistics.median(loops) if any(loops) else None,
         "first_run_s": first,
         "steps": int(st.get("nsteps", 0)),
@@ -125,6 +170,7 @@ def run_path(sc, net, horizon, overrides, repeats, weights=None):
         "rhs_us": 1e6 * st.get("rhs_wall_s", 0.0) / max(1, st.get("nfevals", 1)),
         "create_s": st.get("create_s"),
         "status": res.status,
+        "tracking_rms_last_m": _last_rms(res, sc.phases.metric_periods),
         "final_state": res.final_state,
         "result": res,
     }
@@ -140,6 +186,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--experience", type=float, default=None,
                     help="also time the experience network over this many seconds")
     ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy baseline run")
+    ap.add_argument("--full-run", action="store_true",
+                    help="also time the whole `formlearn run --no-figures` (warm) per method")
     ap.add_argument("--quick", action="store_true", help="CI mode: 20 s, 1 repeat, 5 s accuracy")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args(argv)
@@ -172,9 +220,12 @@ def main(argv=None) -> dict:
     if a.no_numpy:
         xf_np, st_np = None, {"wall_s": float("nan"), "nfev": 0}
     else:
+        c0 = time.process_time()
         xf_np, st_np = solve_ivp_baseline(sc, x0, horizon, rtol=sc.solver.rtol,
                                           atol=sc.solver.atol)
+        st_np["cpu_s"] = time.process_time() - c0
     out["numpy_wall_s"] = st_np["wall_s"]
+    out["numpy_cpu_s"] = st_np.get("cpu_s", float("nan"))
     out["numpy_rhs_evals"] = st_np["nfev"]
     log(f"(a) numpy RK45: {st_np['wall_s']:.2f} s, {st_np['nfev']} evals, "
         f"{out['numpy_rhs_us']:.0f} µs/eval")
@@ -205,6 +256,11 @@ def main(argv=None) -> dict:
     for name, r in results.items():
         d = {k: v for k, v in r.items() if k not in ("final_state", "result")}
         d["ratio_vs_numpy"] = out["numpy_wall_s"] / r["wall_s"]
+        d["cpu_ratio_vs_numpy"] = out["numpy_cpu_s"] / r["cpu_s"]
+        if base is not None:
+            d["cpu_ratio_vs_default"] = base["cpu_s"] / r["cpu_s"]
+            d["rms_rel_diff_vs_default"] = float(np.max(np.abs(
+                np.asarray(r["tracking_rms_last_m"]) / np.asarray(base["tracking_rms_last_m"]) - 1)))
         d["eta_final_diff_vs_numpy_m"] = float("nan") if xf_np is None else float(np.max(
             np.abs(r["final_state"][eta_idx] - xf_np[eta_idx])))
         if base is not None:
@@ -229,31 +285,51 @@ def main(argv=None) -> dict:
                                                 if k not in ("final_state", "result")}
             log(f"(e) experience {name}: {r['wall_s']:.3f} s median, {r['steps']} steps")
 
+    if a.full_run:
+        out["full_run"] = {}
+        for name in paths:
+            if name not in ("default", "adams", "lowrank"):
+                continue  # the run pipeline takes the scenario's solver: compiled methods only
+            out["full_run"][name] = fr = full_run(a.preset, name, repeats)
+            log(f"(f) formlearn run --no-figures, {name}: {fr['wall_s']:.2f} s wall, "
+                f"{fr['cpu_s']:.2f} s CPU (child process, imports included; medians, warm)")
+
     if a.json:
         print(json.dumps(out, indent=1, default=float))
     else:
         print(f"\n{a.preset}, {horizon:g} s simulated, {out['n_states']} states, "
               f"medians of {repeats}; {out['machine']}")
-        hdr = (f"{'path':<13}{'wall s':>8}{'loop s':>8}{'first s':>9}{'steps':>8}{'evals':>8}"
-               f"{'µs/RHS':>8}{'× numpy':>8}{'× dflt':>8}{'Δη end vs np':>14}{'Δη vs tight':>13}")
+        hdr = (f"{'path':<13}{'wall s':>8}{'CPU s':>8}{'loop s':>8}{'first s':>9}{'steps':>8}"
+               f"{'evals':>8}{'µs/RHS':>8}{'×np CPU':>8}{'×dflt CPU':>10}{'Δη end vs np':>14}"
+               f"{'Δη vs tight':>13}{'ΔRMS vs dflt':>14}")
         print(hdr)
-        print(f"{'numpy RK45':<13}{out['numpy_wall_s']:>8.2f}{'':>8}{'':>9}{'':>8}"
-              f"{out['numpy_rhs_evals']:>8}{out['numpy_rhs_us']:>8.0f}{1.0:>8.2f}")
+        print(f"{'numpy RK45':<13}{out['numpy_wall_s']:>8.2f}{out['numpy_cpu_s']:>8.2f}{'':>8}"
+              f"{'':>9}{'':>8}{out['numpy_rhs_evals']:>8}{out['numpy_rhs_us']:>8.0f}{1.0:>8.2f}")
         for name, d in out["paths"].items():
             loop = "" if d["loop_s"] is None else f"{d['loop_s']:.2f}"
             rhs_us = f"{d['rhs_us']:.0f}" if d["rhs_us"] else ""  # CVODES' RHS timer only
-            vs_default = base["wall_s"] / d["wall_s"] if base is not None else float("nan")
-            print(f"{name:<13}{d['wall_s']:>8.2f}{loop:>8}{d['first_run_s']:>9.2f}{d['steps']:>8}"
-                  f"{d['rhs_evals']:>8}{rhs_us:>8}"
-                  f"{d['ratio_vs_numpy']:>8.2f}{vs_default:>8.2f}"
-                  f"{d['eta_final_diff_vs_numpy_m']:>14.2e}{d['eta_err_vs_tight_m']:>13.2e}")
+            vs_default = d.get("cpu_ratio_vs_default", float("nan"))
+            print(f"{name:<13}{d['wall_s']:>8.2f}{d['cpu_s']:>8.2f}{loop:>8}{d['first_run_s']:>9.2f}"
+                  f"{d['steps']:>8}{d['rhs_evals']:>8}{rhs_us:>8}"
+                  f"{d['cpu_ratio_vs_numpy']:>8.2f}{vs_default:>10.2f}"
+                  f"{d['eta_final_diff_vs_numpy_m']:>14.2e}{d['eta_err_vs_tight_m']:>13.2e}"
+                  f"{d.get('rms_rel_diff_vs_default', float('nan')):>14.2e}")
         if "experience" in out:
             print(f"experience network, {out['experience']['horizon_s']:g} s:")
             for name, d in out["experience"]["paths"].items():
                 print(f"{name:<13}{d['wall_s']:>8.3f}{'':>8}{d['first_run_s']:>9.3f}{d['steps']:>8}"
                       f"{d['rhs_evals']:>8}")
+        if out.get("full_run"):
+            print("formlearn run --no-figures (learning + experience + W̄ = 0), a child process "
+                  "with its imports, warm, medians:")
+            for name, fr in out["full_run"].items():
+                print(f"{name:<13}{fr['wall_s']:>8.2f} s wall {fr['cpu_s']:>8.2f} s CPU   learning RMS "
+                      + " ".join(f"{v:.4g}" for v in fr["learning_rms_m"]) + "   (27) RMS "
+                      + " ".join(f"{v:.4g}" for v in fr["experience_rms_m"]))
         print(f"(Δη vs tight: max |η − η(rtol 1e-10)| over the first {acc_s:g} s; "
-              f"Δη end: at {horizon:g} s, where the closed loop amplifies round-off)")
+              f"Δη end: at {horizon:g} s, where the closed loop amplifies round-off; "
+              f"ΔRMS vs dflt: max relative difference of the last-{sc.phases.metric_periods:g}-period "
+              f"tracking RMS per agent; CPU: time.process_time, all threads of this process)")
     return out
 
 
