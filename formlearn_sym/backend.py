@@ -145,14 +145,17 @@ class OutputMap:
     def __call__(self, **kwargs: np.ndarray) -> dict[str, np.ndarray]:
         """``x=`` (and any other mapped input) (size, n); ``p=`` one parameter vector.
 
-        A ``p`` tiled over the samples ((n_params, n), the form of a plain
-        ``Function.map``) is accepted too; its first column is used.
+        Raises
+        ------
+        ValueError
+            ``p`` given per sample (more than one column): it is the same for all.
         """
         p = kwargs.get("p")
         if p is not None:
             p = np.asarray(p, float)
-            if p.ndim == 2 and p.shape[1] == self.n and p.shape[1] > 1:
-                p = p[:, 0]
+            if p.ndim == 2 and p.shape[1] > 1:
+                raise ValueError(f"p is the same for every sample: pass one vector of "
+                                 f"{p.shape[0]} values, not {p.shape[1]} columns")
             kwargs["p"] = p.ravel()
         return self._call(**kwargs)
 

@@ -131,7 +131,7 @@ def test_compiled_output_map_equals_the_vm_one(scaled, mode):
                                atol=4 * np.finfo(float).eps * np.max(np.abs(vm["tau"])))
 
 
-def test_output_map_takes_p_once_or_tiled(scaled):
+def test_output_map_takes_p_once(scaled):
     from formlearn_sym.backend import rhs_backend
 
     net = build_network(scaled, "experience")
@@ -141,9 +141,12 @@ def test_output_map_takes_p_once_or_tiled(scaled):
     X = _chunk_states(net, r, m=6)
     om = rhs_backend(net, scaled.solver).outputs(net, 6, compiled=False)
     once = om(x=X, p=p)
-    tiled = om(x=X, p=np.tile(p[:, None], (1, 6)))
-    for k in once:
-        np.testing.assert_array_equal(once[k], tiled[k])  # the same numbers, not re-read
+    # the plain map with p repeated per sample (how simulate called it before) agrees bitwise
+    tiled = net.outputs.map(6)(X, np.tile(p[:, None], (1, 6)))
+    for j, k in enumerate(("tau", "z1", "z2", "WS", "F", "eta_ref")):
+        np.testing.assert_array_equal(once[k], np.asarray(tiled[j]))
+    with pytest.raises(ValueError, match="same for every sample"):
+        om(x=X, p=np.tile(p[:, None], (1, 6)))
 
 
 @needs_cc
