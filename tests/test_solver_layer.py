@@ -388,3 +388,19 @@ def test_one_blas_thread_is_local_restored_and_keeps_the_bits():
     np.testing.assert_array_equal(a, b)  # OpenBLAS splits gemv by rows: the same sums
     if setter is not None:
         assert setter(before) == 3  # the context restored what it found
+
+
+def test_lowrank_gets_the_plain_backend_without_a_newton_matrix(scaled):
+    from formlearn_sym.backend import rhs_backend
+
+    net = build_network(scaled, "learning")
+    b = rhs_backend(net, _solver(scaled, method="lowrank"))
+    assert b.kind == "plain" and b.rhs is net.rhs
+    assert "observer" not in vars(b.jacobian)  # the Newton pieces are not composed
+    assert rhs_backend(net, _solver(scaled, method="lowrank", compile=False)) is b
+    # the diagnosis evaluates it: x_dot at the initial state, hand-checkable on the leader
+    x = net.initial_state()
+    xd = np.asarray(b.rhs(x, [])).ravel()
+    lay = net.layout
+    np.testing.assert_allclose(xd[lay.leader], np.asarray(scaled.leader.A0, float) @ x[lay.leader],
+                               rtol=1e-15, atol=1e-15)
