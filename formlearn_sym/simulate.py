@@ -253,10 +253,11 @@ def _lowrank_settings(so):
     return dataclasses.replace(so, method="adams", compile=False)
 
 
-def _compiled_outputs(so) -> bool:
-    """Whether the output map runs compiled: with ``solver.compile`` and for ``lowrank``
-    (compiled by construction); equal to the virtual machine's to round-off."""
-    return bool(so.compile) or so.method == "lowrank"
+def _compiled_outputs(so) -> bool | None:
+    """Whether the output map runs compiled: for ``lowrank`` (compiled by construction),
+    else when the right-hand side is (None: the backend's kind decides, so a failed or
+    impossible compilation is not tried again); equal to the VM's to round-off."""
+    return True if so.method == "lowrank" else None
 
 
 def _integrate(run: _Run, stop: StopSignals, progress: bool | str) -> None:

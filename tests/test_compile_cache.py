@@ -240,4 +240,5 @@ def test_a_240_character_scenario_name_compiles(scaled, monkeypatch, tmp_path):
     sc = dataclasses.replace(scaled, name="n" * 240)
     r = simulate(build_network(sc, "oracle"), 0.2, settings=dataclasses.replace(sc.solver, compile=True))
     assert r.ok and r.stats["compile_cached"] is False
-    assert [len(p.name) for p in tmp_path.glob("*.so")] == [flc.NAME_PREFIX_CHARS + 24]
+    # the right-hand side's library and the output map's: both names bounded
+    assert {len(p.name) for p in tmp_path.glob("*.so")} == {flc.NAME_PREFIX_CHARS + 24}
