@@ -10,6 +10,11 @@ grow with the number of periods beyond the finished means themselves.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import glob
+import os
+
 import numpy as np
 
 from .network import AGENT_BLOCK, Network, unpack_weights
@@ -20,6 +25,49 @@ __all__ = ["SIGNALS", "Window", "Recorder"]
 SIGNALS = ("eta", "nu", "tau", "z1", "z2", "WS", "F", "eta_ref")
 _STORED = ("time", *SIGNALS, "chi_hat", "A_hat_error", "chi0", "weight_norms")
 _OUTPUTS = ("tau", "z1", "z2", "WS", "F", "eta_ref")
+
+
+_BLAS_LOCAL: list = []  # [the thread-local setter of NumPy's OpenBLAS, or None], found once
+
+
+def _blas_local_setter():
+    """``openblas_set_num_threads_local`` of the OpenBLAS NumPy loaded, or None."""
+    if not _BLAS_LOCAL:
+        fn = None
+        here = os.path.dirname(np.__file__)
+        for lib in sorted(glob.glob(os.path.join(here, "..", "numpy.libs", "*openblas*"))
+                          + glob.glob(os.path.join(here, ".dylibs", "*openblas*"))):
+            try:
+                fn = getattr(ctypes.CDLL(lib), "openblas_set_num_threads_local")
+            except (OSError, AttributeError):
+                continue
+            fn.restype, fn.argtypes = ctypes.c_int, [ctypes.c_int]
+            break
+        _BLAS_LOCAL.append(fn)
+    return _BLAS_LOCAL[0]
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """NumPy's BLAS on the calling thread only, for this thread, while inside.
+
+    A recorder's matrix–vector products are small (7,680 × 200); OpenBLAS would wake its
+    thread pool for them, and the pool then spins for a while after every call: measured
+    on 2 cores, 1000 s of ``scaled`` with the ``lowrank`` method took 7.0 s of CPU instead
+    of 4.3 s, the C loop itself slowed down 1.6× by the spinning threads
+    (docs/speed.md). The results are the same bits (OpenBLAS splits gemv by rows).
+    Uses OpenBLAS' thread-local setting, so other threads are not affected; without
+    NumPy's OpenBLAS it does nothing.
+    """
+    setter = _blas_local_setter()
+    if setter is None:
+        yield
+        return
+    previous = setter(1)
+    try:
+        yield
+    finally:
+        setter(previous)
 
 
 class Window:
@@ -42,10 +90,34 @@ class Window:
         c = np.zeros(t.size)
         c[:-1] += length * (1 - theta)
         c[1:] += length * theta
-        self.acc += first * c[0] + X @ c[1:]
+        with one_blas_thread():
+            self.acc += first * c[0] + X @ c[1:]
 
     def mean(self) -> np.ndarray:
         return self.acc / (self.b - self.a)
+
+
+#: Samples per block of :func:`_weight_norms` (16 × 7,680 weights = 1 MB, in cache).
+_NORM_BLOCK = 16
+
+
+def _weight_norms(W: np.ndarray, N: int, nn: int) -> np.ndarray:
+    """‖Ŵ_k,i‖ per sample, agent and output: (m, N, 3) from the (m, N·3·nn) weight rows.
+
+    The same sums as ``np.linalg.norm(W.reshape(m, N, 3, nn), axis=3)`` (squares, then
+    NumPy's pairwise sum along the neurons, then the square root: equal to the last
+    bit), a block of samples at a time, so the squares never leave the cache.
+    """
+    m = W.shape[0]
+    Wr = W.reshape(m, N, 3, nn)
+    out = np.empty((m, N, 3))
+    sq = np.empty((min(_NORM_BLOCK, m), N, 3, nn))
+    for i in range(0, m, _NORM_BLOCK):
+        blk = Wr[i: i + _NORM_BLOCK]
+        q = sq[: blk.shape[0]]
+        np.multiply(blk, blk, out=q)
+        np.sqrt(np.add.reduce(q, axis=3), out=out[i: i + _NORM_BLOCK])
+    return out
 
 
 class Recorder:
@@ -95,8 +167,7 @@ class Recorder:
             v = np.asarray(outs[name]).reshape(3, N, m, order="F")
             st[name].append(v.transpose(2, 1, 0).copy())
         if lay.with_weights:
-            Wn = XT[:, : lay.n_weights].reshape(m, N, 3, self.nn)
-            st["weight_norms"].append(np.linalg.norm(Wn, axis=3))
+            st["weight_norms"].append(_weight_norms(XT[:, : lay.n_weights], N, self.nn))
         else:
             st["weight_norms"].append(np.zeros((m, N, 3)))
         self._weights(ts, X)

@@ -351,3 +351,56 @@ def test_a_callers_interrupt_keeps_its_signal_number(scaled):
     assert r.status == "interrupted"
     assert r.diagnosis["signal"] == signal.SIGTERM and "SIGTERM" in r.diagnosis["reason"]
     assert 0.0 < r.time[-1] < 10000.0 and r.eta.shape[0] == r.time.size == r.tau.shape[0]
+
+
+@pytest.mark.parametrize("m", [1, 15, 16, 17, 200])  # around and across the 16-sample block
+def test_blocked_weight_norms_equal_numpy_norm_bitwise(m):
+    from formlearn_sym.recorder import _weight_norms
+
+    rng = np.random.default_rng(m)
+    N, nn = 3, 64
+    # rows of (N, 3, nn) weights; per-sample scales over 7 decades
+    W = rng.normal(size=(m, N * 3 * nn)) * 10.0 ** rng.uniform(-5, 2, size=(m, 1))
+    got = _weight_norms(W, N, nn)
+    np.testing.assert_array_equal(got, np.linalg.norm(W.reshape(m, N, 3, nn), axis=3))
+    # hand check of one entry: agent 1, output 2 of the first sample
+    assert got[0, 1, 2] == pytest.approx(np.sqrt(np.sum(W[0, (3 + 2) * nn:(3 + 3) * nn] ** 2)),
+                                         rel=1e-15)
+
+
+def test_one_blas_thread_is_local_restored_and_keeps_the_bits():
+    from formlearn_sym.recorder import _blas_local_setter, one_blas_thread
+
+    rng = np.random.default_rng(0)
+    X = np.asfortranarray(rng.normal(size=(2000, 200)))
+    c = rng.random(200)
+    a = X[:1900] @ c
+    setter = _blas_local_setter()
+    before = None
+    if setter is not None:
+        before = setter(3)  # this thread's setting before (setting 3 meanwhile)
+    with one_blas_thread():
+        b = X[:1900] @ c
+        if setter is not None:
+            inside = setter(7)  # what the context set, for this thread
+            setter(inside)
+            assert inside == 1
+    np.testing.assert_array_equal(a, b)  # OpenBLAS splits gemv by rows: the same sums
+    if setter is not None:
+        assert setter(before) == 3  # the context restored what it found
+
+
+def test_lowrank_gets_the_plain_backend_without_a_newton_matrix(scaled):
+    from formlearn_sym.backend import rhs_backend
+
+    net = build_network(scaled, "learning")
+    b = rhs_backend(net, _solver(scaled, method="lowrank"))
+    assert b.kind == "plain" and b.rhs is net.rhs
+    assert "observer" not in vars(b.jacobian)  # the Newton pieces are not composed
+    assert rhs_backend(net, _solver(scaled, method="lowrank", compile=False)) is b
+    # the diagnosis evaluates it: x_dot at the initial state, hand-checkable on the leader
+    x = net.initial_state()
+    xd = np.asarray(b.rhs(x, [])).ravel()
+    lay = net.layout
+    np.testing.assert_allclose(xd[lay.leader], np.asarray(scaled.leader.A0, float) @ x[lay.leader],
+                               rtol=1e-15, atol=1e-15)
