@@ -431,7 +431,7 @@ class TestSettings:
         (lambda: Actuators(smooth=True), "actuators.smooth"),
         (lambda: Actuators(anti_windup=True), "actuators.anti_windup"),
         (lambda: Actuators(rate_max=(1, 1, 1), time_constant_s=0.0), "actuators.time_constant_s"),
-        (lambda: Current(gm_sigma=(-0.1, 0.0)), "current.gm_sigma"),
+        (lambda: Current(gm_sigma=(-0.1, 0.0)), "current.gm_sigma[0]"),
         (lambda: Current(sin_amplitude=((0.1, 0.1),)), "current.sin_period_s"),
         (lambda: Waves(spectrum="bretschneider", Hs=1, Tp=8), "waves.spectrum"),
         (lambda: Waves(spectrum="jonswap", Tp=8), "waves.Hs"),

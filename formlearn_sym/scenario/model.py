@@ -18,6 +18,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import ScenarioError
+from .sea import Current, NavigationNoise, Waves
 from .schema import (POSITIVE, Rule, boolean, custom, expressions, gain_matrix, integer, integers,
                      limits, matrix, number, string, table, vector)
 
@@ -388,8 +389,8 @@ class Scenario:
     edges : tuple of (int, int, float)
         Digraph edges ``(j, i, a_ij)``: agent i hears node j with weight a_ij > 0;
         node 0 is the leader.
-    leader, gains, lattice, phases, solver, envelope, actuators
-        See the respective classes.
+    leader, gains, lattice, phases, solver, envelope, actuators, current, waves, navigation
+        See the respective classes (the last three: :mod:`formlearn_sym.scenario.sea`).
     description : str
         Free text.
     """
@@ -411,6 +412,13 @@ class Scenario:
     envelope: Envelope = table(Envelope, doc="A run stops cleanly when a state leaves this envelope.")
     actuators: ActuatorSettings = table(ActuatorSettings, omit_default=True,
                                         doc="Thrust limits (beyond the paper; default: none).")
+    current: Current = table(Current, omit_default=True,
+                             doc="Ocean current (beyond the paper; default: still water).")
+    waves: Waves = table(Waves, omit_default=True,
+                         doc="Wave force on the plant (beyond the paper; default: none).")
+    navigation: NavigationNoise = table(NavigationNoise, omit_default=True,
+                                        doc="Noise on the controller's measurements (beyond the "
+                                            "paper; default: none).")
     description: str = string("", doc="Free text.")
 
     @property
@@ -423,6 +431,11 @@ class Scenario:
         given, else ``actuators.tau_max``; ``inf`` where unlimited."""
         return np.array([a.tau_max if a.tau_max is not None else self.actuators.tau_max
                          for a in self.agents], float).reshape(self.n_agents, 3)
+
+    @property
+    def time_varying(self) -> bool:
+        """True when the closed loop depends on time: a current or waves (docs/at_sea.md)."""
+        return self.current.enabled or self.waves.enabled
 
     @property
     def thrust_limited(self) -> bool:

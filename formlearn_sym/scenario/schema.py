@@ -47,6 +47,8 @@ __all__ = [
     "matrix",
     "gain_matrix",
     "expressions",
+    "numbers",
+    "vectors",
     "table",
     "custom",
     "UNSET",
@@ -58,6 +60,7 @@ __all__ = [
     "need_table",
     "read_fields",
     "read_value",
+    "check_instance",
     "write_fields",
     "field_rows",
 ]
@@ -228,6 +231,18 @@ def expressions(n: int, default: Any = MISSING, *, doc: str, unit: str = "", tom
     return _field(FieldSpec("expressions", doc, unit, toml, n=n, **options), default)
 
 
+def numbers(default: Any = (), *, doc: str, unit: str = "", rule: Rule | None = None,
+            toml: str = "", **options: Any) -> Any:
+    """An array of any length of finite numbers; ``rule`` applies to each element."""
+    return _field(FieldSpec("numbers", doc, unit, toml, rule=rule, **options), default)
+
+
+def vectors(n: int, default: Any = (), *, doc: str, unit: str = "", rule: Rule | None = None,
+            toml: str = "", **options: Any) -> Any:
+    """An array of any length of ``n``-vectors of finite numbers; ``rule`` applies to each entry."""
+    return _field(FieldSpec("vectors", doc, unit, toml, n=n, rule=rule, **options), default)
+
+
 def table(section: type, *, doc: str, required: bool = False, toml: str = "", **options: Any) -> Any:
     """A nested table read into the dataclass ``section`` (default: ``section()``).
 
@@ -347,6 +362,19 @@ def _read_expressions(val: Any, path: str, s: FieldSpec) -> tuple[str, ...]:
     return tuple(out)
 
 
+def _read_numbers(val: Any, path: str, s: FieldSpec) -> tuple[float, ...]:
+    if not isinstance(val, (list, tuple)):
+        raise ScenarioError(path, f"must be an array of numbers, got {type_name(val)}")
+    return _each(s.rule, tuple(read_number(v, f"{path}[{k}]") for k, v in enumerate(val)), path)
+
+
+def _read_vectors(val: Any, path: str, s: FieldSpec) -> tuple[tuple[float, ...], ...]:
+    if not isinstance(val, (list, tuple)):
+        raise ScenarioError(path, f"must be an array of arrays of {s.n} numbers, got {type_name(val)}")
+    return tuple(_each(s.rule, read_vector(v, f"{path}[{k}]", s.n), f"{path}[{k}]")
+                 for k, v in enumerate(val))
+
+
 def _read_number(val: Any, path: str, s: FieldSpec) -> float:
     x = read_number(val, path)
     if s.rule is not None:
@@ -372,6 +400,8 @@ _READERS: dict[str, Callable[[Any, str, FieldSpec], Any]] = {
     "matrix": lambda v, p, s: read_matrix(v, p, s.n),
     "gain_matrix": _read_gain_matrix,
     "expressions": _read_expressions,
+    "numbers": _read_numbers,
+    "vectors": _read_vectors,
     "table": lambda v, p, s: s.section(**read_fields(s.section, v, p)),
 }
 
@@ -379,6 +409,20 @@ _READERS: dict[str, Callable[[Any, str, FieldSpec], Any]] = {
 def read_value(spec: FieldSpec, value: Any, path: str) -> Any:
     """One value checked and converted as ``spec`` says."""
     return _READERS[spec.kind](value, path, spec)
+
+
+def check_instance(obj: Any, path: str) -> None:
+    """Check (and canonicalise) an instance built in Python by its own declarations.
+
+    Each field's value is read back from its plain form exactly as the loader reads TOML
+    (so the same rules and messages apply) and stored converted (tuples of floats). For a
+    frozen section's ``__post_init__``; ``None`` of an optional field is left as it is.
+    """
+    for f, s, key in specs(obj):
+        value = getattr(obj, f.name)
+        if s.kind in ("custom", "table") or (s.optional and value is None):
+            continue
+        object.__setattr__(obj, f.name, read_value(s, plain(value), join_path(path, key)))
 
 
 def need_table(value: Any, path: str) -> dict:
@@ -492,18 +536,20 @@ def _type_text(s: FieldSpec) -> str:
         "vector": f"{s.n} floats", "limits": f"{s.n} floats (inf allowed)", "integers": f"{s.n} integers", "matrix": f"{s.n}×{s.n} floats",
         "gain_matrix": f"{s.n}×{s.n} floats, {s.n} floats (diagonal) or a float (× I)",
         "expressions": f"{s.n} expressions", "table": "table",
+        "numbers": "array of floats", "vectors": f"array of {s.n}-float arrays",
     }
     return s.type_text or kinds[s.kind]
 
 
 def _rule_text(s: FieldSpec) -> str:
     parts = []
-    if s.kind in ("number", "vector", "matrix", "gain_matrix"):
+    if s.kind in ("number", "vector", "matrix", "gain_matrix", "numbers", "vectors"):
         parts.append("finite")
     if s.kind == "limits":
         parts.append("each > 0 or inf (no limit)")
     if s.rule is not None:
-        parts.append(("each " if s.kind in ("vector", "integers") else "") + s.rule.text)
+        parts.append(("each " if s.kind in ("vector", "integers", "numbers", "vectors") else "")
+                     + s.rule.text)
     if s.minimum is not None:
         parts.append(f">= {s.minimum}")
     if s.maximum is not None:
