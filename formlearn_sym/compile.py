@@ -354,7 +354,7 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
     The library holds three symbols that ``casadi.external`` picks up by name:
 
     ``network_rhs(x, p) -> x_dot``
-        The right-hand side.
+        The right-hand side (``network_rhs(x, p, t)`` for a time-dependent network).
     ``fwd1_network_rhs``
         Its exact forward derivative (AD), so the external can be differentiated
         (directional derivatives, Krylov solvers).
@@ -393,7 +393,10 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
     nj = jacobian if jacobian is not None else NewtonJacobian(network)
     x = ca.MX.sym("x", network.layout.size)
     p = ca.MX.sym("p", network.n_params)
-    rhs = ca.Function("network_rhs", [x, p], [network.rhs(x, p)], ["x", "p"], ["x_dot"])
+    # a time-dependent network (network.time_input) keeps its third input t
+    ins, names = ([x, p, ca.MX.sym("t")], ["x", "p", "t"]) if getattr(network, "time_input", False) \
+        else ([x, p], ["x", "p"])
+    rhs = ca.Function("network_rhs", ins, [network.rhs(*ins)], names, ["x_dot"])
     name = f"{network.scenario.name}_{network.mode}_rhs"
     loaded, info = _load([rhs, rhs.forward(1), nj.external()], name, flags, directory,
                          ["network_rhs"])

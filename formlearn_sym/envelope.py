@@ -81,7 +81,7 @@ def _cvodes_flag(message: str) -> str:
 
 def _fastest_state(f, x, p, lay):
     """(index, agent, label, |dx/dt|) of the state whose derivative is largest at x."""
-    rate = np.abs(np.asarray(f(x, p)).ravel())
+    rate = np.abs(np.asarray(f(x, p, *[0.0] * (f.n_in() - 2))).ravel())  # t = 0 if timed
     k = int(np.nanargmax(np.where(np.isfinite(rate), rate, np.inf)))
     agent, label = lay.describe(k)
     return k, agent, label, rate[k]
@@ -118,7 +118,10 @@ def diagnose_failure(network: Network, backend, x, p, t_start: float, chunk: flo
     except RuntimeError:
         return info
     xk = x
+    timed = getattr(network, "time_input", False) or getattr(network, "hold_period", None)
     for j in range(DIAGNOSIS_PIECES):
+        if timed:  # the time (and held noise) of this piece (network.params_at)
+            p = network.params_at(p, t_start + j * h)
         try:
             xn = np.asarray(fine(x0=xk, p=p)["xf"]).ravel()
         except RuntimeError:

@@ -20,7 +20,9 @@ failure diagnosis rely on):
   autonomous); it must not keep a reference to ``network`` (the backend caching it
   lives as long as the network).
 * **Call** ``integ(x0=x, p=p)`` with ``x`` the (n_states,) state at the chunk start and
-  ``p`` the (n_params,) parameters; returns ``{"xf": X}`` with ``X`` of shape
+  ``p`` the (n_params,) parameters (a time-dependent network, ``network.time_input``,
+  reads the chunk's start time from p and the integrator's time from the chunk start as
+  the right-hand side's third input ``t``); returns ``{"xf": X}`` with ``X`` of shape
   (n_states, n_out), column ``j`` the state at ``grid[j]``, column-major (Fortran-
   ordered, as CasADi returns it) and owned by the caller (not overwritten later).
 * **Statistics** ``integ.stats()``: a dict for the last call (per call, not
@@ -123,9 +125,16 @@ class CvodesIntegrator:
     def __init__(self, network, backend, grid: np.ndarray, settings):
         xs = ca.MX.sym("x", network.layout.size)
         ps = ca.MX.sym("p", network.n_params)
-        self.function = ca.integrator("formation", "cvodes",
-                                      {"x": xs, "p": ps, "ode": backend.rhs(xs, ps)},
-                                      0.0, grid, integrator_options(settings))
+        dae = {"x": xs, "p": ps}
+        if getattr(network, "time_input", False):
+            # a time-dependent network reads the integrator's own time t (from the chunk
+            # start; t0 is in p), so one integrator still serves every chunk
+            dae["t"] = ts = ca.MX.sym("t")
+            dae["ode"] = backend.rhs(xs, ps, ts)
+        else:
+            dae["ode"] = backend.rhs(xs, ps)
+        self.function = ca.integrator("formation", "cvodes", dae, 0.0, grid,
+                                      integrator_options(settings))
         self._call = BufferedCall(self.function)
 
     def __call__(self, *, x0: np.ndarray, p: np.ndarray) -> dict[str, np.ndarray]:

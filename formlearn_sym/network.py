@@ -37,6 +37,9 @@ from .lower.plant import plant_function, unknown_dynamics_function
 from .lower.rbf import nn_output, rbf_function
 from .scenario import Scenario
 from .sea.actuators import saturation_function
+from .sea.current import current_signal, plant_with_current_function
+from .sea.navigation import hold_index, noise_table
+from .sea.waves import wave_train
 from .upper.graph import Digraph
 from .upper.observer import leader_message, observer_function
 
@@ -145,12 +148,22 @@ class Network:
         ``network_outputs(x, p) -> (tau, z1, z2, WS, F, eta_ref)``, each 3×N (one column per
         agent); ``tau`` is the force the plant receives (saturated under thrust limits).
     n_params : int
-        Length of p (N·N_n·3 in experience mode, else 0).
+        Length of p: the sum of ``p_blocks`` (N·N_n·3 in experience mode, else 0, when no
+        at-sea option is on).
     kernels : dict
         The per-agent kernels the graph is composed of (:func:`kernel_functions`).
     upper, lower : casadi.Function
         The two blocks ``rhs`` is composed of (:func:`upper_function`,
         :func:`lower_function`); :mod:`formlearn_sym.newton` differentiates them.
+    p_blocks : tuple of (str, int)
+        The named blocks of p in order: ``W`` (experience mode: W̄), ``t0`` (the chunk's
+        start time, with a current or waves), ``nav`` (the held navigation noise, 6×N
+        column-major, with ``[navigation]``). Empty by default.
+    time_input : bool
+        True when the right-hand side depends on time (``[current]``, ``[waves]``): then
+        ``rhs`` and ``outputs`` take a third input ``t``, the integrator's own time from
+        the chunk start, and the graph uses t_abs = t0 + t. False (the default): every
+        signature is ``(x, p)``.
 
     A Network is the model only: it holds no solver state. Right-hand-side backends,
     Jacobians and integrators built for it live in :mod:`formlearn_sym.backend`.
@@ -165,6 +178,9 @@ class Network:
     kernels: dict = field(default_factory=dict, repr=False)
     upper: ca.Function | None = field(default=None, repr=False)
     lower: ca.Function | None = field(default=None, repr=False)
+    p_blocks: tuple = ()
+    time_input: bool = False
+    _noise: object = field(default=None, repr=False, compare=False)
 
     def initial_state(self, weights: np.ndarray | None = None) -> np.ndarray:
         """x(0): agents' η(0), ν(0), zero observers, leader χ0(0), weights (default zero)."""
@@ -179,12 +195,61 @@ class Network:
         return x
 
     def params(self, weights: np.ndarray | None = None) -> np.ndarray:
-        """p: W̄ of all agents packed (experience mode), else empty."""
-        if self.mode != "experience":
-            return np.zeros(0)
-        if weights is None:
+        """p: W̄ of all agents packed (experience mode); the time and noise blocks at t = 0."""
+        if self.mode == "experience" and weights is None:
             raise ValueError("experience mode needs weights (N, N_n, 3)")
-        return pack_weights(weights)
+        p = np.zeros(self.n_params)
+        if self.mode == "experience":
+            p[self.p_slice("W")] = pack_weights(weights)
+        return self.params_at(p, 0.0) if self.n_params else p
+
+    def p_slice(self, name: str) -> slice:
+        """Where the block ``name`` of :attr:`p_blocks` sits in p."""
+        off = 0
+        for bname, n in self.p_blocks:
+            if bname == name:
+                return slice(off, off + n)
+            off += n
+        raise KeyError(name)
+
+    def has_block(self, name: str) -> bool:
+        """True when p holds the block ``name``."""
+        return any(b == name for b, _ in self.p_blocks)
+
+    @property
+    def hold_period(self) -> float | None:
+        """1/f_s of the held navigation noise (an integration must stop at its edges), or None."""
+        return 1.0 / self.scenario.navigation.rate_hz if self.has_block("nav") else None
+
+    def noise_at(self, t) -> np.ndarray:
+        """The navigation noise held at absolute times ``t``: (len(t), 6·N), column-major
+        per time (agent i's six channels [x, y, ψ, u, v, r] at 6(i−1)..6i−1)."""
+        tt = np.atleast_1d(np.asarray(t, float))
+        nav = self.scenario.navigation
+        need = float(tt.max()) if tt.size else 0.0
+        tab = self._noise
+        if tab is None or tab.time[-1] < need:
+            # the streams are prefix-consistent: a longer table repeats the shorter one
+            horizon = max(2.0 * need, 100.0)
+            tab = self._noise = noise_table(nav, [a.id for a in self.scenario.agents], horizon)
+        k = np.clip(hold_index(tt, nav.rate_hz), 0, tab.time.size - 1)
+        return tab.values[k].reshape(tt.size, -1)
+
+    def params_at(self, p: np.ndarray, t) -> np.ndarray:
+        """p with its time and noise blocks set for absolute time(s) ``t``.
+
+        A scalar ``t`` gives (n_params,): t0 = t and the noise held at t (a chunk or
+        hold interval starting at t); an array gives (n_params, len(t)), one column per
+        time (the output map at recorded samples, evaluated with local time 0).
+        """
+        scalar = np.ndim(t) == 0
+        tt = np.atleast_1d(np.asarray(t, float))
+        P = np.tile(np.asarray(p, float).reshape(-1, 1), (1, tt.size))
+        if self.has_block("t0"):
+            P[self.p_slice("t0"), :] = tt[None, :]
+        if self.has_block("nav"):
+            P[self.p_slice("nav"), :] = self.noise_at(tt).T
+        return P[:, 0] if scalar else P
 
 
 def pack_weights(weights: np.ndarray) -> np.ndarray:
@@ -254,7 +319,7 @@ def observer_graph(scenario: Scenario, kern: dict[str, ca.Function], chi_hat, A_
 
 
 def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, ref, ref_dot,
-                ref_ddot) -> dict:
+                ref_ddot, t=None, noise=None) -> dict:
     """The lower layer (15)(16) and plants (1) of all agents as an MX graph.
 
     Parameters
@@ -267,36 +332,75 @@ def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, re
         [Ŵ_1 | … | Ŵ_N]; None puts the true F_i in place of ŴᵀS (oracle mode).
     ref, ref_dot, ref_ddot : MX (3×N)
         η̂_0^i and its first two derivatives from the observer.
+    t : MX (1) or None
+        Absolute time t_abs (s) for the current and the waves (``[current]``,
+        ``[waves]``); None evaluates them at t = 0 (the checks' frozen-time view).
+    noise : MX (6×N) or None
+        Navigation noise per agent, [n_η; n_ν] (``[navigation]``): the controller (16),
+        the regressor S and so z2 of law (17) read η + n_η and ν + n_ν; the plant and F
+        read the true state.
 
     Returns
     -------
     dict
         ``eta_dot``, ``nu_dot``, ``S``, ``tau`` (what the plant receives: sat(τ_cmd) with
-        the scenario's thrust limits, else τ_cmd), ``tau_cmd`` (the controller's (16)),
-        ``z1``, ``z2``, ``WS``, ``F`` (MX, one column per agent).
+        the scenario's thrust limits, else τ_cmd; the wave force is not included),
+        ``tau_cmd`` (the controller's (16)), ``z1``, ``z2`` (the controller's, from the
+        measurement), ``WS``, ``F`` (F_i(η, ν) of (14); in a current F_eff =
+        F(η, ν_r) − M ν̇_c, what the loop faces) (MX, one column per agent).
     """
     sc = scenario
     N, nn = sc.n_agents, sc.lattice.size
     g = sc.gains
-    S = kern["rbf"].map(N)(nu)
-    Fs = ca.horzcat(*[kern[f"F_{a.id}"](eta[:, k], nu[:, k]) for k, a in enumerate(sc.agents)])
+    eta_m, nu_m = (eta, nu) if noise is None else (eta + noise[0:3, :], nu + noise[3:6, :])
+    env = _environment(sc, kern, t)
+    S = kern["rbf"].map(N)(nu_m)
+    if env["v_c"] is None:
+        Fs = ca.horzcat(*[kern[f"F_{a.id}"](eta[:, k], nu[:, k]) for k, a in enumerate(sc.agents)])
+    else:  # F_eff of the plant in the current, formed without τ (no algebraic loop)
+        Fs = ca.horzcat(*[kern[f"plant_current_{a.id}"](eta[:, k], nu[:, k], ca.MX.zeros(3),
+                                                        env["v_c"], env["v_c_dot"])[3]
+                          for k, a in enumerate(sc.agents)])
     WS = Fs if W is None else nn_output_function(nn).map(N)(W, S)
     offsets = ca.DM(np.array([a.offset for a in sc.agents], float).T)
     Ms = _repeat([a.hydro.mass_matrix() for a in sc.agents])
     K1s = _repeat([g.K1] * N)
     K2s = _repeat([g.K2] * N)
     tau_cmd, z1, z2, _, _ = kern["controller_core"].map(N)(
-        eta, nu, ref, ref_dot, ref_ddot, offsets, WS, Ms, K1s, K2s)
+        eta_m, nu_m, ref, ref_dot, ref_ddot, offsets, WS, Ms, K1s, K2s)
     # the plant receives sat(τ); law (17) keeps training on z2 (no anti-windup). Without
     # finite limits no node is added: the graph is exactly the paper's.
     tau = _saturated(sc, tau_cmd) if sc.thrust_limited else tau_cmd
     eta_dots, nu_dots = [], []
     for k, a in enumerate(sc.agents):
-        ed, nd = kern[f"plant_{a.id}"](eta[:, k], nu[:, k], tau[:, k])
+        tau_k = tau[:, k] if env["tau_w"] is None else tau[:, k] + env["tau_w"]
+        if env["v_c"] is None:
+            ed, nd = kern[f"plant_{a.id}"](eta[:, k], nu[:, k], tau_k)
+        else:
+            ed, nd, _, _ = kern[f"plant_current_{a.id}"](eta[:, k], nu[:, k], tau_k,
+                                                         env["v_c"], env["v_c_dot"])
         eta_dots.append(ed)
         nu_dots.append(nd)
     return {"eta_dot": ca.horzcat(*eta_dots), "nu_dot": ca.horzcat(*nu_dots), "S": S,
             "tau": tau, "tau_cmd": tau_cmd, "z1": z1, "z2": z2, "WS": WS, "F": Fs}
+
+
+def _environment(scenario: Scenario, kern: dict[str, ca.Function], t) -> dict:
+    """The sea at absolute time ``t`` (None: t = 0): ``v_c``, ``v_c_dot`` (earth frame, m/s,
+    m/s², or None without a current) and ``tau_w`` (3, N, N, N·m, or None without waves)."""
+    t = ca.MX(0.0) if t is None else t
+    out = {"v_c": None, "v_c_dot": None, "tau_w": None}
+    if scenario.current.enabled:
+        out["v_c"], out["v_c_dot"] = kern["current"](t)
+    if scenario.waves.enabled:
+        out["tau_w"] = kern["wave_force"](t)
+    return out
+
+
+def current_horizon(scenario: Scenario) -> float:
+    """Span (s) the Gauss–Markov current is drawn over: twice the longer phase (beyond it
+    the spline holds its last value; the sinusoids and the constant part have no end)."""
+    return 2.0 * max(scenario.phases.learning_s, scenario.phases.experience_s)
 
 
 def _saturated(scenario: Scenario, tau_cmd):
@@ -329,20 +433,32 @@ def lower_function(scenario: Scenario, kern: dict[str, ca.Function],
                    weights: ca.Sparsity | None) -> ca.Function:
     """The lower layer (15)(16) and the plants (1) as one Function, the block the network calls.
 
-    ``network_lower(lower[6×N], refs[9×N], W[N_n×3N]) -> (lower_dot, S, tau, z1, z2, WS,
-    F)``; ``lower`` holds per agent [η_i, ν_i], ``refs`` the output of
-    :func:`upper_function`. ``weights`` None (oracle mode) drops the input ``W``.
+    ``network_lower(lower[6×N], refs[9×N], W[N_n×3N][, t][, noise[6×N]]) -> (lower_dot, S,
+    tau, z1, z2, WS, F)``; ``lower`` holds per agent [η_i, ν_i], ``refs`` the output of
+    :func:`upper_function`. ``weights`` None (oracle mode) drops the input ``W``; ``t``
+    (absolute time) is there only with a current or waves, ``noise`` only with
+    ``[navigation]`` (:func:`lower_graph`).
     """
     N = scenario.n_agents
     L = ca.MX.sym("lower", 6, N)
     R = ca.MX.sym("refs", 9, N)
     W = None if weights is None else ca.MX.sym("W", weights)
-    low = lower_graph(scenario, kern, L[0:3, :], L[3:6, :], W, R[0:3, :], R[3:6, :], R[6:9, :])
-    ins = [L, R] + ([] if W is None else [W])
+    ins, names = [L, R], ["lower", "refs"]
+    if W is not None:
+        ins, names = ins + [W], names + ["W"]
+    t = noise = None
+    if scenario.time_varying:
+        t = ca.MX.sym("t")
+        ins, names = ins + [t], names + ["t"]
+    if scenario.navigation.enabled:
+        noise = ca.MX.sym("noise", 6, N)
+        ins, names = ins + [noise], names + ["noise"]
+    low = lower_graph(scenario, kern, L[0:3, :], L[3:6, :], W, R[0:3, :], R[3:6, :], R[6:9, :],
+                      t, noise)
     outs = ["S", "tau", "z1", "z2", "WS", "F"]
     return ca.Function("network_lower", ins,
                        [ca.vertcat(low["eta_dot"], low["nu_dot"])] + [low[k] for k in outs],
-                       ["lower", "refs"] + ([] if W is None else ["W"]), ["lower_dot"] + outs)
+                       names, ["lower_dot"] + outs)
 
 
 __all__ += ["observer_graph", "lower_graph", "upper_function", "lower_function"]
@@ -352,7 +468,8 @@ def kernel_functions(scenario: Scenario, alpha_dot: str = "formula") -> dict[str
     """The per-agent SX kernels the network is composed of, by name.
 
     ``observer`` (3)(4), ``rbf`` S(ν) (15), ``controller_core`` (9)(10)(13)(16),
-    ``plant_<id>`` (1) and ``F_<id>`` (14). These are what :mod:`formlearn_sym.compile`
+    ``plant_<id>`` (1) and ``F_<id>`` (14); with ``[current]`` also ``plant_current_<id>``
+    and ``current(t) -> (v_c, v_c_dot)``, with ``[waves]`` ``wave_force(t) -> (tau_w)``. These are what :mod:`formlearn_sym.compile`
     turns into C; everything between them (sums over neighbours, ŴᵀS, the adaptation
     law 17) stays as MX matrix operations.
     """
@@ -365,6 +482,13 @@ def kernel_functions(scenario: Scenario, alpha_dot: str = "formula") -> dict[str
     for a in scenario.agents:
         out[f"plant_{a.id}"] = plant_function(a)
         out[f"F_{a.id}"] = unknown_dynamics_function(a)
+        if scenario.current.enabled:
+            out[f"plant_current_{a.id}"] = plant_with_current_function(a)
+    # the sea's realisations (seeded) are baked in: one per scenario
+    if scenario.current.enabled:
+        out["current"] = current_signal(scenario.current, current_horizon(scenario)).function()
+    if scenario.waves.enabled:
+        out["wave_force"] = wave_train(scenario.waves).function()
     return out
 
 
@@ -400,8 +524,15 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     g = sc.gains
 
     x = ca.MX.sym("x", lay.size)
-    n_params = N * nn * 3 if mode == "experience" else 0
+    blocks = (([("W", N * nn * 3)] if mode == "experience" else [])
+              + ([("t0", 1)] if sc.time_varying else [])
+              + ([("nav", 6 * N)] if sc.navigation.enabled else []))
+    n_params = sum(n for _, n in blocks)
     p = ca.MX.sym("p", n_params)
+    block = _blocks_of(p, blocks)
+    t = ca.MX.sym("t") if sc.time_varying else None
+    extra = ([block["t0"] + t] if t is not None else []) + \
+        ([ca.reshape(block["nav"], 6, N)] if "nav" in block else [])
 
     agent_states = ca.reshape(x[lay.n_weights: lay.leader.start], AGENT_BLOCK, N)
     chi0 = x[lay.leader]
@@ -413,11 +544,11 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     if mode == "learning":
         W = ca.reshape(x[: lay.n_weights], nn, 3 * N)
     elif mode == "experience":
-        W = ca.reshape(p, nn, 3 * N)
+        W = ca.reshape(block["W"], nn, 3 * N)
     else:
         W = None
     lower = lower_function(sc, kern, None if W is None else W.sparsity())
-    low = lower.call([agent_states[0:6, :], refs, *([] if W is None else [W])], True, False)
+    low = lower.call([agent_states[0:6, :], refs, *([] if W is None else [W]), *extra], True, False)
     l_dot, S, tau, z1, z2, WS, Fs = low
     ref = refs[0:3, :]
 
@@ -430,9 +561,20 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     parts += [ca.vec(ca.vertcat(l_dot, obs_dot)), chi0_dot]
     xdot = ca.vertcat(*parts)
 
-    rhs = ca.Function("network_rhs", [x, p], [xdot], ["x", "p"], ["x_dot"])
+    ins, names = ([x, p, t], ["x", "p", "t"]) if t is not None else ([x, p], ["x", "p"])
+    rhs = ca.Function("network_rhs", ins, [xdot], names, ["x_dot"])
     outputs = ca.Function(
-        "network_outputs", [x, p], [tau, z1, z2, WS, Fs, ref],
-        ["x", "p"], ["tau", "z1", "z2", "WS", "F", "eta_ref"],
+        "network_outputs", ins, [tau, z1, z2, WS, Fs, ref],
+        names, ["tau", "z1", "z2", "WS", "F", "eta_ref"],
     )
-    return Network(sc, mode, lay, rhs, outputs, n_params, kern, upper, lower)
+    return Network(sc, mode, lay, rhs, outputs, n_params, kern, upper, lower, tuple(blocks),
+                   t is not None)
+
+
+def _blocks_of(p, blocks) -> dict:
+    """The named blocks of the parameter vector ``p`` (MX), by :attr:`Network.p_blocks`."""
+    out, off = {}, 0
+    for name, n in blocks:
+        out[name] = p[off: off + n]
+        off += n
+    return out

@@ -80,6 +80,8 @@ class NewtonJacobian:
         self.n_params = network.n_params
         self.upper = network.upper
         self.lower = network.lower
+        self.p_blocks = tuple(network.p_blocks)
+        self.time_input = bool(network.time_input)
         self.lower_idx, self.obs_idx = _index_sets(network)
 
     @cached_property
@@ -103,23 +105,34 @@ class NewtonJacobian:
 
     @cached_property
     def lower_jac(self) -> ca.Function:
-        """``lower_jac(lower, refs[, W]) -> (J_ll, J_lr)``: the lower block, per agent 6×6 and 6×9.
+        """``lower_jac(lower, refs[, W][, t][, noise]) -> (J_ll, J_lr)``: the lower block,
+        per agent 6×6 and 6×9.
 
-        Block diagonal over agents, so AD needs 15 sweeps whatever N is.
+        Block diagonal over agents, so AD needs 15 sweeps whatever N is. The time t and
+        the held noise are inputs, not states: the block is exact at any (t, noise).
         """
         names = [self.lower.name_in(i) for i in range(self.lower.n_in())]
         L = ca.MX.sym("lower", self.lower.sparsity_in(0).numel())
         R = ca.MX.sym("refs", self.lower.sparsity_in(1).numel())
-        W = [ca.MX.sym("W", self.lower.sparsity_in(2))] if len(names) > 2 else []
+        rest = [ca.MX.sym(names[i], self.lower.sparsity_in(i)) for i in range(2, len(names))]
         # inlined, so the generated C holds no extra copy of the lower layer
         l_dot = ca.vec(self.lower.call([ca.reshape(L, self.lower.size_in(0)),
-                                        ca.reshape(R, self.lower.size_in(1)), *W], True, False)[0])
-        return ca.Function("lower_jac", [L, R, *W],
+                                        ca.reshape(R, self.lower.size_in(1)), *rest], True, False)[0])
+        return ca.Function("lower_jac", [L, R, *rest],
                            [ca.jacobian(l_dot, L), ca.jacobian(l_dot, R)], names,
                            ["J_ll", "J_lr"])
 
-    def __call__(self, x, p):
-        """The Newton-matrix Jacobian at state ``x``, params ``p`` (MX, n×n, pattern :attr:`sparsity`)."""
+    def _block(self, p, name: str):
+        off = 0
+        for bname, n in self.p_blocks:
+            if bname == name:
+                return p[off: off + n]
+            off += n
+        return None
+
+    def __call__(self, x, p, t=None):
+        """The Newton-matrix Jacobian at state ``x``, params ``p`` and the integrator's time
+        ``t`` (only for a time-dependent network) (MX, n×n, pattern :attr:`sparsity`)."""
         sc, lay = self.scenario, self.layout
         N, nn = sc.n_agents, sc.lattice.size
         nw = lay.n_weights
@@ -127,9 +140,13 @@ class NewtonJacobian:
         if self.mode == "learning":
             W = [ca.reshape(x[:nw], nn, 3 * N)]
         elif self.mode == "experience":
-            W = [ca.reshape(p, nn, 3 * N)]
+            W = [ca.reshape(self._block(p, "W"), nn, 3 * N)]
         else:
             W = []
+        if self.time_input:
+            W.append(self._block(p, "t0") + t)
+        if self._block(p, "nav") is not None:
+            W.append(ca.reshape(self._block(p, "nav"), 6, N))
         J_ll, J_lr = self.lower_jac(x[self.lower_idx], refs_now, *W)
         # the non-weight states are contiguous at the end of x: assemble their block with
         # small selectors, then put the weights' diagonal in front
@@ -174,25 +191,33 @@ class NewtonJacobian:
         nw = self.layout.n_weights
         return ca.diagcat(ca.Sparsity.diag(nw), self.rest_sparsity) if nw else self.rest_sparsity
 
-    def function(self, name: str = "newton_jacobian") -> ca.Function:
-        """``newton_jacobian(x, p) -> (J)`` as a named casadi.Function."""
+    def _inputs(self) -> tuple[list, list[str]]:
+        """The symbols and names of ``network_rhs``'s inputs: (x, p) or (x, p, t)."""
         x = ca.MX.sym("x", self.layout.size)
         p = ca.MX.sym("p", self.n_params)
-        return ca.Function(name, [x, p], [self(x, p)], ["x", "p"], ["J"])
+        if self.time_input:
+            return [x, p, ca.MX.sym("t")], ["x", "p", "t"]
+        return [x, p], ["x", "p"]
+
+    def function(self, name: str = "newton_jacobian") -> ca.Function:
+        """``newton_jacobian(x, p[, t]) -> (J)`` as a named casadi.Function."""
+        ins, names = self._inputs()
+        return ca.Function(name, ins, [self(*ins)], names, ["J"])
 
     def external(self) -> ca.Function:
         """The matrix in CasADi's Jacobian convention for ``network_rhs(x, p)``.
 
         ``jac_network_rhs(x, p, out_x_dot) -> (jac_x_dot_x, jac_x_dot_p)``: the symbol a
         ``casadi.external`` library exports, and the ``custom_jacobian`` of the VM
-        right-hand side. ∂/∂p is returned empty (CVODES does not use it).
+        right-hand side. ∂/∂p (and ∂/∂t of a time-dependent network,
+        ``jac_network_rhs(x, p, t, out_x_dot)``) is returned empty (CVODES does not use it).
         """
-        n, npar = self.layout.size, self.n_params
-        x = ca.MX.sym("x", n)
-        p = ca.MX.sym("p", npar)
-        return ca.Function("jac_network_rhs", [x, p, ca.MX.sym("out_x_dot", n)],
-                           [self(x, p), ca.MX(n, npar)],
-                           ["x", "p", "out_x_dot"], ["jac_x_dot_x", "jac_x_dot_p"])
+        n = self.layout.size
+        ins, names = self._inputs()
+        return ca.Function("jac_network_rhs", ins + [ca.MX.sym("out_x_dot", n)],
+                           [self(*ins)] + [ca.MX(n, v.numel()) for v in ins[1:]],
+                           names + ["out_x_dot"],
+                           ["jac_x_dot_x"] + [f"jac_x_dot_{k}" for k in names[1:]])
 
     def rhs_with_jacobian(self, rhs: ca.Function) -> ca.Function:
         """``rhs`` (the network's) whose Jacobian for CasADi and CVODES is this matrix.
@@ -201,9 +226,8 @@ class NewtonJacobian:
         (1,126 colours of AD sweeps; seconds at integrator creation, and a set-up every
         few BDF steps).
         """
-        x = ca.MX.sym("x", self.layout.size)
-        p = ca.MX.sym("p", self.n_params)
-        return ca.Function("network_rhs", [x, p], [rhs(x, p)], ["x", "p"], ["x_dot"],
+        ins, names = self._inputs()
+        return ca.Function("network_rhs", ins, [rhs(*ins)], names, ["x_dot"],
                            {"custom_jacobian": self.external(), "jac_penalty": 0})
 
 

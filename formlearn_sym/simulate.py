@@ -220,12 +220,13 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         backend = rhs_backend(network, dataclasses.replace(so, compile=False)
                               if so.method == "lowrank" else so, rhs)
         for _, _, grid in plan.chunks():  # built once per distinct grid, then cached
-            backend.integrator(network, grid, so)
+            if network.hold_period is None:  # held noise integrates hold period by period
+                backend.integrator(network, grid, so)
             backend.outputs(network, grid.size)
         create_s = time.perf_counter() - t_create
         run = _Run(network, backend, so, plan, Recorder(network, duration, window),
                    EnvelopeCheck(network), p, x)
-        run.recorder.record(np.array([0.0]), x[:, None], network.outputs(x=x, p=p))
+        run.recorder.record(np.array([0.0]), x[:, None], _outputs_at(network, x, p, 0.0))
         run.diagnosis = run.check(np.array([0.0]), x[:, None])
         run.status = "ok" if run.diagnosis is None else "diverged"
         stop.defer = True
@@ -289,25 +290,78 @@ def _integrate(run: _Run, stop: StopSignals, progress: bool | str) -> None:
                          else f"interrupted by {name}", "solver_stats": dict(run.totals)}
 
 
+def _outputs_at(net: Network, x: np.ndarray, p: np.ndarray, t: float) -> dict:
+    """``network.outputs`` at one state ``x`` at absolute time ``t``."""
+    if net.n_params:
+        p = net.params_at(p, t)
+    return net.outputs(x=x, p=p, t=0.0) if net.time_input else net.outputs(x=x, p=p)
+
+
+def _pieces(net: Network, t_start: float, grid: np.ndarray) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    """The integrations of one chunk: ``(start, local grid, output mask)``.
+
+    One piece (the chunk's own grid) unless the network holds a sampled input: then the
+    chunk is cut at every hold edge k/f_s so that CVODES never steps over one (the
+    edges are where the held values in p change; docs/at_sea.md measures why), and each
+    piece's grid is its output times and its end; the mask says which columns are outputs.
+    """
+    hp = net.hold_period
+    if hp is None:
+        return [(t_start, grid, np.ones(grid.size, bool))]
+    t_end = t_start + grid[-1]
+    k0, k1 = np.floor(t_start / hp + 1e-9) + 1, np.ceil(t_end / hp - 1e-9)
+    edges = hp * np.arange(k0, k1)
+    outs = t_start + grid
+    stops = np.union1d(np.round(outs, 9), np.round(edges, 9))
+    pieces, a = [], t_start
+    for b in stops:
+        if b <= a + 1e-9:
+            continue
+        pieces.append((a, np.array([b - a]), np.array([np.any(np.abs(outs - b) < 1e-9)])))
+        a = b
+    return pieces
+
+
 def _chunk(run: _Run, stop: StopSignals, t_start: float, length: float, grid: np.ndarray) -> None:
     """One chunk: integrate, count, check the envelope, record."""
     net, so, totals = run.network, run.settings, run.totals
-    integ = run.backend.integrator(net, grid, so)
-    try:
-        X = integ(x0=run.x, p=run.p)["xf"]
-    except RuntimeError as exc:
-        # a second signal inside the RHS, or a KeyboardInterrupt from a handler this run
-        # could not take over: CasADi reports CV_RHSFUNC_FAIL
-        if stop.received is not None or "KeyboardInterrupt" in str(exc):
-            raise SignalInterrupt(stop.received or signal.SIGINT) from None
-        _failed(run, integ.stats(), str(exc), t_start, length)
-        return
-    st = integ.stats()
-    for key in _COUNTERS:
-        totals[key] = totals.get(key, 0) + int(st.get(key, 0))
-    totals["rhs_wall_s"] = totals.get("rhs_wall_s", 0.0) + float(st.get("t_wall_daeF", 0.0))
+    cols = []
+    x = run.x
+    for a, g, mask in _pieces(net, t_start, grid):
+        integ = run.backend.integrator(net, g, so)
+        p = net.params_at(run.p, a) if net.n_params else run.p
+        try:
+            Xa = integ(x0=x, p=p)["xf"]
+        except RuntimeError as exc:
+            # a second signal inside the RHS, or a KeyboardInterrupt from a handler this run
+            # could not take over: CasADi reports CV_RHSFUNC_FAIL
+            if stop.received is not None or "KeyboardInterrupt" in str(exc):
+                raise SignalInterrupt(stop.received or signal.SIGINT) from None
+            if cols:  # keep what the pieces before reached
+                _record(run, np.asfortranarray(np.concatenate([c for c, _ in cols], axis=1)),
+                        np.concatenate([tt for _, tt in cols]))
+                if run.status != "ok":
+                    return
+            run.x = np.asarray(x, float).copy()
+            _failed(run, integ.stats(), str(exc), a, t_start + length - a, p)
+            return
+        st = integ.stats()
+        for key in _COUNTERS:
+            totals[key] = totals.get(key, 0) + int(st.get(key, 0))
+        totals["rhs_wall_s"] = totals.get("rhs_wall_s", 0.0) + float(st.get("t_wall_daeF", 0.0))
+        x = Xa[:, -1]
+        if mask.all():
+            cols.append((Xa, a + g))
+        elif mask.any():
+            cols.append((Xa[:, mask], a + g[mask]))
     run.n_done += 1
-    ts = t_start + grid
+    X = cols[0][0] if len(cols) == 1 else np.asfortranarray(np.concatenate([c for c, _ in cols], axis=1))
+    _record(run, X, t_start + grid)
+
+
+def _record(run: _Run, X: np.ndarray, ts: np.ndarray) -> None:
+    """Check the envelope on the samples (n_x, m) at times ``ts`` and record them."""
+    net, totals = run.network, run.totals
     diag = run.check(ts, X)
     if diag is not None:
         cut = int(np.searchsorted(ts, diag["time"]))
@@ -315,16 +369,19 @@ def _chunk(run: _Run, stop: StopSignals, t_start: float, length: float, grid: np
         run.diagnosis, run.status = diag, "diverged"
         diag["solver_stats"] = dict(totals)
     if ts.size:
-        outs = run.backend.outputs(net, ts.size)(x=X, p=np.tile(run.p[:, None], (1, ts.size)))
+        P = net.params_at(run.p, ts) if net.n_params else np.tile(run.p[:, None], (1, ts.size))
+        kw = {"t": np.zeros((1, ts.size))} if net.time_input else {}
+        outs = run.backend.outputs(net, ts.size)(x=X, p=P, **kw)
         run.recorder.record(ts, X, outs)
         run.x = X[:, -1].copy()
 
 
-def _failed(run: _Run, stats: dict, message: str, t_start: float, length: float) -> None:
+def _failed(run: _Run, stats: dict, message: str, t_start: float, length: float,
+            p: np.ndarray | None = None) -> None:
     """Record an integrator failure, located by :func:`~formlearn_sym.envelope.diagnose_failure`."""
     so = run.settings
-    d = diagnose_failure(run.network, run.backend, run.x, run.p, t_start, length, so, stats,
-                         message, run.check)
+    d = diagnose_failure(run.network, run.backend, run.x, run.p if p is None else p, t_start,
+                         length, so, stats, message, run.check)
     run.status = "failed" if d.get("state") is None else "diverged"
     # the stats of a failed call are often empty: add the settings and the totals of the
     # chunks that completed
