@@ -38,6 +38,9 @@ __all__ = [
     "deltas_are_finite_at_start",
     "lattice_contains_leader_orbit",
     "smooth_saturation_has_limits",
+    "sea_options_need_cvodes",
+    "navigation_is_held",
+    "navigation_rate_fits_output_step",
 ]
 
 #: Largest number of neurons over all agents (N × lattice size). Every neuron carries 3
@@ -226,6 +229,39 @@ def smooth_saturation_has_limits(sc: Scenario) -> None:
                                                 "(every limit is inf: nothing to smooth)")
 
 
+def _sea_sections(sc: Scenario) -> list[str]:
+    return [name for name in ("current", "waves", "navigation") if getattr(sc, name).enabled]
+
+
+def sea_options_need_cvodes(sc: Scenario) -> None:
+    """`solver.method = "lowrank"` (explicit DP5 in C) cannot read time or held inputs:
+    `[current]`, `[waves]` and `[navigation]` need `bdf` or `adams`."""
+    on = _sea_sections(sc)
+    if sc.solver.method == "lowrank" and on:
+        raise ScenarioError("solver.method", f'"lowrank" cannot take the time or held inputs of '
+                            f'{", ".join(f"[{s}]" for s in on)}; use "bdf" or "adams"')
+
+
+def navigation_is_held(sc: Scenario) -> None:
+    """The simulation holds the navigation samples: `navigation.interpolation = "linear"` is
+    a building block of `formlearn_sym.sea.navigation` only."""
+    if sc.navigation.enabled and sc.navigation.interpolation != "hold":
+        raise ScenarioError("navigation.interpolation", 'the simulation holds the samples between '
+                            'navigation updates: only "hold" is wired (see docs/at_sea.md)')
+
+
+def navigation_rate_fits_output_step(sc: Scenario) -> None:
+    """`solver.output_dt` must be a whole number of navigation periods 1/`rate_hz`, or one
+    period a whole number of output steps (the run stops at every hold edge)."""
+    if not sc.navigation.enabled:
+        return
+    h, dt = 1.0 / sc.navigation.rate_hz, sc.solver.output_dt
+    m = max(dt / h, h / dt)
+    if abs(m - round(m)) > 1e-9 * m:
+        raise ScenarioError("navigation.rate_hz", f"1/rate_hz = {h:g} s and solver.output_dt = "
+                            f"{dt:g} s must be whole multiples of one another")
+
+
 #: The cross-field rules in the order they are checked (the first broken one is reported).
 RULES: tuple[Callable[[Scenario], None], ...] = (
     mass_matrices_are_spd,
@@ -240,6 +276,9 @@ RULES: tuple[Callable[[Scenario], None], ...] = (
     deltas_are_finite_at_start,
     lattice_contains_leader_orbit,
     smooth_saturation_has_limits,
+    sea_options_need_cvodes,
+    navigation_is_held,
+    navigation_rate_fits_output_step,
 )
 
 
