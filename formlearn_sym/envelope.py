@@ -50,7 +50,7 @@ class EnvelopeCheck:
     def __call__(self, ts: np.ndarray, X: np.ndarray) -> dict | None:
         lay, centre, nu_limit = self.layout, self.centre, self.nu_limit
         bad = ~np.isfinite(X) | (np.abs(X) > self.max_abs)
-        agents = X[lay.n_weights: lay.leader.start].reshape(self.N, AGENT_BLOCK, -1)
+        agents = X[lay.n_weights: lay.agents_stop].reshape(self.N, AGENT_BLOCK, -1)
         nu_dev = np.abs(agents[:, 3:6, :] - centre[None, :, None]) > nu_limit[None, :, None]
         cols = np.where(bad.any(axis=0) | nu_dev.any(axis=(0, 1)))[0]
         if cols.size == 0:

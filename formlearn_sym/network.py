@@ -2,10 +2,14 @@
 
 State layout (documented, stable; :class:`StateLayout` gives the slices):
 
-    x = [ vec Ŵ_1 … vec Ŵ_N  |  agent_1 … agent_N  |  χ0 ]
-          N·N_n·3 weights       48 each              6
+    x = [ vec Ŵ_1 … vec Ŵ_N  |  agent_1 … agent_N  |  extra_1 … extra_N  |  χ0 ]
+          N·N_n·3 weights       48 each              0 by default           6
 
     agent_i = [ η_i (3), ν_i (3), χ̂_0^i (6), vec Â_0^i (36, column-major) ]
+
+``extra_i`` holds the actuator states τ_act (3, with ``actuators.rate_max``) and the
+anti-windup states ξ1, ξ2 (6, with ``actuators.anti_windup``) of agent i; it is empty
+unless those options are on, so the default layout is the paper's.
 
 The weights come **first** on purpose: CasADi's ``csparse`` factorizes in the given
 order, and the Newton matrix of a BDF step is an arrowhead (weights couple only to
@@ -36,7 +40,7 @@ from .lower.controller import controller_core_function
 from .lower.plant import plant_function, unknown_dynamics_function
 from .lower.rbf import nn_output, rbf_function
 from .scenario import Scenario
-from .sea.actuators import saturation_function
+from .sea.actuators import actuator_function, anti_windup_function, saturation_function
 from .sea.current import current_signal, plant_with_current_function
 from .sea.navigation import hold_index, noise_table
 from .sea.waves import wave_train
@@ -74,6 +78,28 @@ class StateLayout:
     n_agents: int
     n_neurons: int
     with_weights: bool = True
+    extra_fields: tuple = ()
+
+    @property
+    def n_extra(self) -> int:
+        """Extra lower-layer states per agent (``extra_fields``: τ_act, ξ1, ξ2; 0 by default)."""
+        return sum(n for _, n in self.extra_fields)
+
+    @property
+    def agents_stop(self) -> int:
+        """End of the agents' 48-state blocks (the extra blocks, then χ0, follow)."""
+        return self.n_weights + self.n_agents * AGENT_BLOCK
+
+    def extra(self, i: int, name: str | None = None) -> slice:
+        """The extra states of agent i (1-based), or only the field ``name`` of them."""
+        s = self.agents_stop + (i - 1) * self.n_extra
+        if name is None:
+            return slice(s, s + self.n_extra)
+        for fname, n in self.extra_fields:
+            if fname == name:
+                return slice(s, s + n)
+            s += n
+        raise KeyError(name)
 
     @property
     def n_weights(self) -> int:
@@ -83,7 +109,7 @@ class StateLayout:
     @property
     def size(self) -> int:
         """Total number of states."""
-        return self.n_weights + self.n_agents * AGENT_BLOCK + 6
+        return self.n_weights + self.n_agents * (AGENT_BLOCK + self.n_extra) + 6
 
     def weights(self, i: int) -> slice:
         """vec Ŵ_i (column-major N_n×3) of agent i (1-based)."""
@@ -115,6 +141,12 @@ class StateLayout:
         """(agent id or None for the leader, readable state name) of state index k."""
         if k >= self.leader.start:
             return None, f"leader chi0[{k - self.leader.start}]"
+        if k >= self.agents_stop:
+            i, r = divmod(k - self.agents_stop, self.n_extra)
+            for fname, n in self.extra_fields:
+                if r < n:
+                    return i + 1, f"{fname}[{r}]"
+                r -= n
         if k < self.n_weights:
             nn3 = self.n_neurons * 3
             i, r = divmod(k, nn3)
@@ -319,7 +351,7 @@ def observer_graph(scenario: Scenario, kern: dict[str, ca.Function], chi_hat, A_
 
 
 def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, ref, ref_dot,
-                ref_ddot, t=None, noise=None) -> dict:
+                ref_ddot, t=None, noise=None, tau_act=None, xi=None) -> dict:
     """The lower layer (15)(16) and plants (1) of all agents as an MX graph.
 
     Parameters
@@ -339,6 +371,13 @@ def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, re
         Navigation noise per agent, [n_η; n_ν] (``[navigation]``): the controller (16),
         the regressor S and so z2 of law (17) read η + n_η and ν + n_ν; the plant and F
         read the true state.
+    tau_act : MX (3×N) or None
+        Delivered force of the rate-limited thrusters (``actuators.rate_max``): the plant
+        receives it, and ``act_dot`` is its rate (:func:`~formlearn_sym.sea.actuators.
+        actuator_rate`). None: the plant receives sat(τ_cmd) at once.
+    xi : MX (6×N) or None
+        [ξ1; ξ2] of the anti-windup system (``actuators.anti_windup``); ``xi_dot`` its
+        rates and ``z2_train`` = z2 − ξ2 the training error of (17). None: z2 trains.
 
     Returns
     -------
@@ -371,6 +410,19 @@ def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, re
     # the plant receives sat(τ); law (17) keeps training on z2 (no anti-windup). Without
     # finite limits no node is added: the graph is exactly the paper's.
     tau = _saturated(sc, tau_cmd) if sc.thrust_limited else tau_cmd
+    extra = {}
+    if tau_act is not None:  # the thrusters deliver their state; the command drives its rate
+        act = actuator_function(sc.actuators.smooth).map(N)
+        extra["act_dot"], _ = act(tau_cmd, tau_act, ca.DM(sc.thrust_limits().T),
+                                  ca.DM(np.tile(np.asarray(sc.actuators.rate_max, float)[:, None], (1, N))),
+                                  sc.actuators.time_constant_s)
+        tau = tau_act
+    extra["z2_train"] = z2
+    if xi is not None:  # Δτ = delivered − commanded; ψ and z2 are the controller's (measured)
+        aw = anti_windup_function().map(N)
+        xi1_dot, xi2_dot, extra["z2_train"] = aw(eta_m[2, :], xi[0:3, :], xi[3:6, :], tau - tau_cmd,
+                                                 z2, Ms, K1s, K2s)
+        extra["xi_dot"] = ca.vertcat(xi1_dot, xi2_dot)
     eta_dots, nu_dots = [], []
     for k, a in enumerate(sc.agents):
         tau_k = tau[:, k] if env["tau_w"] is None else tau[:, k] + env["tau_w"]
@@ -382,7 +434,7 @@ def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, re
         eta_dots.append(ed)
         nu_dots.append(nd)
     return {"eta_dot": ca.horzcat(*eta_dots), "nu_dot": ca.horzcat(*nu_dots), "S": S,
-            "tau": tau, "tau_cmd": tau_cmd, "z1": z1, "z2": z2, "WS": WS, "F": Fs}
+            "tau": tau, "tau_cmd": tau_cmd, "z1": z1, "z2": z2, "WS": WS, "F": Fs, **extra}
 
 
 def _environment(scenario: Scenario, kern: dict[str, ca.Function], t) -> dict:
@@ -440,10 +492,16 @@ def lower_function(scenario: Scenario, kern: dict[str, ca.Function],
     ``[navigation]`` (:func:`lower_graph`).
     """
     N = scenario.n_agents
-    L = ca.MX.sym("lower", 6, N)
+    fields_ = extra_fields(scenario)
+    n_ex = sum(n for _, n in fields_)
+    L = ca.MX.sym("lower", 6 + n_ex, N)
     R = ca.MX.sym("refs", 9, N)
     W = None if weights is None else ca.MX.sym("W", weights)
     ins, names = [L, R], ["lower", "refs"]
+    off, ex = 6, {}
+    for fname, n in fields_:
+        ex[fname] = L[off: off + n, :]
+        off += n
     if W is not None:
         ins, names = ins + [W], names + ["W"]
     t = noise = None
@@ -453,15 +511,28 @@ def lower_function(scenario: Scenario, kern: dict[str, ca.Function],
     if scenario.navigation.enabled:
         noise = ca.MX.sym("noise", 6, N)
         ins, names = ins + [noise], names + ["noise"]
+    xi = ca.vertcat(ex["xi1"], ex["xi2"]) if "xi1" in ex else None
     low = lower_graph(scenario, kern, L[0:3, :], L[3:6, :], W, R[0:3, :], R[3:6, :], R[6:9, :],
-                      t, noise)
-    outs = ["S", "tau", "z1", "z2", "WS", "F"]
-    return ca.Function("network_lower", ins,
-                       [ca.vertcat(low["eta_dot"], low["nu_dot"])] + [low[k] for k in outs],
+                      t, noise, ex.get("tau_act"), xi)
+    outs = ["S", "tau", "z1", "z2", "WS", "F", "z2_train"]
+    rates = [low["eta_dot"], low["nu_dot"]] + ([low["act_dot"]] if "tau_act" in ex else []) \
+        + ([low["xi_dot"]] if xi is not None else [])
+    return ca.Function("network_lower", ins, [ca.vertcat(*rates)] + [low[k] for k in outs],
                        names, ["lower_dot"] + outs)
 
 
-__all__ += ["observer_graph", "lower_graph", "upper_function", "lower_function"]
+def extra_fields(scenario: Scenario) -> tuple[tuple[str, int], ...]:
+    """The extra lower-layer states per agent the scenario's options add, in order:
+    ``tau_act`` (3, ``actuators.rate_max``), ``xi1``, ``xi2`` (3 each,
+    ``actuators.anti_windup``); empty by default."""
+    out = (("tau_act", 3),) if scenario.rate_limited else ()
+    if scenario.actuators.anti_windup:
+        out += (("xi1", 3), ("xi2", 3))
+    return out
+
+
+__all__ += ["observer_graph", "lower_graph", "upper_function", "lower_function", "extra_fields",
+            "current_horizon"]
 
 
 def kernel_functions(scenario: Scenario, alpha_dot: str = "formula") -> dict[str, ca.Function]:
@@ -520,7 +591,7 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     N, nn = sc.n_agents, sc.lattice.size
     kern = kernels if kernels is not None else kernel_functions(sc, alpha_dot)
     Digraph(N, sc.edges)  # validates the edges before anything is built
-    lay = StateLayout(N, nn, with_weights=(mode == "learning"))
+    lay = StateLayout(N, nn, with_weights=(mode == "learning"), extra_fields=extra_fields(sc))
     g = sc.gains
 
     x = ca.MX.sym("x", lay.size)
@@ -534,7 +605,8 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     extra = ([block["t0"] + t] if t is not None else []) + \
         ([ca.reshape(block["nav"], 6, N)] if "nav" in block else [])
 
-    agent_states = ca.reshape(x[lay.n_weights: lay.leader.start], AGENT_BLOCK, N)
+    agent_states = ca.reshape(x[lay.n_weights: lay.agents_stop], AGENT_BLOCK, N)
+    extra_states = ca.reshape(x[lay.agents_stop: lay.leader.start], lay.n_extra, N)
     chi0 = x[lay.leader]
     upper = upper_function(sc, kern)
     # inlined: the rhs graph is the blocks' own graph (no call nodes, so the generated C
@@ -548,17 +620,21 @@ def build_network(scenario: Scenario, mode: str = "learning", alpha_dot: str = "
     else:
         W = None
     lower = lower_function(sc, kern, None if W is None else W.sparsity())
-    low = lower.call([agent_states[0:6, :], refs, *([] if W is None else [W]), *extra], True, False)
-    l_dot, S, tau, z1, z2, WS, Fs = low
+    lower_in = agent_states[0:6, :] if not lay.n_extra else ca.vertcat(agent_states[0:6, :], extra_states)
+    low = lower.call([lower_in, refs, *([] if W is None else [W]), *extra], True, False)
+    l_dot, S, tau, z1, z2, WS, Fs, z2_train = low
     ref = refs[0:3, :]
 
     parts = []
     if mode == "learning":
         # eq. (17) for all agents at once: Ŵ̇_i = −Γ (S_i z2_iᵀ + σ Ŵ_i)
         adapt = adaptation_function(nn).map(N)
-        W_dot = adapt(S, z2, W, ca.DM([g.Gamma] * N).T, ca.DM([g.sigma] * N).T)
+        W_dot = adapt(S, z2_train, W, ca.DM([g.Gamma] * N).T, ca.DM([g.sigma] * N).T)
         parts.append(ca.vec(W_dot))
-    parts += [ca.vec(ca.vertcat(l_dot, obs_dot)), chi0_dot]
+    parts.append(ca.vec(ca.vertcat(l_dot[0:6, :], obs_dot)))
+    if lay.n_extra:
+        parts.append(ca.vec(l_dot[6:, :]))
+    parts.append(chi0_dot)
     xdot = ca.vertcat(*parts)
 
     ins, names = ([x, p, t], ["x", "p", "t"]) if t is not None else ([x, p], ["x", "p"])

@@ -47,12 +47,13 @@ __all__ = ["NewtonJacobian", "newton_jacobian", "newton_jacobian_function", "new
 
 
 def _index_sets(network: Network) -> tuple[list[int], list[int]]:
-    """(lower, observer) state indices in x: per agent [η, ν] and [χ̂, vec Â], then χ0."""
+    """(lower, observer) state indices in x: per agent [η, ν, extra] and [χ̂, vec Â], then χ0."""
     lay = network.layout
     lower, obs = [], []
     for i in range(1, network.scenario.n_agents + 1):
         a = lay.agent(i).start
-        lower += list(range(a, a + 6))
+        e = lay.extra(i)
+        lower += list(range(a, a + 6)) + list(range(e.start, e.stop))  # [η, ν, extra states]
         obs += list(range(a + 6, a + AGENT_BLOCK))
     obs += list(range(lay.leader.start, lay.leader.stop))
     return lower, obs
@@ -174,8 +175,9 @@ class NewtonJacobian:
         rows += [obs_idx[k] for k in r]
         cols += [obs_idx[k] for k in c]
         r, c = self.observer.sparsity_out("J_ro").get_triplet()
+        w = 6 + lay.n_extra
         for i in range(N):
-            li = lower_idx[6 * i: 6 * i + 6]
+            li = lower_idx[w * i: w * i + w]
             # each agent's lower rows see all of its own lower states ...
             rows += [a for a in li for _ in li]
             cols += [b for _ in li for b in li]

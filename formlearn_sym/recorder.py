@@ -83,7 +83,7 @@ class Recorder:
         lay, N, st = self.layout, self.N, self.store
         m = ts.size
         XT = X.T
-        agents = XT[:, lay.n_weights: lay.leader.start].reshape(m, N, AGENT_BLOCK)
+        agents = XT[:, lay.n_weights: lay.agents_stop].reshape(m, N, AGENT_BLOCK)
         st["time"].append(ts)
         st["eta"].append(agents[:, :, 0:3].copy())
         st["nu"].append(agents[:, :, 3:6].copy())

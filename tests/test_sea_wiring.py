@@ -16,6 +16,7 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from formlearn_sym.backend import rhs_backend
+from formlearn_sym.lower.rbf import rbf_function
 from formlearn_sym.lower.plant import plant_function, unknown_dynamics_function
 from formlearn_sym.network import build_network
 from formlearn_sym.newton import newton_jacobian_function
@@ -234,3 +235,101 @@ def test_noisy_run_stops_at_every_hold_edge(scaled):
     assert_allclose(res.time, 0.2 * np.arange(6), rtol=0, atol=1e-12)  # t_start + grid (round-off)
     again = simulate(build_network(sc), 1.0)
     assert_array_equal(again.final_state, res.final_state)   # seeded: bit for bit
+
+
+# ----------------------------------------------------------------------------- rate limits, anti-windup
+
+TAU_MAX = [20.0, 150.0, 25.0]
+RATE = {"actuators.tau_max": TAU_MAX, "actuators.rate_max": [200.0, 1000.0, 100.0],
+        "actuators.time_constant_s": 0.2}
+
+
+def _with_extra(L, extra_rows, seed=9):
+    rng = np.random.default_rng(seed)
+    return np.vstack([L, rng.normal(0, 10, (extra_rows, L.shape[1]))])
+
+
+def test_rate_limited_thrusters(scaled):
+    net = build_network(scaled.with_updates(RATE), "learning")
+    clamp = build_network(scaled.with_updates({"actuators.tau_max": TAU_MAX}), "learning")
+    assert net.layout.extra_fields == (("tau_act", 3),)
+    assert net.layout.size == clamp.layout.size + 3 * scaled.n_agents
+    L, R, W = _lower_point(net)
+    La = _with_extra(L, 3)
+    out = _lower(net, La, R, W)
+    sat = _lower(clamp, L, R, W)["tau"]          # sat(τ_cmd) of the same controller
+    tau_act = La[6:9, :]
+    rho = np.array(RATE["actuators.rate_max"])[:, None]
+    expected = np.clip((sat - tau_act) / 0.2, -rho, rho)    # τ̇_act by hand
+    assert_allclose(out["lower_dot"][6:9, :], expected, rtol=1e-13, atol=1e-12)
+    assert np.any(np.abs(expected) == rho)                  # some axis is rate-limited here
+    assert_allclose(out["tau"], tau_act, rtol=0, atol=0)    # the plant receives τ_act
+    for k, a in enumerate(scaled.agents):
+        _, nd = plant_function(a)(L[0:3, k], L[3:6, k], tau_act[:, k])
+        assert_allclose(out["lower_dot"][3:6, k], _flat(nd), rtol=1e-13, atol=1e-12)
+
+
+def test_anti_windup_system_and_training_error(scaled):
+    aw = {"actuators.tau_max": TAU_MAX, "actuators.anti_windup": True}
+    net = build_network(scaled.with_updates(aw), "learning")
+    free = build_network(scaled, "learning")
+    assert net.layout.extra_fields == (("xi1", 3), ("xi2", 3))
+    L, R, W = _lower_point(net)
+    La = _with_extra(L, 6)
+    out = _lower(net, La, R, W)
+    ref = _lower(free, L, R, W)                  # τ_cmd and z2 of the unlimited controller
+    tau_cmd, z2 = ref["tau"], ref["z2"]
+    dtau = np.clip(tau_cmd, -np.array(TAU_MAX)[:, None], np.array(TAU_MAX)[:, None]) - tau_cmd
+    assert np.any(dtau != 0)
+    g = scaled.gains
+    for k, a in enumerate(scaled.agents):
+        xi1, xi2, psi = La[6:9, k], La[9:12, k], L[2, k]
+        M = a.hydro.mass_matrix()
+        xi1_dot = -np.asarray(g.K1) @ xi1 + _J(psi) @ xi2
+        xi2_dot = np.linalg.solve(M, -_J(psi).T @ xi1 - np.asarray(g.K2) @ xi2 + dtau[:, k])
+        assert_allclose(out["lower_dot"][6:9, k], xi1_dot, rtol=1e-12, atol=1e-10)
+        assert_allclose(out["lower_dot"][9:12, k], xi2_dot, rtol=1e-12, atol=1e-10)
+        assert_allclose(out["z2_train"][:, k], z2[:, k] - xi2, rtol=1e-13, atol=1e-13)
+        assert_allclose(out["z2"][:, k], z2[:, k], rtol=1e-13, atol=1e-13)  # recorded z2 unchanged
+    # (17) trains on z2 − ξ2: Ŵ̇_i = −Γ (S_i (z2 − ξ2)ᵀ + σ Ŵ_i), by hand on agent 1
+    x = net.initial_state()
+    lay = net.layout
+    x[: lay.n_weights] = np.random.default_rng(2).normal(0, 0.05, lay.n_weights)
+    x[lay.extra(1, "xi2")] = [0.3, -0.2, 0.05]
+    xd = _flat(net.rhs(x, net.params()))
+    outs = net.outputs(x=x, p=net.params())
+    S1 = _flat(rbf_function(scaled.lattice)(x[lay.field(1, "nu")]))
+    W1 = x[lay.weights(1)].reshape(scaled.lattice.size, 3, order="F")
+    zbar = np.asarray(outs["z2"])[:, 0] - np.array([0.3, -0.2, 0.05])  # agent 1, measured z2 − ξ2
+    expected = -g.Gamma * (np.outer(S1, zbar) + g.sigma * W1)
+    assert_allclose(xd[lay.weights(1)], expected.ravel(order="F"), rtol=1e-10, atol=1e-12)
+
+
+def test_default_layout_has_no_extra_states(scaled):
+    net = build_network(scaled)
+    assert net.layout.extra_fields == () and net.layout.agents_stop == net.layout.leader.start
+
+
+@pytest.mark.parametrize("seed", [1])
+def test_newton_jacobian_is_exact_with_actuator_states(scaled, seed):
+    net = build_network(scaled.with_updates({**RATE, "actuators.anti_windup": True}), "learning")
+    x = net.initial_state() + 0.2 * np.random.default_rng(seed).normal(size=net.layout.size)
+    p = net.params()
+    lay = net.layout
+    nw, n = lay.n_weights, lay.size
+    xa, xw = ca.MX.sym("xa", n - nw), ca.MX.sym("xw", nw)
+    ref = ca.Function("ref", [xa, xw], [ca.jacobian(net.rhs(ca.vertcat(xw, xa), p)[nw:], xa)])
+    ref = np.asarray(ref(x[nw:], x[:nw]).full())
+    J = ca.DM(newton_jacobian_function(net)(x, p))
+    # AD of the same graph (τ_act's −1/T_a or 0, ξ's linear block, ∂ξ̇2/∂(η, ν) through Δτ)
+    assert_allclose(J[nw:, nw:].full(), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+    assert J[nw:, nw:].nnz() == newton_jacobian_function(net).sparsity_out(0).nnz() - nw
+
+
+def test_short_runs_with_every_option(scaled):
+    """Every option together integrates (BDF on the VM) and keeps the applied force in its limits."""
+    sc = scaled.with_updates({**SETTINGS, **RATE, "actuators.anti_windup": True, **WAVES, **NOISE,
+                              "current.velocity": list(V_C)})
+    res = simulate(build_network(sc), 1.0)
+    assert res.ok, res.diagnosis
+    assert np.all(np.abs(res.tau) <= np.array(TAU_MAX) + 1e-9)

@@ -369,11 +369,28 @@ class ActuatorSettings:
         limit on that axis.
     smooth : bool
         Saturate with τ_max tanh(τ/τ_max) instead of the clamp min(max(τ, −τ_max), τ_max).
+    rate_max : Vec3
+        Slew-rate limits ρ_max (N/s, N/s, N·m/s); any finite entry gives every agent three
+        actuator states τ_act with τ̇_act = clamp((sat(τ_cmd) − τ_act)/T_a, ±ρ_max) and
+        τ = τ_act (:func:`formlearn_sym.sea.actuators.actuator_rate`). Default: none.
+    time_constant_s : float
+        T_a (s) of that lag; default 0.1.
+    anti_windup : bool
+        Add the auxiliary system ξ̇1 = −K1 ξ1 + J ξ2, M ξ̇2 = −Jᵀ ξ1 − K2 ξ2 + Δτ (six states
+        per agent) and train (17) on z2 − ξ2 (docs/at_sea.md). Default false: the paper's law.
     """
 
     tau_max: Vec3 = limits(3, _NO_LIMIT, unit="N, N, N m",
                            doc="Thrust limits |τ_k| ≤ τ_max,k (X, Y, N) of every agent; inf: no limit.")
     smooth: bool = boolean(False, doc="Smooth saturation τ_max tanh(τ/τ_max) instead of the clamp.")
+    rate_max: Vec3 = limits(3, _NO_LIMIT, unit="N/s, N/s, N m/s", omit_default=True,
+                            doc="Slew-rate limits of the delivered force; finite: 3 actuator states "
+                                "per agent (a lag T_a whose rate is clamped).")
+    time_constant_s: float = number(0.1, unit="s", rule=POSITIVE, omit_default=True,
+                                    doc="Actuator lag T_a of the rate-limited thrusters.")
+    anti_windup: bool = boolean(False, omit_default=True,
+                                doc="Train (17) on z2 − ξ2 of the auxiliary system (6 states per "
+                                    "agent); needs a finite tau_max or rate_max.")
 
 
 @dataclass(frozen=True)
@@ -431,6 +448,11 @@ class Scenario:
         given, else ``actuators.tau_max``; ``inf`` where unlimited."""
         return np.array([a.tau_max if a.tau_max is not None else self.actuators.tau_max
                          for a in self.agents], float).reshape(self.n_agents, 3)
+
+    @property
+    def rate_limited(self) -> bool:
+        """True when the thrusters have a finite slew-rate limit (actuator states)."""
+        return bool(np.isfinite(self.actuators.rate_max).any())
 
     @property
     def time_varying(self) -> bool:

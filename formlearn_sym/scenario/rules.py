@@ -38,6 +38,7 @@ __all__ = [
     "deltas_are_finite_at_start",
     "lattice_contains_leader_orbit",
     "smooth_saturation_has_limits",
+    "anti_windup_has_saturation",
     "sea_options_need_cvodes",
     "navigation_is_held",
     "navigation_rate_fits_output_step",
@@ -229,17 +230,29 @@ def smooth_saturation_has_limits(sc: Scenario) -> None:
                                                 "(every limit is inf: nothing to smooth)")
 
 
+def anti_windup_has_saturation(sc: Scenario) -> None:
+    """`actuators.anti_windup` needs a finite thrust or rate limit (else Δτ = 0)."""
+    if sc.actuators.anti_windup and not (sc.thrust_limited or sc.rate_limited):
+        raise ScenarioError("actuators.anti_windup", "needs a finite actuators.tau_max, agents[].tau_max "
+                                                     "or actuators.rate_max (nothing saturates)")
+
+
 def _sea_sections(sc: Scenario) -> list[str]:
     return [name for name in ("current", "waves", "navigation") if getattr(sc, name).enabled]
 
 
 def sea_options_need_cvodes(sc: Scenario) -> None:
-    """`solver.method = "lowrank"` (explicit DP5 in C) cannot read time or held inputs:
-    `[current]`, `[waves]` and `[navigation]` need `bdf` or `adams`."""
+    """`solver.method = "lowrank"` (explicit DP5 in C) cannot read time, held inputs or extra
+    per-agent states: `[current]`, `[waves]`, `[navigation]`, `actuators.rate_max` and
+    `actuators.anti_windup` need `bdf` or `adams`."""
     on = _sea_sections(sc)
+    if sc.rate_limited:
+        on.append("actuators.rate_max")
+    if sc.actuators.anti_windup:
+        on.append("actuators.anti_windup")
     if sc.solver.method == "lowrank" and on:
         raise ScenarioError("solver.method", f'"lowrank" cannot take the time or held inputs of '
-                            f'{", ".join(f"[{s}]" for s in on)}; use "bdf" or "adams"')
+                            f'{", ".join(s if "." in s else f"[{s}]" for s in on)}; use "bdf" or "adams"')
 
 
 def navigation_is_held(sc: Scenario) -> None:
@@ -276,6 +289,7 @@ RULES: tuple[Callable[[Scenario], None], ...] = (
     deltas_are_finite_at_start,
     lattice_contains_leader_orbit,
     smooth_saturation_has_limits,
+    anti_windup_has_saturation,
     sea_options_need_cvodes,
     navigation_is_held,
     navigation_rate_fits_output_step,
