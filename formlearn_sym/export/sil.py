@@ -25,7 +25,10 @@ import numpy as np
 from scipy.linalg import expm
 
 from ..lower.plant import plant_function
-from ..network import build_network
+from ..network import build_network, current_horizon
+from ..sea.current import current_signal, plant_with_current_function
+from ..sea.navigation import noise_table
+from ..sea.waves import wave_train
 from ..scenario import Scenario
 from ..upper.graph import Digraph
 from ..upper.observer import MESSAGE_SIZE
@@ -223,7 +226,10 @@ class SilResult:
     info: dict = field(default_factory=dict)
 
 
-def _plant_integrator(agent, h: float, rtol: float, atol: float) -> ca.Function:
+def _plant_integrator(agent, h: float, rtol: float, atol: float,
+                      scenario: Scenario | None = None) -> ca.Function:
+    if scenario is not None and scenario.time_varying:
+        return _sea_plant_integrator(scenario, agent, h, rtol, atol)
     f = plant_function(agent)
     x = ca.SX.sym("x", 6)
     tau = ca.SX.sym("tau", 3)
@@ -231,6 +237,43 @@ def _plant_integrator(agent, h: float, rtol: float, atol: float) -> ca.Function:
     return ca.integrator(f"plant_sil_{agent.id}", "cvodes",
                          {"x": x, "p": tau, "ode": ca.vertcat(ed, nd)}, 0.0, h,
                          {"reltol": rtol, "abstol": atol})
+
+
+def _sea_plant_integrator(scenario: Scenario, agent, h: float, rtol: float, atol: float) -> ca.Function:
+    """The plant in the scenario's current and waves over one period, τ held:
+    ``p = [τ (3); t_k]``, the same seeded realisations as the network
+    (:func:`~formlearn_sym.network.kernel_functions`), at t_abs = t_k + t."""
+    x = ca.MX.sym("x", 6)
+    p = ca.MX.sym("p", 4)
+    t = ca.MX.sym("t")
+    t_abs = p[3] + t
+    tau = p[0:3]
+    if scenario.waves.enabled:
+        tau = tau + wave_train(scenario.waves).function()(t_abs)
+    if scenario.current.enabled:
+        v_c, v_c_dot = current_signal(scenario.current, current_horizon(scenario)).function()(t_abs)
+        ed, nd, _, _ = plant_with_current_function(agent)(x[0:3], x[3:6], tau, v_c, v_c_dot)
+    else:
+        ed, nd = plant_function(agent)(x[0:3], x[3:6], tau)
+    return ca.integrator(f"plant_sil_{agent.id}", "cvodes",
+                         {"x": x, "p": p, "t": t, "ode": ca.vertcat(ed, nd)}, 0.0, h,
+                         {"reltol": rtol, "abstol": atol})
+
+
+def _plant_params(scenario: Scenario, tau: np.ndarray, t: float) -> np.ndarray:
+    """The plant integrator's p over [t, t + h): τ, and t itself in a current or waves."""
+    return np.r_[tau, t] if scenario.time_varying else tau
+
+
+def _navigation(scenario: Scenario, duration: float):
+    """The measurement noise of the run (the network's realisation) or None: a function
+    ``n(t) -> {agent id: (6,)}`` held at ``navigation.rate_hz``."""
+    if not scenario.navigation.enabled:
+        return None
+    ids = [a.id for a in scenario.agents]
+    # prefix-consistent streams: the same samples as the network's table (Network.noise_at)
+    tab = noise_table(scenario.navigation, ids, max(2.0 * duration, 100.0))
+    return lambda t: dict(zip(ids, tab.at(t)[0]))
 
 
 def on_orbit_initial(scenario: Scenario, W: np.ndarray | None = None) -> dict[int, dict]:
@@ -320,11 +363,15 @@ def run_sil(scenario: Scenario, library: FirmwareLibrary, h: float, duration: fl
     steps = int(round(duration / h))
     out = {k: np.zeros((steps + 1, N, 3)) for k in ("eta", "nu", "tau", "z1")}
     msgs = np.zeros((steps + 1, N, MESSAGE_SIZE))
+    noise = _navigation(scenario, duration)
     for k in range(steps + 1):
         new_bus = {}
+        n_k = noise(k * h) if noise is not None else None
         for n, ag in enumerate(agents):
             xi = x[ag.agent_id]
-            tau, msg, z1 = ag(h, bus, xi[0:3], xi[3:6])
+            # the firmware reads the navigation output (held noise); the plant stays true
+            meas = xi if n_k is None else xi + n_k[ag.agent_id]
+            tau, msg, z1 = ag(h, bus, meas[0:3], meas[3:6])
             out["eta"][k, n], out["nu"][k, n] = xi[0:3], xi[3:6]
             out["tau"][k, n], out["z1"][k, n] = tau, z1
             msgs[k, n] = msg
@@ -332,7 +379,7 @@ def run_sil(scenario: Scenario, library: FirmwareLibrary, h: float, duration: fl
         if k == steps:
             break
         for n, ag in enumerate(agents):
-            res = plants[n](x0=x[ag.agent_id], p=out["tau"][k, n])
+            res = plants[n](x0=x[ag.agent_id], p=_plant_params(scenario, out["tau"][k, n], k * h))
             x[ag.agent_id] = np.asarray(res["xf"]).ravel()
         chi0 = Phi @ chi0
         new_bus[0] = leader_message_np(A0, chi0)
@@ -361,7 +408,7 @@ def _fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial, h: 
             np.asarray(st.get("chi_hat", np.zeros(6)), real),
             np.asarray(st.get("A_hat", np.zeros((6, 6))), real),
             np.asarray(st.get("W", np.zeros((nn, 3))), real) if mode == "learning" else None))
-        plants.append(_plant_integrator(a, h, rtol, atol))
+        plants.append(_plant_integrator(a, h, rtol, atol, scenario))
         x[a.id] = np.concatenate([np.asarray(st.get("eta", a.eta0), float),
                                   np.asarray(st.get("nu", a.nu0), float)])
     return agents, plants, x
@@ -408,13 +455,43 @@ def continuous_reference(scenario: Scenario, times: np.ndarray, mode: str = "lea
     t = np.asarray(times, float)
     xs = ca.MX.sym("x", lay.size)
     ps = ca.MX.sym("p", net.n_params)
-    integ = ca.integrator("reference", "cvodes",
-                          {"x": xs, "p": ps, "ode": net.rhs(xs, ps)}, 0.0, list(t[1:]),
-                          {"reltol": rtol, "abstol": atol, "linear_multistep_method": "adams",
-                           "nonlinear_solver_iteration": "functional", "max_num_steps": 10 ** 6})
-    X = np.hstack([x0[:, None], np.asarray(integ(x0=x0, p=p)["xf"])])
+    opts = {"reltol": rtol, "abstol": atol, "linear_multistep_method": "adams",
+            "nonlinear_solver_iteration": "functional", "max_num_steps": 10 ** 6}
+    if net.time_input or net.hold_period is not None:
+        X = _reference_at_sea(net, x0, p, t, opts)
+    else:
+        integ = ca.integrator("reference", "cvodes",
+                              {"x": xs, "p": ps, "ode": net.rhs(xs, ps)}, 0.0, list(t[1:]), opts)
+        X = np.hstack([x0[:, None], np.asarray(integ(x0=x0, p=p)["xf"])])
     N = scenario.n_agents
     eta = np.stack([X[lay.field(a.id, "eta")].T for a in scenario.agents], axis=1)
     nu = np.stack([X[lay.field(a.id, "nu")].T for a in scenario.agents], axis=1)
     assert eta.shape == (t.size, N, 3)
     return {"time": t, "eta": eta, "nu": nu}
+
+
+def _reference_at_sea(net, x0: np.ndarray, p: np.ndarray, t: np.ndarray, opts: dict) -> np.ndarray:
+    """The network sampled at ``t``, integrated interval by interval with p set for each
+    (t0 and the held noise, :meth:`~formlearn_sym.network.Network.params_at`): the hold
+    edges must be among the sample times (as the SIL's are, ``rate_hz`` = 1/(m h))."""
+    hp = net.hold_period
+    if hp is not None:
+        edges = hp * np.arange(1, int(np.ceil(t[-1] / hp - 1e-9)))
+        if edges.size and not np.all(np.min(np.abs(edges[:, None] - t[None, :]), axis=1) < 1e-9):
+            raise ValueError("continuous_reference: every hold edge k/rate_hz must be a sample time")
+    xs = ca.MX.sym("x", net.layout.size)
+    ps = ca.MX.sym("p", net.n_params)
+    dae = {"x": xs, "p": ps}
+    if net.time_input:
+        dae["t"] = ts = ca.MX.sym("t")
+        dae["ode"] = net.rhs(xs, ps, ts)
+    else:
+        dae["ode"] = net.rhs(xs, ps)
+    integs: dict[float, ca.Function] = {}
+    X = [x0]
+    for a, b in zip(t[:-1], t[1:]):
+        key = round(b - a, 12)
+        if key not in integs:
+            integs[key] = ca.integrator("reference", "cvodes", dae, 0.0, b - a, opts)
+        X.append(np.asarray(integs[key](x0=X[-1], p=net.params_at(p, a))["xf"]).ravel())
+    return np.stack(X, axis=1)
