@@ -418,18 +418,23 @@ class TestSettings:
         s = SeaSettings()
         assert not s.enabled
         assert not any(getattr(s, k).enabled for k in ("actuators", "current", "waves", "navigation"))
-        assert_array_equal(Actuators().limits(3), [np.inf] * 3)
+        assert_array_equal(Actuators().limits(), [np.inf] * 3)
+        assert_array_equal(Actuators().rate_limits(), [np.inf] * 3)
 
-    def test_per_agent_limits(self):
-        a = Actuators(tau_max=(10.0, 10.0, 2.0), tau_max_by_agent=((2, (5.0, 5.0, float("inf"))),))
-        assert_array_equal(a.limits(1), [10.0, 10.0, 2.0])
-        assert_array_equal(a.limits(2), [5.0, 5.0, np.inf])
+    def test_actuators_are_the_scenario_section(self, scaled):
+        """One declaration: the building blocks' settings are the scenario's sections."""
+        from formlearn_sym.scenario import ActuatorSettings
+        from formlearn_sym.scenario.sea import Current as ScCurrent
+
+        assert Actuators is ActuatorSettings and Current is ScCurrent
+        sc = scaled.with_updates({"actuators.tau_max": [10.0, 10.0, 2.0],
+                                  "agents.1.tau_max": [5.0, 5.0, float("inf")]})
+        assert_array_equal(sc.thrust_limits()[0], [10.0, 10.0, 2.0])
+        assert_array_equal(sc.thrust_limits()[1], [5.0, 5.0, np.inf])
 
     @pytest.mark.parametrize("make, path", [
-        (lambda: Actuators(tau_max=(1.0, -1.0, 1.0)), "actuators.tau_max"),
+        (lambda: Actuators(tau_max=(1.0, -1.0, 1.0)), "actuators.tau_max[1]"),
         (lambda: Actuators(tau_max=(1.0, 1.0)), "actuators.tau_max"),
-        (lambda: Actuators(smooth=True), "actuators.smooth"),
-        (lambda: Actuators(anti_windup=True), "actuators.anti_windup"),
         (lambda: Actuators(rate_max=(1, 1, 1), time_constant_s=0.0), "actuators.time_constant_s"),
         (lambda: Current(gm_sigma=(-0.1, 0.0)), "current.gm_sigma[0]"),
         (lambda: Current(sin_amplitude=((0.1, 0.1),)), "current.sin_period_s"),
@@ -446,13 +451,25 @@ class TestSettings:
             make()
         assert err.value.path == path
 
+    @pytest.mark.parametrize("updates, path", [
+        ({"actuators.smooth": True}, "actuators.smooth"),
+        ({"actuators.anti_windup": True}, "actuators.anti_windup"),
+    ])
+    def test_cross_field_rules_need_the_scenario(self, scaled, updates, path):
+        """smooth and anti_windup need a limit, which may be an agent's own: a scenario rule."""
+        with pytest.raises(ScenarioError) as err:
+            scaled.with_updates(updates)
+        assert err.value.path == path
+        ok = scaled.with_updates({**updates, "agents.0.tau_max": [10.0, 10.0, 1.0]})
+        assert ok.thrust_limited
+
     def test_toml_table_covers_every_field(self):
         import dataclasses
 
         for section, cls in (("actuators", Actuators), ("current", Current), ("waves", Waves),
                              ("navigation", NavigationNoise)):
             listed = {row[0] for row in TOML_FIELDS[section]}
-            names = {f.name for f in dataclasses.fields(cls)} - {"tau_max_by_agent"}
+            names = {f.name for f in dataclasses.fields(cls)}
             assert listed == names, section
         assert [r[0] for r in TOML_FIELDS["agents"]] == ["tau_max"]
 

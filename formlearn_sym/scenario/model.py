@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from .sea import Current, NavigationNoise, Waves
-from .schema import (POSITIVE, Rule, boolean, custom, expressions, gain_matrix, integer, integers,
+from .schema import (POSITIVE, Rule, boolean, check_instance, custom, expressions, gain_matrix, integer, integers,
                      limits, matrix, number, string, table, vector)
 
 __all__ = [
@@ -391,6 +391,26 @@ class ActuatorSettings:
     anti_windup: bool = boolean(False, omit_default=True,
                                 doc="Train (17) on z2 − ξ2 of the auxiliary system (6 states per "
                                     "agent); needs a finite tau_max or rate_max.")
+
+    def __post_init__(self):
+        # an instance built in Python is checked by the same declarations as TOML; the
+        # rules that need the agents (smooth, anti_windup) are in rules.py
+        check_instance(self, "actuators")
+
+    @property
+    def enabled(self) -> bool:
+        """True when any scenario-wide limit is finite or anti-windup is on (per-agent
+        limits are ``Scenario.thrust_limits()``)."""
+        return bool(np.isfinite(self.tau_max).any() or np.isfinite(self.rate_max).any()
+                    or self.anti_windup)
+
+    def limits(self) -> np.ndarray:
+        """τ_max (3,) of every agent without its own ``tau_max``, ``inf`` where unlimited."""
+        return np.array(self.tau_max, float)
+
+    def rate_limits(self) -> np.ndarray:
+        """ρ_max (3,), ``inf`` where unlimited."""
+        return np.array(self.rate_max, float)
 
 
 @dataclass(frozen=True)
