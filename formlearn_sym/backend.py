@@ -115,7 +115,7 @@ class RhsBackend:
         if key not in self._output_maps:
             if len(self._output_maps) >= MAX_INTEGRATORS:
                 self._output_maps.pop(next(iter(self._output_maps)))
-            self._output_maps[key] = OutputMap(f, n)
+            self._output_maps[key] = OutputMap(f, n, p_per_sample=network.p_per_sample)
         return self._output_maps[key]
 
 
@@ -134,12 +134,18 @@ class OutputMap:
         ``network.outputs`` or its compiled external (same signature).
     n : int
         Samples per call.
+    p_per_sample : bool
+        ``p`` varies from sample to sample (a time-dependent network: t0 and held
+        navigation noise live in p, :meth:`~formlearn_sym.network.Network.params_at`),
+        so it is mapped like the other inputs.
     """
 
-    def __init__(self, f: ca.Function, n: int):
+    def __init__(self, f: ca.Function, n: int, p_per_sample: bool = False):
         names = [f.name_in(i) for i in range(f.n_in())]
-        self.function = f.map(n, [name == "p" for name in names], [False] * f.n_out())
+        self.function = f.map(n, [name == "p" and not p_per_sample for name in names],
+                              [False] * f.n_out())
         self.n = n
+        self.p_per_sample = p_per_sample
         self._call = BufferedCall(self.function)
 
     def __call__(self, **kwargs: np.ndarray) -> dict[str, np.ndarray]:
@@ -151,7 +157,7 @@ class OutputMap:
             ``p`` given per sample (more than one column): it is the same for all.
         """
         p = kwargs.get("p")
-        if p is not None:
+        if p is not None and not self.p_per_sample:
             p = np.asarray(p, float)
             if p.ndim == 2 and p.shape[1] > 1:
                 raise ValueError(f"p is the same for every sample: pass one vector of "

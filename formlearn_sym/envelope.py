@@ -74,7 +74,7 @@ class EnvelopeCheck:
         """The diagnosis of the first sample outside the envelope (None if there is none)."""
         lay, centre, nu_limit = self.layout, self.centre, self.nu_limit
         bad = ~np.isfinite(X) | (np.abs(X) > self.max_abs)
-        agents = X[lay.n_weights: lay.leader.start].reshape(self.N, AGENT_BLOCK, -1)
+        agents = X[lay.n_weights: lay.agents_stop].reshape(self.N, AGENT_BLOCK, -1)
         nu_dev = np.abs(agents[:, 3:6, :] - centre[None, :, None]) > nu_limit[None, :, None]
         cols = np.where(bad.any(axis=0) | nu_dev.any(axis=(0, 1)))[0]
         if cols.size == 0:
@@ -105,7 +105,7 @@ def _cvodes_flag(message: str) -> str:
 
 def _fastest_state(f, x, p, lay):
     """(index, agent, label, |dx/dt|) of the state whose derivative is largest at x."""
-    rate = np.abs(np.asarray(f(x, p)).ravel())
+    rate = np.abs(np.asarray(f(x, p, *[0.0] * (f.n_in() - 2))).ravel())  # t = 0 if timed
     k = int(np.nanargmax(np.where(np.isfinite(rate), rate, np.inf)))
     agent, label = lay.describe(k)
     return k, agent, label, rate[k]
@@ -142,7 +142,10 @@ def diagnose_failure(network: Network, backend, x, p, t_start: float, chunk: flo
     except RuntimeError:
         return info
     xk = x
+    timed = getattr(network, "time_input", False) or getattr(network, "hold_period", None)
     for j in range(DIAGNOSIS_PIECES):
+        if timed:  # the time (and held noise) of this piece (network.params_at)
+            p = network.params_at(p, t_start + j * h)
         try:
             xn = np.asarray(fine(x0=xk, p=p)["xf"]).ravel()
         except RuntimeError:

@@ -18,7 +18,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import ScenarioError
-from .schema import (POSITIVE, Rule, boolean, custom, expressions, gain_matrix, integer, integers,
+from .sea import Current, NavigationNoise, Waves
+from .schema import (POSITIVE, Rule, boolean, check_instance, custom, expressions, gain_matrix, integer, integers,
                      limits, matrix, number, string, table, vector)
 
 __all__ = [
@@ -368,11 +369,48 @@ class ActuatorSettings:
         limit on that axis.
     smooth : bool
         Saturate with τ_max tanh(τ/τ_max) instead of the clamp min(max(τ, −τ_max), τ_max).
+    rate_max : Vec3
+        Slew-rate limits ρ_max (N/s, N/s, N·m/s); any finite entry gives every agent three
+        actuator states τ_act with τ̇_act = clamp((sat(τ_cmd) − τ_act)/T_a, ±ρ_max) and
+        τ = τ_act (:func:`formlearn_sym.sea.actuators.actuator_rate`). Default: none.
+    time_constant_s : float
+        T_a (s) of that lag; default 0.1.
+    anti_windup : bool
+        Add the auxiliary system ξ̇1 = −K1 ξ1 + J ξ2, M ξ̇2 = −Jᵀ ξ1 − K2 ξ2 + Δτ (six states
+        per agent) and train (17) on z2 − ξ2 (docs/at_sea.md). Default false: the paper's law.
     """
 
     tau_max: Vec3 = limits(3, _NO_LIMIT, unit="N, N, N m",
                            doc="Thrust limits |τ_k| ≤ τ_max,k (X, Y, N) of every agent; inf: no limit.")
     smooth: bool = boolean(False, doc="Smooth saturation τ_max tanh(τ/τ_max) instead of the clamp.")
+    rate_max: Vec3 = limits(3, _NO_LIMIT, unit="N/s, N/s, N m/s", omit_default=True,
+                            doc="Slew-rate limits of the delivered force; finite: 3 actuator states "
+                                "per agent (a lag T_a whose rate is clamped).")
+    time_constant_s: float = number(0.1, unit="s", rule=POSITIVE, omit_default=True,
+                                    doc="Actuator lag T_a of the rate-limited thrusters.")
+    anti_windup: bool = boolean(False, omit_default=True,
+                                doc="Train (17) on z2 − ξ2 of the auxiliary system (6 states per "
+                                    "agent); needs a finite tau_max or rate_max.")
+
+    def __post_init__(self):
+        # an instance built in Python is checked by the same declarations as TOML; the
+        # rules that need the agents (smooth, anti_windup) are in rules.py
+        check_instance(self, "actuators")
+
+    @property
+    def enabled(self) -> bool:
+        """True when any scenario-wide limit is finite or anti-windup is on (per-agent
+        limits are ``Scenario.thrust_limits()``)."""
+        return bool(np.isfinite(self.tau_max).any() or np.isfinite(self.rate_max).any()
+                    or self.anti_windup)
+
+    def limits(self) -> np.ndarray:
+        """τ_max (3,) of every agent without its own ``tau_max``, ``inf`` where unlimited."""
+        return np.array(self.tau_max, float)
+
+    def rate_limits(self) -> np.ndarray:
+        """ρ_max (3,), ``inf`` where unlimited."""
+        return np.array(self.rate_max, float)
 
 
 @dataclass(frozen=True)
@@ -388,8 +426,8 @@ class Scenario:
     edges : tuple of (int, int, float)
         Digraph edges ``(j, i, a_ij)``: agent i hears node j with weight a_ij > 0;
         node 0 is the leader.
-    leader, gains, lattice, phases, solver, envelope, actuators
-        See the respective classes.
+    leader, gains, lattice, phases, solver, envelope, actuators, current, waves, navigation
+        See the respective classes (the last three: :mod:`formlearn_sym.scenario.sea`).
     description : str
         Free text.
     """
@@ -411,6 +449,13 @@ class Scenario:
     envelope: Envelope = table(Envelope, doc="A run stops cleanly when a state leaves this envelope.")
     actuators: ActuatorSettings = table(ActuatorSettings, omit_default=True,
                                         doc="Thrust limits (beyond the paper; default: none).")
+    current: Current = table(Current, omit_default=True,
+                             doc="Ocean current (beyond the paper; default: still water).")
+    waves: Waves = table(Waves, omit_default=True,
+                         doc="Wave force on the plant (beyond the paper; default: none).")
+    navigation: NavigationNoise = table(NavigationNoise, omit_default=True,
+                                        doc="Noise on the controller's measurements (beyond the "
+                                            "paper; default: none).")
     description: str = string("", doc="Free text.")
 
     @property
@@ -423,6 +468,16 @@ class Scenario:
         given, else ``actuators.tau_max``; ``inf`` where unlimited."""
         return np.array([a.tau_max if a.tau_max is not None else self.actuators.tau_max
                          for a in self.agents], float).reshape(self.n_agents, 3)
+
+    @property
+    def rate_limited(self) -> bool:
+        """True when the thrusters have a finite slew-rate limit (actuator states)."""
+        return bool(np.isfinite(self.actuators.rate_max).any())
+
+    @property
+    def time_varying(self) -> bool:
+        """True when the closed loop depends on time: a current or waves (docs/at_sea.md)."""
+        return self.current.enabled or self.waves.enabled
 
     @property
     def thrust_limited(self) -> bool:
