@@ -66,7 +66,7 @@ class EnvelopeCheck:
         if not (np.all(hi <= self.max_abs) and np.all(lo >= -self.max_abs)
                 and np.all(np.isfinite(hi)) and np.all(np.isfinite(lo))):
             return False
-        agents = X[lay.n_weights: lay.leader.start].reshape(self.N, AGENT_BLOCK, -1)
+        agents = X[lay.n_weights: lay.agents_stop].reshape(self.N, AGENT_BLOCK, -1)
         nu = agents[:, 3:6, :]
         return not np.any(np.abs(nu - self.centre[None, :, None]) > self.nu_limit[None, :, None])
 
