@@ -54,8 +54,22 @@ FIXED_SECTIONS = (
 
 def sections() -> list[tuple]:
     """Every table of a scenario file: the fixed ones, then each table field of Scenario."""
-    tables = [(f"`[{key}]`", s.section, key, s.doc) for _, s, key in _root_order() if s.kind == "table"]
+    tables = []
+    for _, s, key in _root_order():
+        if s.kind == "table":
+            tables += _nested(s, key)
     return list(FIXED_SECTIONS) + tables
+
+
+def _nested(s, key: str) -> list[tuple]:
+    """The section of a table field and those of the tables inside it (``[comms.loss]``,
+    ``[[comms.overrides]]``), in declaration order."""
+    title = f"`[[{key}]]`" if s.kind == "tables" else f"`[{key}]`"
+    out = [(title, s.section, key + ("[]" if s.kind == "tables" else ""), s.doc)]
+    for _, sub, subkey in specs(s.section):
+        if sub.kind in ("table", "tables"):
+            out += _nested(sub, f"{key}.{subkey}")
+    return out
 
 
 def _cell(text: str) -> str:
@@ -74,7 +88,7 @@ def _rows(cls, prefix: str) -> list[tuple]:
     rows = []
     order = _root_order() if cls is model.Scenario else specs(cls)
     for (f, s, key), row in zip(order, field_rows(cls, prefix, order)):
-        if s.kind == "table":
+        if s.kind in ("table", "tables"):
             continue  # each table has its own section below
         if cls is model.Scenario and key == "graph":
             row = ("graph.edges",) + row[1:]

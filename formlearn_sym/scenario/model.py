@@ -18,6 +18,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import ScenarioError
+from .comms_model import CommsSettings
 from .schema import (POSITIVE, Rule, boolean, custom, expressions, gain_matrix, integer, integers,
                      limits, matrix, number, string, table, vector)
 
@@ -388,7 +389,7 @@ class Scenario:
     edges : tuple of (int, int, float)
         Digraph edges ``(j, i, a_ij)``: agent i hears node j with weight a_ij > 0;
         node 0 is the leader.
-    leader, gains, lattice, phases, solver, envelope, actuators
+    leader, gains, lattice, phases, solver, envelope, actuators, comms
         See the respective classes.
     description : str
         Free text.
@@ -411,6 +412,9 @@ class Scenario:
     envelope: Envelope = table(Envelope, doc="A run stops cleanly when a state leaves this envelope.")
     actuators: ActuatorSettings = table(ActuatorSettings, omit_default=True,
                                         doc="Thrust limits (beyond the paper; default: none).")
+    comms: CommsSettings = table(CommsSettings, omit_default=True,
+                                 doc="Acoustic links between the agents (beyond the paper; default: "
+                                     "ideal and continuous, docs/comms.md).")
     description: str = string("", doc="Free text.")
 
     @property

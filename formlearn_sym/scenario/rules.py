@@ -38,6 +38,7 @@ __all__ = [
     "deltas_are_finite_at_start",
     "lattice_contains_leader_orbit",
     "smooth_saturation_has_limits",
+    "comms_is_consistent",
 ]
 
 #: Largest number of neurons over all agents (N × lattice size). Every neuron carries 3
@@ -227,6 +228,19 @@ def smooth_saturation_has_limits(sc: Scenario) -> None:
 
 
 #: The cross-field rules in the order they are checked (the first broken one is reported).
+def comms_is_consistent(sc: Scenario) -> None:
+    """`[comms]` maps onto a link model (per-agent lists of length N, TDMA order, topology modes
+    over edges of [graph], outages, overrides), and a non-ideal one runs on CVODES: solver.method
+    = "lowrank" cannot take the held messages (docs/comms.md)."""
+    from ..comms.setup import comms_setup
+
+    setup = comms_setup(sc)
+    if not setup.ideal and sc.solver.method == "lowrank":
+        raise ScenarioError("solver.method", "\"lowrank\" cannot simulate a non-ideal [comms] "
+                                             "(held messages are parameters of the CVODES hybrid "
+                                             "run); use \"bdf\" or \"adams\"")
+
+
 RULES: tuple[Callable[[Scenario], None], ...] = (
     mass_matrices_are_spd,
     gain_matrices_are_spd,
@@ -240,6 +254,7 @@ RULES: tuple[Callable[[Scenario], None], ...] = (
     deltas_are_finite_at_start,
     lattice_contains_leader_orbit,
     smooth_saturation_has_limits,
+    comms_is_consistent,
 )
 
 

@@ -48,6 +48,10 @@ __all__ = [
     "gain_matrix",
     "expressions",
     "table",
+    "tables",
+    "numbers",
+    "integer_list",
+    "edge_list",
     "custom",
     "UNSET",
     "spec_of",
@@ -238,6 +242,31 @@ def table(section: type, *, doc: str, required: bool = False, toml: str = "", **
     return _field(spec) if required else _field(spec, factory=section)
 
 
+def tables(section: type, *, doc: str, toml: str = "", **options: Any) -> Any:
+    """An array of tables (``[[a.b]]``), each read into the dataclass ``section``; default ``()``."""
+    spec = FieldSpec("tables", doc, "", toml, section=section, **options)
+    return _field(spec, default=())
+
+
+def numbers(default: Any = MISSING, *, doc: str, unit: str = "", rule: Rule | None = None,
+            toml: str = "", **options: Any) -> Any:
+    """One finite number, or an array of them (any length: one per agent, say); ``rule``
+    applies to each. Read as a float or a tuple of floats."""
+    return _field(FieldSpec("numbers", doc, unit, toml, rule=rule, **options), default)
+
+
+def integer_list(default: Any = (), *, doc: str, minimum: int | None = None, toml: str = "",
+                 **options: Any) -> Any:
+    """An array of integers of any length (each ``>= minimum``)."""
+    return _field(FieldSpec("integer_list", doc, "", toml, minimum=minimum, **options), default)
+
+
+def edge_list(default: Any = (), *, doc: str, toml: str = "", **options: Any) -> Any:
+    """An array of digraph edges ``[from, to]`` (node ids; which nodes exist is a rule
+    across fields)."""
+    return _field(FieldSpec("edge_list", doc, "", toml, **options), default)
+
+
 def custom(default: Any = MISSING, *, doc: str, type_text: str, toml: str = "", factory: Any = MISSING,
            **options: Any) -> Any:
     """A field the loader reads itself (agents, edges, hydrodynamics): only documented here."""
@@ -347,6 +376,40 @@ def _read_expressions(val: Any, path: str, s: FieldSpec) -> tuple[str, ...]:
     return tuple(out)
 
 
+def _read_numbers(val: Any, path: str, s: FieldSpec) -> float | tuple[float, ...]:
+    if isinstance(val, (list, tuple)):
+        if not val:
+            raise ScenarioError(path, "must be a number or a non-empty array of numbers")
+        return _each(s.rule, tuple(read_number(v, f"{path}[{k}]") for k, v in enumerate(val)), path)
+    return _read_number(val, path, s)
+
+
+def _read_integer_list(val: Any, path: str, s: FieldSpec) -> tuple[int, ...]:
+    if not isinstance(val, (list, tuple)):
+        raise ScenarioError(path, f"must be an array of integers, got {type_name(val)}")
+    return tuple(read_integer(v, f"{path}[{k}]", minimum=s.minimum) for k, v in enumerate(val))
+
+
+def _read_edge_list(val: Any, path: str, s: FieldSpec) -> tuple[tuple[int, int], ...]:
+    if not isinstance(val, (list, tuple)):
+        raise ScenarioError(path, f"must be an array of [from, to], got {type_name(val)}")
+    out = []
+    for k, e in enumerate(val):
+        if not isinstance(e, (list, tuple)) or len(e) != 2:
+            raise ScenarioError(f"{path}[{k}]", "must be [from, to] (two node ids)")
+        out.append((read_integer(e[0], f"{path}[{k}][0]", minimum=0),
+                    read_integer(e[1], f"{path}[{k}][1]", minimum=1)))
+        if out[-1] in out[:-1]:
+            raise ScenarioError(f"{path}[{k}]", f"duplicate edge {out[-1][0]}->{out[-1][1]}")
+    return tuple(out)
+
+
+def _read_tables(val: Any, path: str, s: FieldSpec) -> tuple:
+    if not isinstance(val, (list, tuple)):
+        raise ScenarioError(path, f"must be an array of tables ([[{path}]]), got {type_name(val)}")
+    return tuple(s.section(**read_fields(s.section, v, f"{path}[{k}]")) for k, v in enumerate(val))
+
+
 def _read_number(val: Any, path: str, s: FieldSpec) -> float:
     x = read_number(val, path)
     if s.rule is not None:
@@ -373,6 +436,10 @@ _READERS: dict[str, Callable[[Any, str, FieldSpec], Any]] = {
     "gain_matrix": _read_gain_matrix,
     "expressions": _read_expressions,
     "table": lambda v, p, s: s.section(**read_fields(s.section, v, p)),
+    "tables": _read_tables,
+    "numbers": _read_numbers,
+    "integer_list": _read_integer_list,
+    "edge_list": _read_edge_list,
 }
 
 
@@ -478,6 +545,9 @@ def write_fields(obj: Any, path: str = "",
             out[key] = writers[f.name](value)
         elif s.kind == "table":
             out[key] = write_fields(need(value, s.section, join_path(path, key)), join_path(path, key))
+        elif s.kind == "tables":
+            out[key] = [write_fields(need(v, s.section, f"{join_path(path, key)}[{k}]"),
+                                     f"{join_path(path, key)}[{k}]") for k, v in enumerate(value)]
         elif not (s.optional and value is None):
             out[key] = plain(value)
     return out
@@ -491,21 +561,23 @@ def _type_text(s: FieldSpec) -> str:
         "number": "float", "integer": "integer", "boolean": "boolean", "string": "string",
         "vector": f"{s.n} floats", "limits": f"{s.n} floats (inf allowed)", "integers": f"{s.n} integers", "matrix": f"{s.n}×{s.n} floats",
         "gain_matrix": f"{s.n}×{s.n} floats, {s.n} floats (diagonal) or a float (× I)",
-        "expressions": f"{s.n} expressions", "table": "table",
+        "expressions": f"{s.n} expressions", "table": "table", "tables": "array of tables",
+        "numbers": "float or array of floats", "integer_list": "array of integers",
+        "edge_list": "array of [int, int]",
     }
     return s.type_text or kinds[s.kind]
 
 
 def _rule_text(s: FieldSpec) -> str:
     parts = []
-    if s.kind in ("number", "vector", "matrix", "gain_matrix"):
+    if s.kind in ("number", "vector", "matrix", "gain_matrix", "numbers"):
         parts.append("finite")
     if s.kind == "limits":
         parts.append("each > 0 or inf (no limit)")
     if s.rule is not None:
-        parts.append(("each " if s.kind in ("vector", "integers") else "") + s.rule.text)
+        parts.append(("each " if s.kind in ("vector", "integers", "numbers") else "") + s.rule.text)
     if s.minimum is not None:
-        parts.append(f">= {s.minimum}")
+        parts.append(("each " if s.kind == "integer_list" else "") + f">= {s.minimum}")
     if s.maximum is not None:
         parts.append(f"<= {s.maximum}")
     if s.choices:
@@ -521,6 +593,8 @@ def _default_text(f: dataclasses.Field, s: FieldSpec) -> str:
     d = default_of(f)
     if s.kind == "table":
         return "" if d is MISSING else "see below"
+    if s.kind == "tables":
+        return "none (see below)"
     if d is MISSING:
         return "required"
     if d is None:
