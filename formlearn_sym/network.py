@@ -253,6 +253,85 @@ def observer_graph(scenario: Scenario, kern: dict[str, ca.Function], chi_hat, A_
     return chi_hat_dot, A_hat_dot, chi_hat_ddot
 
 
+def sampled_observer_graph(scenario: Scenario, kern: dict[str, ca.Function], chi_hat, A_vec, chi0,
+                           links: list[tuple[int, int]], weights, sampled: list[int], held):
+    """The upper layer (3)(4) of all agents with sampled links and switching weights (issue 16).
+
+    As :func:`observer_graph`, but receiver i sums Σ_j a_ij(t) m̃_ij over ``links``: m̃_ij is
+    the **held** message (a parameter, the last one received) for a sampled link and the live
+    message of j for a continuous one (the leader by default); a_ij(t) are inputs, so a
+    switching topology is a change of parameters. Between deliveries ∂χ̂̇_i/∂χ̂_j = 0 for a
+    sampled link j → i: its neighbour is a constant.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    kern : dict
+        Kernels of :func:`kernel_functions`.
+    chi_hat, A_vec, chi0 : MX
+        As in :func:`observer_graph`.
+    links : list of (j, i)
+        Every link that can exist (``[graph]``), in a fixed order.
+    weights : MX (len(links))
+        a_ij(t) of each link (0 while it is down in a switching topology).
+    sampled : list of int
+        Indices into ``links`` of the sampled links, in the column order of ``held``.
+    held : MX (48×len(sampled))
+        The held message of each sampled link.
+
+    Returns
+    -------
+    chi_hat_dot (6×N), A_hat_dot (6×6N), chi_hat_ddot (6×N), msgs (48×N: each agent's
+    broadcast [χ̂, vec Â, χ̂̇], what a send puts on the wire)
+    """
+    N = scenario.n_agents
+    A0 = np.asarray(scenario.leader.A0, float)
+    A_hat = ca.reshape(A_vec, 6, 6 * N)
+    obs = kern["observer"].map(N)
+    m0 = leader_message(A0, chi0)
+    col = {e: k for k, e in enumerate(sampled)}
+
+    def sums(msgs):
+        cols = []
+        for i in range(1, N + 1):
+            terms = [weights[e] * (held[:, col[e]] if e in col else (m0 if j == 0 else msgs[:, j - 1]))
+                     for e, (j, r) in enumerate(links) if r == i]
+            cols.append(sum(terms[1:], terms[0]) if terms else ca.MX.zeros(48, 1))
+        return ca.horzcat(*cols)
+
+    deg = ca.horzcat(*[sum((weights[e] for e, (_, r) in enumerate(links) if r == i), ca.MX(0))
+                       for i in range(1, N + 1)])
+    base_msgs = ca.vertcat(chi_hat, A_vec, ca.MX.zeros(6, N))
+    chi_hat_dot, A_hat_dot, _, msgs = obs(chi_hat, A_hat, sums(base_msgs), deg)
+    _, _, chi_hat_ddot, _ = obs(chi_hat, A_hat, sums(msgs), deg)
+    return chi_hat_dot, A_hat_dot, chi_hat_ddot, msgs
+
+
+def sampled_upper_function(scenario: Scenario, kern: dict[str, ca.Function],
+                           links: list[tuple[int, int]], sampled: list[int]) -> ca.Function:
+    """:func:`upper_function` with sampled links (:func:`sampled_observer_graph`).
+
+    ``network_upper_sampled(obs[42×N], chi0[6], a[E], held[48×L]) -> (obs_dot, chi0_dot,
+    refs, msgs)``: ``a`` the link weights, ``held`` the held messages, ``msgs`` (48×N) the
+    agents' broadcasts.
+    """
+    N = scenario.n_agents
+    O = ca.MX.sym("obs", 42, N)
+    c0 = ca.MX.sym("chi0", 6)
+    a = ca.MX.sym("a", len(links))
+    H = ca.MX.sym("held", 48, len(sampled))
+    chi_dot, A_dot, chi_ddot, msgs = sampled_observer_graph(scenario, kern, O[0:6, :], O[6:42, :],
+                                                            c0, links, a, sampled, H)
+    obs_dot = ca.vertcat(chi_dot, ca.reshape(A_dot, 36, N))
+    refs = ca.vertcat(O[0:3, :], chi_dot[0:3, :], chi_ddot[0:3, :])
+    chi0_dot = ca.mtimes(ca.DM(np.asarray(scenario.leader.A0, float)), c0)
+    return ca.Function("network_upper_sampled", [O, c0, a, H], [obs_dot, chi0_dot, refs, msgs],
+                       ["obs", "chi0", "a", "held"], ["obs_dot", "chi0_dot", "refs", "msgs"])
+
+
+__all__ += ["sampled_observer_graph", "sampled_upper_function"]
+
+
 def lower_graph(scenario: Scenario, kern: dict[str, ca.Function], eta, nu, W, ref, ref_dot,
                 ref_ddot) -> dict:
     """The lower layer (15)(16) and plants (1) of all agents as an MX graph.

@@ -202,6 +202,11 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         The run would need more memory than the limit (before anything is allocated).
     """
     sc = network.scenario
+    if _comms_active(sc):  # sampled/delayed/lossy links: the event loop of hybrid.py
+        from .hybrid import simulate_hybrid
+
+        return simulate_hybrid(network, duration, x0, weights, window, progress, rhs, settings,
+                               max_memory_gb)
     so = settings or sc.solver
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration must be positive and finite, got {duration}")
@@ -240,6 +245,13 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
                    "n_states": network.layout.size, "method": so.method, "rtol": so.rtol,
                    "atol": so.atol})
     return _result(run, window)
+
+
+def _comms_active(scenario) -> bool:
+    """A non-ideal ``[comms]`` section (:func:`formlearn_sym.comms.setup.comms_active`)."""
+    from .comms.setup import comms_active
+
+    return comms_active(scenario)
 
 
 def _lowrank_settings(so):
