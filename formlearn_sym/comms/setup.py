@@ -66,7 +66,7 @@ def _loss(sec, path: str):
     try:
         return GilbertElliottLoss(sec.p_gb, sec.p_bg, sec.loss_good, sec.loss_bad)
     except ScenarioError as exc:
-        raise ScenarioError(path, exc.args[-1] if exc.args else str(exc)) from None
+        raise ScenarioError(path, exc.rule) from None
 
 
 def _topology(cs, graph: Digraph) -> TopologySchedule:
