@@ -510,6 +510,9 @@ class CheckReport(_Serialisable):
         Local stability of the lower layer (Ŵ = 0).
     thrust : ThrustReport or None
         Thrust needed on the reference orbit.
+    comms : CommsCheckReport or None
+        The sampled, delayed observer and joint connectivity (a non-ideal ``[comms]`` only;
+        :mod:`formlearn_sym.check.comms`).
     """
 
     scenario: str
@@ -523,11 +526,12 @@ class CheckReport(_Serialisable):
     elapsed_s: float = 0.0
     lower_layer: LowerLayerReport | None = None
     thrust: ThrustReport | None = None
+    comms: Any = field(default=None, metadata=_OMIT_NONE)
 
     _json_extra: ClassVar[tuple[str, ...]] = ("failures", "warnings")
 
     def _parts(self) -> tuple:
-        extra = tuple(p for p in (self.lower_layer, self.thrust) if p is not None)
+        extra = tuple(p for p in (self.lower_layer, self.thrust, self.comms) if p is not None)
         return (self.assumption1, self.assumption2, self.theorem1, self.theorem2) + extra
 
     @property

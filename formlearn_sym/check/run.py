@@ -13,6 +13,7 @@ from ..network import kernel_functions
 from ..scenario import Scenario, load_preset
 from .assumption1 import check_assumption1
 from .assumption2 import check_assumption2
+from .comms import check_comms
 from .inputs import DEFAULT_TOL, leader_matrix, leader_state, scenario_graph
 from .lower_layer import DEFAULT_ORBIT_SAMPLES, check_lower_layer, reference_thrust
 from .excitation import DEFAULT_PE_THRESHOLD, load_results, partial_pe
@@ -47,6 +48,13 @@ def _lower_parts(sc: Scenario, samples: int, tau_max) -> tuple[LowerLayerReport,
                        f"the lower-layer graph cannot be evaluated: {str(exc).splitlines()[-1]}"),)
         return (LowerLayerReport(math.nan, 0, (), failures=why),
                 ThrustReport(math.nan, 0, (), failures=why))
+
+
+def _comms_part(sc: Scenario):
+    """The comms part (None for an ideal ``[comms]``, or a scenario without one)."""
+    if not hasattr(sc, "comms"):
+        return None
+    return check_comms(sc)
 
 
 def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
@@ -106,5 +114,5 @@ def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
         scenario=sc.name, n_agents=sc.n_agents, tolerance=tol,
         assumption1=check_assumption1(sc, tol), assumption2=check_assumption2(sc, tol),
         theorem1=check_theorem1(sc, tol), theorem2=check_theorem2(sc, tol, headings),
-        partial_pe=pe, lower_layer=lower, thrust=thrust,
+        partial_pe=pe, lower_layer=lower, thrust=thrust, comms=_comms_part(sc),
         elapsed_s=_time.perf_counter() - start)

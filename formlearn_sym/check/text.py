@@ -164,7 +164,9 @@ def format_report(r: "CheckReport") -> str:
     """Human-readable report (what ``formlearn check`` prints)."""
     L = [f"formlearn check: scenario {r.scenario!r}, {r.n_agents} agents "
          f"(relative tolerance {r.tolerance:g})", ""]
-    L += _paper_parts(r) + _lower_layer(r) + _partial_pe(r)
+    from .comms import format_comms
+
+    L += _paper_parts(r) + _lower_layer(r) + format_comms(r) + _partial_pe(r)
     if r.failures:
         L += ["", "Failed conditions:"] + [f"  - {f.condition}: {f.message}" for f in r.failures]
     if r.warnings:
