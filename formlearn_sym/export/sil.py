@@ -17,6 +17,7 @@ compared (the firmware is a sampled-data implementation: the difference is O(h))
 from __future__ import annotations
 
 import ctypes
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -418,3 +419,126 @@ def continuous_reference(scenario: Scenario, times: np.ndarray, mode: str = "lea
     nu = np.stack([X[lay.field(a.id, "nu")].T for a in scenario.agents], axis=1)
     assert eta.shape == (t.size, N, 3)
     return {"time": t, "eta": eta, "nu": nu}
+
+
+# ----------------------------------------------------------------------------- comms (issue 16)
+
+
+def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, duration: float,
+                  mode: str = "learning", initial: dict[int, dict] | None = None,
+                  plant_rtol: float = 1e-10, plant_atol: float = 1e-12) -> SilResult:
+    """:func:`run_sil` with the messages routed through the scenario's ``[comms]`` link model.
+
+    The synchronous bus is replaced by the events of
+    :class:`~formlearn_sym.comms.schedule.EventSchedule` (same link model, topology, outages,
+    duration and seed as the hybrid CVODES run of :mod:`formlearn_sym.hybrid`, hence the same
+    events). At a send time t_s agent j's packet is the message its step formed for t_s (the
+    step at t_s − h), encoded to bytes in ``comms.format`` (:func:`~formlearn_sym.comms.
+    quantize.encode`) and decoded by the receivers; at every step t_k the packets delivered at
+    or before t_k enter the receivers' buffers (:class:`~formlearn_sym.comms.schedule.
+    ReceiverBuffers`), and slot j of agent i holds ``buffers.value(i, j, t_k, hold)``. A
+    delivery is seen at the first step at or after it (at most h late), so the SIL and the
+    hybrid run agree to O(h), as :func:`run_sil` and the continuous run do. A switching
+    topology sets each slot's weight to a_ij while its link is up, 0 otherwise. Links from a
+    continuous sender (the leader by default) use the bus as in :func:`run_sil`.
+
+    Returns
+    -------
+    SilResult
+        ``info`` holds ``packet_bytes`` (the size of one packet in the format),
+        ``bytes_sent``, ``packets_sent``, ``deliveries`` and ``format``.
+    """
+    from ..comms.quantize import decode, encode, message_bytes
+    from ..comms.schedule import DELIVERED, EventSchedule, ReceiverBuffers
+    from ..comms.setup import comms_setup
+
+    if mode not in ("learning", "experience"):
+        raise ValueError(f"mode must be 'learning' or 'experience', got {mode!r}")
+    setup = comms_setup(scenario)
+    N = scenario.n_agents
+    agents, plants, x = _fleet(scenario, library, mode, initial, h, plant_rtol, plant_atol)
+    A0 = np.asarray(scenario.leader.A0, float)
+    Phi = expm(A0 * h)
+    chi0 = np.asarray(scenario.leader.chi0, float)
+    bus = _boot_bus(agents, library.function("message"), leader_message_np(A0, chi0))
+    qs = setup.quant
+    lm = setup.link_model
+    senders = {j for j in lm.senders(N) if j > 0}
+    seq = {j: 0 for j in senders}
+
+    def wire(j: int, msg: np.ndarray, stamp: float) -> np.ndarray:
+        data = encode(msg, j, seq[j], stamp, qs)
+        seq[j] += 1
+        info["bytes_sent"] += len(data)
+        info["packets_sent"] += 1
+        return decode(data, qs).message
+
+    info = {"packet_bytes": message_bytes(qs.format), "bytes_sent": 0, "packets_sent": 0,
+            "deliveries": 0, "format": qs.format}
+    boot_w = {j: wire(j, bus[j], 0.0) for j in senders}
+    buffers = ReceiverBuffers(boot_w)
+    ev = EventSchedule(lm, setup.topology, duration, setup.outages).all()
+    dl = ev.outcome == DELIVERED
+    d_time, d_send = ev.deliver[dl], ev.send[dl]
+    if setup.tick > 0:
+        d_time = np.ceil(d_time / setup.tick - 1e-9) * setup.tick
+    d_sender, d_recv = ev.sender[dl], ev.receiver[dl]
+    order = np.lexsort((d_recv, d_sender, d_send, d_time))
+    d_time, d_send, d_sender, d_recv = d_time[order], d_send[order], d_sender[order], d_recv[order]
+    # the send at t_s carries the message of the step at t_k whose t_k + h is the first
+    # sample instant >= t_s (a send at t = 0: the boot message)
+    sent: dict[tuple[int, float], np.ndarray] = {}
+    sends_at: dict[int, list[tuple[int, float]]] = {}
+    for j in senders:
+        for ts in lm.broadcast_times(j, N, 0.0, duration):
+            ks = int(math.ceil(ts / h - 1e-9)) - 1
+            if ks < 0:
+                sent[(j, float(ts))] = boot_w[j]
+            else:
+                sends_at.setdefault(ks, []).append((j, float(ts)))
+    w_graph = {(j, i): w for j, i, w in setup.graph.edges}
+
+    steps = int(round(duration / h))
+    out = {k: np.zeros((steps + 1, N, 3)) for k in ("eta", "nu", "tau", "z1")}
+    msgs = np.zeros((steps + 1, N, MESSAGE_SIZE))
+    kd = 0
+    for k in range(steps + 1):
+        tk = k * h
+        while kd < d_time.size and d_time[kd] <= tk + 1e-9:
+            j, i, ts = int(d_sender[kd]), int(d_recv[kd]), float(d_send[kd])
+            if (j, ts) in sent:
+                buffers.offer(i, j, ts, sent[(j, ts)])
+                info["deliveries"] += 1
+            kd += 1
+        up = {(j, i) for j, i, _ in setup.topology.graph_at(tk + 1e-9).edges}
+        new_bus = {}
+        for n, ag in enumerate(agents):
+            view = dict(bus)
+            for j in ag.slot_nodes:
+                if j in senders:
+                    view[j] = buffers.value(ag.agent_id, j, tk, setup.hold)
+            ag.slot_weights = np.array([w_graph.get((j, ag.agent_id), 0.0)
+                                        if (j, ag.agent_id) in up else 0.0 for j in ag.slot_nodes])
+            xi = x[ag.agent_id]
+            tau, msg, z1 = ag(h, view, xi[0:3], xi[3:6])
+            out["eta"][k, n], out["nu"][k, n] = xi[0:3], xi[3:6]
+            out["tau"][k, n], out["z1"][k, n] = tau, z1
+            msgs[k, n] = msg
+            new_bus[ag.agent_id] = msg
+            for j, ts in sends_at.get(k, ()):  # this step's message describes t_k + h
+                if j == ag.agent_id:
+                    sent[(j, ts)] = wire(j, msg, ts)
+        if k == steps:
+            break
+        for n, ag in enumerate(agents):
+            res = plants[n](x0=x[ag.agent_id], p=out["tau"][k, n])
+            x[ag.agent_id] = np.asarray(res["xf"]).ravel()
+        chi0 = Phi @ chi0
+        new_bus[0] = leader_message_np(A0, chi0)
+        bus = new_bus
+    t = h * np.arange(steps + 1)
+    return SilResult(t, out["eta"], out["nu"], out["tau"], out["z1"], msgs, h,
+                     library.precision, mode, info)
+
+
+__all__ += ["run_sil_comms"]

@@ -1,0 +1,91 @@
+"""Fleet SIL with the messages routed through the [comms] link model (issue 16): the
+compiled firmware steps against the hybrid CVODES run of the same events.
+
+From a state on the converged formation (as tests/test_export_sil.py), 0.5 s messages,
+0.25 s delay, 5 s. The SIL sees a delivery at the first step after it (at most h late), so
+the difference is O(h): measured max |Δη| (zero-order hold, float64) 0.147 m at h = 10 ms
+and 0.074 m at 5 ms (every delivery makes the zero-order-held reference jump; with the
+propagating hold 0.97 and 0.47 mm).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formlearn_sym.comms.quantize import message_bytes
+from formlearn_sym.export.build import build_shared
+from formlearn_sym.export.codegen import generate
+from formlearn_sym.export.knowledge import load_knowledge
+from formlearn_sym.export.sil import (FirmwareLibrary, network_initial_state, on_orbit_initial,
+                                      run_sil_comms)
+from formlearn_sym.network import build_network
+from formlearn_sym.simulate import simulate
+
+REPO = Path(__file__).resolve().parents[1]
+WEIGHTS = REPO / "generated" / "weights.npz"
+T = 5.0
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available")
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory, scaled):
+    out = tmp_path_factory.mktemp("generated")
+    generate(scaled, out, weights=WEIGHTS, source={"preset": "scaled"})
+    return FirmwareLibrary(build_shared(out, ["fl_firmware"]), "double")
+
+
+def _comms(scaled, fmt="float64"):
+    return scaled.with_updates({"comms.periods": 0.5, "comms.delay": 0.25, "comms.format": fmt})
+
+
+def _hybrid(sc, init):
+    x0 = network_initial_state(sc, "learning", init)
+    so = dataclasses.replace(sc.solver, rtol=1e-10, atol=1e-10)
+    r = simulate(build_network(sc, "learning"), T, x0=x0, settings=so)
+    assert r.ok and r.stats["comms"]["deliveries"] == 50
+    return r
+
+
+def _diff(sil, ref):
+    stride = int(round(0.1 / sil.h))
+    return float(np.abs(sil.eta[::stride] - ref.eta).max())
+
+
+def test_sil_with_link_model_agrees_with_hybrid_run(scaled, lib):
+    W_bar = load_knowledge(WEIGHTS, scaled)
+    sc = _comms(scaled)
+    init = on_orbit_initial(sc, W_bar)
+    ref = _hybrid(sc, init)
+    r10 = run_sil_comms(sc, lib, 0.01, T, "learning", initial=init)
+    r5 = run_sil_comms(sc, lib, 0.005, T, "learning", initial=init)
+    d10, d5 = _diff(r10, ref), _diff(r5, ref)
+    # first order in h (measured ratio 0.50) and decimetres at 10 ms (measured 0.147 m)
+    assert d5 < 0.65 * d10, (d10, d5)
+    assert d10 < 0.3, d10
+    # the same events: 10 broadcasts of each of the 5 agents, every one delivered
+    assert r10.info["packets_sent"] == 50 and r10.info["deliveries"] == 50
+    assert r10.info["bytes_sent"] == 50 * message_bytes("float64") == 50 * 392
+
+
+def test_sil_carries_the_quantised_bytes(scaled, lib):
+    W_bar = load_knowledge(WEIGHTS, scaled)
+    sc = _comms(scaled, "int16")
+    init = on_orbit_initial(sc, W_bar)
+    r = run_sil_comms(sc, lib, 0.01, 2.0, "learning", initial=init)
+    assert r.info["format"] == "int16" and r.info["packet_bytes"] == 104
+    assert r.info["bytes_sent"] == r.info["packets_sent"] * 104
+    # int16 positions step 1000/32767 m: the formation still holds to decimetres
+    ref = _hybrid_short(sc, init, 2.0)
+    assert _diff(r, ref) < 0.3
+
+
+def _hybrid_short(sc, init, duration):
+    x0 = network_initial_state(sc, "learning", init)
+    so = dataclasses.replace(sc.solver, rtol=1e-10, atol=1e-10)
+    return simulate(build_network(sc, "learning"), duration, x0=x0, settings=so)
