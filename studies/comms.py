@@ -1,0 +1,241 @@
+"""Issue 16 study: how much of the scheme survives acoustic links, and how many bits per second it needs.
+
+Regenerates the tables and figure of ``docs/comms.md`` ("The study")::
+
+    python studies/comms.py              # 16 hybrid learning runs of 300 s (~5 min CPU), then plot
+    python studies/comms.py --plot-only  # plot docs/figures/comms_study.json again
+
+A cheap version: learning runs of 300 s (not the preset's 1000 s), oracle-free (the full
+learning network (3)(4)(16)(17)), the ``scaled`` preset with a ``[comms]`` section, every run
+starting from converged estimates (χ̂_i = χ0(0), Â_i = A0: from the preset's zero estimates a
+sampled link makes each delivery a 20 m jump of the reference and the 0.5 s and 1 s runs
+diverge within 2 s; docs/comms.md). Per run, over the last leader period (62.8 s):
+
+* tracking error: RMS of the position error |(x, y) − (x_d, y_d)| over agents, m;
+* observer error: RMS of |χ̂ position − χ0 position| over agents, m;
+* learning error: RMS(ŴᵀS − F) / RMS(F) over agents and axes (1 = learned nothing).
+
+Axes: the broadcast period (zero-order and propagating hold, no delay), the delay (period
+1 s, propagating hold), the independent loss rate (period 1 s, propagating hold). The
+check's spectral radius (``formlearn check``'s sampled-observer map, hybrid and, for
+contrast, fully discrete) is drawn over the same period axis. Records go to
+``docs/figures/comms_study.json``, the figure to ``docs/figures/comms_study.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's formlearn_sym
+
+from formlearn_sym.check.comms import check_comms  # noqa: E402
+from formlearn_sym.comms.quantize import FORMATS, message_bytes  # noqa: E402
+from formlearn_sym.network import build_network  # noqa: E402
+from formlearn_sym.scenario import load_preset  # noqa: E402
+from formlearn_sym.simulate import simulate  # noqa: E402
+
+JSON_PATH = ROOT / "docs" / "figures" / "comms_study.json"
+PNG_PATH = ROOT / "docs" / "figures" / "comms_study.png"
+DURATION = 300.0
+#: tracking RMS within this factor of the continuous run counts as acceptable
+ACCEPTABLE = 1.25
+
+#: (label, axis, value, [comms] updates)
+RUNS: list[tuple[str, str, float, dict]] = (
+    [("continuous", "none", 0.0, {})]
+    + [(f"zoh T={T:g}", "period_zoh", T, {"comms.periods": T}) for T in (0.25, 0.5, 1.0, 2.0)]
+    + [(f"propagate T={T:g}", "period_propagate", T,
+        {"comms.periods": T, "comms.hold": "propagate"}) for T in (1.0, 2.0, 4.0, 8.0)]
+    + [(f"propagate T=1 d={d:g}", "delay", d,
+        {"comms.periods": 1.0, "comms.hold": "propagate", "comms.delay": d}) for d in (1.0, 2.0, 4.0)]
+    + [(f"propagate T=1 loss={p:g}", "loss", p,
+        {"comms.periods": 1.0, "comms.hold": "propagate", "comms.seed": 1,
+         "comms.loss": {"model": "bernoulli", "p": p}}) for p in (0.2, 0.5, 0.8)]
+)
+
+
+def _converged_x0(net) -> np.ndarray:
+    sc, lay = net.scenario, net.layout
+    x0 = net.initial_state()
+    for i in range(1, sc.n_agents + 1):
+        x0[lay.field(i, "chi_hat")] = sc.leader.chi0
+        x0[lay.field(i, "A_hat")] = np.asarray(sc.leader.A0).ravel(order="F")
+    return x0
+
+
+def run_one(label: str, axis: str, value: float, upd: dict) -> dict:
+    """One learning run and its three figures of merit."""
+    sc = load_preset("scaled").with_updates(upd)
+    net = build_network(sc, "learning")
+    c = time.process_time()
+    r = simulate(net, DURATION, x0=_converged_x0(net))
+    rec = {"label": label, "axis": axis, "value": value, "status": r.status,
+           "cpu_s": time.process_time() - c, "comms": r.stats.get("comms")}
+    if r.ok:
+        m = r.last_periods(1)
+        e = r.tracking_error()[m][..., 0:2]
+        o = (r.chi_hat - r.chi0[:, None, :])[m][..., 0:2]
+        rec.update(tracking_rms_m=float(np.sqrt(np.mean(np.sum(e ** 2, axis=-1)))),
+                   observer_rms_m=float(np.sqrt(np.mean(np.sum(o ** 2, axis=-1)))),
+                   learning_error=float(np.sqrt(np.mean((r.WS[m] - r.F[m]) ** 2))
+                                        / np.sqrt(np.mean(r.F[m] ** 2))))
+    else:
+        rec["diagnosis"] = {k: r.diagnosis.get(k) for k in ("time", "reason")} if r.diagnosis else None
+    print(json.dumps(rec), flush=True)
+    return rec
+
+
+def radii() -> dict:
+    """The check's spectral radius over the period axis (hybrid both holds, fully discrete)."""
+    periods = np.geomspace(0.05, 10.0, 40)
+    out = {"period": periods.tolist(), "hybrid_zoh": [], "hybrid_propagate": [], "fully_discrete": []}
+    base = load_preset("scaled")
+    for T in periods:
+        for hold in ("zoh", "propagate"):
+            c = check_comms(base.with_updates({"comms.periods": float(T), "comms.hold": hold}))
+            out[f"hybrid_{hold}"].append(c.sampled["spectral_radius"])
+            if hold == "zoh":
+                out["fully_discrete"].append(c.sampled["fully_discrete_radius"])
+    c = check_comms(base.with_updates({"comms.periods": 1.0}))
+    out["fully_discrete_boundary_s"] = c.sampled["period_boundary"]["value"]
+    return out
+
+
+def bitrate_rows(records: list[dict]) -> list[dict]:
+    """Bit rate per format at the largest acceptable period of each hold (5 agents broadcasting)."""
+    cont = next(r for r in records if r["axis"] == "none")["tracking_rms_m"]
+    rows = []
+    for axis in ("period_zoh", "period_propagate"):
+        ok = [r["value"] for r in records if r["axis"] == axis and r["status"] == "ok"
+              and r["tracking_rms_m"] <= ACCEPTABLE * max(cont, 0.01)]
+        T = max(ok) if ok else None
+        for fmt in FORMATS:
+            b = message_bytes(fmt)
+            rows.append({"hold": axis.split("_")[1], "period_s": T, "format": fmt, "bytes": b,
+                         "bit_s_per_agent": None if T is None else 8 * b / T,
+                         "bit_s_all_5": None if T is None else 5 * 8 * b / T})
+    return rows
+
+
+def plot(data: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    recs = data["runs"]
+    cont = next(r for r in recs if r["axis"] == "none")
+    fig, ax = plt.subplots(2, 2, figsize=(11, 8))
+
+    def series(axis):
+        rs = sorted((r for r in recs if r["axis"] == axis), key=lambda r: r["value"])
+        return rs
+
+    def draw(a, axis, xlab, key, style, name):
+        rs = series(axis)
+        xs = [r["value"] for r in rs if r["status"] == "ok"]
+        ys = [r[key] for r in rs if r["status"] == "ok"]
+        a.plot(xs, ys, style, label=name)
+        bad = [r["value"] for r in rs if r["status"] != "ok"]
+        for b in bad:
+            a.axvline(b, color="r", ls=":", lw=1)
+        a.set_xlabel(xlab)
+
+    a = ax[0, 0]
+    for axis, hold in (("period_zoh", "zero-order hold"), ("period_propagate", "propagating hold")):
+        draw(a, axis, "broadcast period T (s)", "tracking_rms_m", "o-", f"tracking, {hold}")
+        draw(a, axis, "broadcast period T (s)", "observer_rms_m", "s--", f"observer, {hold}")
+    a.axhline(cont["tracking_rms_m"], color="k", lw=0.8, label="tracking, continuous")
+    a.set_xscale("log")
+    a.set_yscale("log")
+    a.set_ylabel("RMS position error, last period (m)")
+    a.set_title("(a) vs broadcast period (red dotted: run diverged)")
+    a.legend(fontsize=7)
+
+    a = ax[0, 1]
+    draw(a, "delay", "packet delay d (s), T = 1 s, propagating hold", "tracking_rms_m", "o-", "tracking")
+    draw(a, "delay", "packet delay d (s), T = 1 s, propagating hold", "observer_rms_m", "s--", "observer")
+    a.set_yscale("log")
+    a.set_ylabel("RMS position error, last period (m)")
+    a.set_title("(b) vs delay")
+    a.legend(fontsize=7)
+
+    a = ax[1, 0]
+    draw(a, "loss", "packet loss rate p, T = 1 s, propagating hold", "tracking_rms_m", "o-", "tracking (m)")
+    draw(a, "loss", "packet loss rate p, T = 1 s, propagating hold", "learning_error", "^-",
+         "learning error RMS(W^T S - F) / RMS(F) (-)")
+    for axis, name in (("period_zoh", "learning error, zoh, vs T"),):
+        pass
+    a.axhline(cont["learning_error"], color="k", lw=0.8, label="learning error, continuous")
+    a.set_yscale("log")
+    a.set_ylabel("tracking RMS (m) / learning error (-)")
+    a.set_title("(c) vs loss rate")
+    a.legend(fontsize=7)
+
+    a = ax[1, 1]
+    rd = data["radii"]
+    a.plot(rd["period"], rd["hybrid_zoh"], "-", label="hybrid observer (simulated scheme), zoh")
+    a.plot(rd["period"], rd["hybrid_propagate"], "--", label="hybrid observer, propagating hold")
+    a.plot(rd["period"], rd["fully_discrete"], ":", label="fully discrete (own estimate held too)")
+    a.axhline(1.0, color="r", lw=1, label="stability boundary rho = 1")
+    for axis, mk in (("period_zoh", "o"), ("period_propagate", "s")):
+        for r in series(axis):
+            a.plot(r["value"], 1.0, mk, color="g" if r["status"] == "ok" else "r", ms=6,
+                   mfc="none")
+    a.set_xscale("log")
+    a.set_yscale("log")
+    a.set_ylim(1e-12, 1e3)
+    a.set_xlabel("broadcast period T (s)")
+    a.set_ylabel("spectral radius of the period map (-)")
+    a.set_title("(d) formlearn check: rho per period (markers at rho = 1: simulated T, green ok)")
+    a.legend(fontsize=7)
+    fig.suptitle(f"scaled preset, learning runs of {DURATION:g} s from converged estimates")
+    fig.tight_layout()
+    fig.savefig(PNG_PATH, dpi=110)
+    print(f"wrote {PNG_PATH}")
+
+
+def table(data: dict) -> str:
+    L = ["| run | status | tracking RMS (m) | observer RMS (m) | learning error | CPU (s) |",
+         "|---|---|---:|---:|---:|---:|"]
+    for r in data["runs"]:
+        if r["status"] == "ok":
+            L.append(f"| {r['label']} | ok | {r['tracking_rms_m']:.4g} | {r['observer_rms_m']:.3g} | "
+                     f"{r['learning_error']:.3g} | {r['cpu_s']:.1f} |")
+        else:
+            d = r.get("diagnosis") or {}
+            L.append(f"| {r['label']} | {r['status']} at t = {d.get('time', float('nan')):.3g} s | | | | "
+                     f"{r['cpu_s']:.1f} |")
+    L += ["", "| hold | largest acceptable T (s) | format | bytes/packet | bit/s per agent | bit/s, 5 agents |",
+          "|---|---:|---|---:|---:|---:|"]
+    for b in data["bitrates"]:
+        T = "none" if b["period_s"] is None else f"{b['period_s']:g}"
+        per = "" if b["bit_s_per_agent"] is None else f"{b['bit_s_per_agent']:.1f}"
+        al = "" if b["bit_s_all_5"] is None else f"{b['bit_s_all_5']:.1f}"
+        L.append(f"| {b['hold']} | {T} | {b['format']} | {b['bytes']} | {per} | {al} |")
+    return "\n".join(L)
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--plot-only", action="store_true")
+    a = p.parse_args(argv)
+    if not a.plot_only:
+        data = {"duration_s": DURATION, "runs": [run_one(*r) for r in RUNS], "radii": radii()}
+        data["bitrates"] = bitrate_rows(data["runs"])
+        JSON_PATH.write_text(json.dumps(data, indent=1), encoding="utf-8")
+    data = json.loads(JSON_PATH.read_text(encoding="utf-8"))
+    plot(data)
+    print(table(data))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
