@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -89,3 +90,27 @@ def _hybrid_short(sc, init, duration):
     x0 = network_initial_state(sc, "learning", init)
     so = dataclasses.replace(sc.solver, rtol=1e-10, atol=1e-10)
     return simulate(build_network(sc, "learning"), duration, x0=x0, settings=so)
+
+
+def test_int16_message_function_matches_quantize_and_compiles(tmp_path):
+    # the CasADi form of the int16 wire format (what a C generator emits next to the step)
+    # equals quantize() on random messages inside and outside the ranges (no exact ties:
+    # random reals), and compiles with gcc
+    import casadi as ca
+
+    from formlearn_sym.comms.quantize import QuantSettings, int16_message_function, quantize
+
+    f = int16_message_function()
+    rng = np.random.default_rng(0)
+    for scale in (1.0, 50.0, 2000.0):
+        m = rng.normal(size=48) * scale
+        dec, clipped = quantize(m, QuantSettings("int16"))
+        out = f(msg=m)
+        np.testing.assert_array_equal(np.asarray(out["decoded"]).ravel(), dec)
+        assert int(out["clipped"]) == clipped
+    cg = ca.CodeGenerator("fl_message_int16.c", {"with_header": True})
+    cg.add(f)
+    cg.generate(str(tmp_path) + "/")
+    r = subprocess.run(["gcc", "-c", "-O2", str(tmp_path / "fl_message_int16.c"), "-o",
+                        str(tmp_path / "q.o")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

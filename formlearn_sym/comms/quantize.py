@@ -260,3 +260,27 @@ def bitrate_table(n_senders: int, periods: tuple[float, ...] = (1.0, 2.0, 5.0, 1
             per = 8.0 * b / T
             rows.append(BitRateRow(fmt, b, float(T), per, per * n_senders))
     return BitRateTable(int(n_senders), tuple(rows))
+
+
+def int16_message_function(ranges: MessageRanges = MessageRanges(),
+                           name: str = "fl_message_int16") -> "casadi.Function":  # noqa: F821
+    """The int16 wire format of the step's message as a CasADi Function (for C code generation).
+
+    ``fl_message_int16(msg[48]) -> (code[48], decoded[48], clipped)``: ``code`` the int16
+    values clip(round(msg / R · 32767), ±32767) (as reals; a C caller casts them to
+    ``int16_t``; round half up, where :func:`quantize` rounds half to even: the two differ
+    only on exact ties), ``decoded`` code · R / 32767 (what the receiver uses) and
+    ``clipped`` the number of entries outside ±R. The packet is :data:`HEADER_BYTES` + 96
+    bytes (:func:`message_bytes`); float32 needs no function (a cast, the ``_f32`` build).
+    """
+    import casadi as ca
+
+    m = ca.SX.sym("msg", MESSAGE_SIZE)
+    R = ca.DM(ranges.vector())
+    code = ca.fmin(ca.fmax(ca.floor(m / R * _QMAX + 0.5), -_QMAX), _QMAX)
+    clipped = ca.sum1(ca.fabs(m) > R)
+    return ca.Function(name, [m], [code, code * (R / _QMAX), clipped], ["msg"],
+                       ["code", "decoded", "clipped"])
+
+
+__all__ += ["int16_message_function"]
