@@ -2,7 +2,8 @@
 
 Regenerates the tables and figure of ``docs/comms.md`` ("The study")::
 
-    python studies/comms.py              # 16 hybrid learning runs of 300 s (~5 min CPU), then plot
+    python studies/comms.py              # 19 learning runs of 300 s (~22 min CPU), then plot
+    python studies/comms.py --resume     # only the runs missing from docs/figures/comms_study.json
     python studies/comms.py --plot-only  # plot docs/figures/comms_study.json again
 
 A cheap version: learning runs of 300 s (not the preset's 1000 s), oracle-free (the full
@@ -15,8 +16,8 @@ diverge within 2 s; docs/comms.md). Per run, over the last leader period (62.8 s
 * observer error: RMS of |χ̂ position − χ0 position| over agents, m;
 * learning error: RMS(ŴᵀS − F) / RMS(F) over agents and axes (1 = learned nothing).
 
-Axes: the broadcast period (zero-order and propagating hold, no delay), the delay (period
-1 s, propagating hold), the independent loss rate (period 1 s, propagating hold). The
+Axes: the broadcast period (zero-order and propagating hold, no delay), the delay and the
+independent loss rate (period 1 s with the propagating hold, 0.5 s with the zero-order hold). The
 check's spectral radius (``formlearn check``'s sampled-observer map, hybrid and, for
 contrast, fully discrete) is drawn over the same period axis. Records go to
 ``docs/figures/comms_study.json``, the figure to ``docs/figures/comms_study.png``.
@@ -58,6 +59,11 @@ RUNS: list[tuple[str, str, float, dict]] = (
     + [(f"propagate T=1 loss={p:g}", "loss", p,
         {"comms.periods": 1.0, "comms.hold": "propagate", "comms.seed": 1,
          "comms.loss": {"model": "bernoulli", "p": p}}) for p in (0.2, 0.5, 0.8)]
+    + [(f"zoh T=0.5 d={d:g}", "delay_zoh", d, {"comms.periods": 0.5, "comms.delay": d})
+       for d in (0.5, 1.0)]
+    + [(f"zoh T=0.5 loss={p:g}", "loss_zoh", p,
+        {"comms.periods": 0.5, "comms.seed": 1, "comms.loss": {"model": "bernoulli", "p": p}})
+       for p in (0.3, 0.6)]
 )
 
 
@@ -129,6 +135,7 @@ def plot(data: dict) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     recs = data["runs"]
     cont = next(r for r in recs if r["axis"] == "none")
@@ -140,9 +147,13 @@ def plot(data: dict) -> None:
 
     def draw(a, axis, xlab, key, style, name):
         rs = series(axis)
+        if axis == "delay_zoh":  # the zero-delay point of the same period
+            rs = [r for r in recs if r["axis"] == "period_zoh" and r["value"] == 0.5] + rs
+            rs = [dict(r, value=0.0) if r["axis"] == "period_zoh" else r for r in rs]
         xs = [r["value"] for r in rs if r["status"] == "ok"]
         ys = [r[key] for r in rs if r["status"] == "ok"]
-        a.plot(xs, ys, style, label=name)
+        if xs:
+            a.plot(xs, ys, style, label=name)
         bad = [r["value"] for r in rs if r["status"] != "ok"]
         for b in bad:
             a.axvline(b, color="r", ls=":", lw=1)
@@ -155,27 +166,34 @@ def plot(data: dict) -> None:
     a.axhline(cont["tracking_rms_m"], color="k", lw=0.8, label="tracking, continuous")
     a.set_xscale("log")
     a.set_yscale("log")
+    a.set_ylim(1e-2, 50)
+    a.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    a.set_xticks([0.25, 0.5, 1, 2, 4, 8], ["0.25", "0.5", "1", "2", "4", "8"])
+    a.text(0.3, 0.02, "observer error, propagating hold: < 1e-14 m (below the axis)", fontsize=7)
     a.set_ylabel("RMS position error, last period (m)")
     a.set_title("(a) vs broadcast period (red dotted: run diverged)")
     a.legend(fontsize=7)
 
     a = ax[0, 1]
-    draw(a, "delay", "packet delay d (s), T = 1 s, propagating hold", "tracking_rms_m", "o-", "tracking")
-    draw(a, "delay", "packet delay d (s), T = 1 s, propagating hold", "observer_rms_m", "s--", "observer")
+    xl = "packet delay d (s)"
+    draw(a, "delay", xl, "tracking_rms_m", "o-", "tracking, propagating hold, T = 1 s")
+    draw(a, "delay_zoh", xl, "tracking_rms_m", "o-", "tracking, zero-order hold, T = 0.5 s")
+    draw(a, "delay_zoh", xl, "observer_rms_m", "s--", "observer, zero-order hold, T = 0.5 s")
+    a.axhline(cont["tracking_rms_m"], color="k", lw=0.8, label="tracking, continuous")
     a.set_yscale("log")
     a.set_ylabel("RMS position error, last period (m)")
     a.set_title("(b) vs delay")
     a.legend(fontsize=7)
 
     a = ax[1, 0]
-    draw(a, "loss", "packet loss rate p, T = 1 s, propagating hold", "tracking_rms_m", "o-", "tracking (m)")
-    draw(a, "loss", "packet loss rate p, T = 1 s, propagating hold", "learning_error", "^-",
-         "learning error RMS(W^T S - F) / RMS(F) (-)")
-    for axis, name in (("period_zoh", "learning error, zoh, vs T"),):
-        pass
+    xl = "packet loss rate p (-)"
+    draw(a, "loss", xl, "tracking_rms_m", "o-", "tracking (m), propagating hold, T = 1 s")
+    draw(a, "loss", xl, "learning_error", "^-", "learning error (-), propagating hold, T = 1 s")
+    draw(a, "loss_zoh", xl, "tracking_rms_m", "o--", "tracking (m), zero-order hold, T = 0.5 s")
+    draw(a, "loss_zoh", xl, "learning_error", "^--", "learning error (-), zero-order hold, T = 0.5 s")
     a.axhline(cont["learning_error"], color="k", lw=0.8, label="learning error, continuous")
     a.set_yscale("log")
-    a.set_ylabel("tracking RMS (m) / learning error (-)")
+    a.set_ylabel("tracking RMS (m); learning error RMS(W^T S - F)/RMS(F) (-)")
     a.set_title("(c) vs loss rate")
     a.legend(fontsize=7)
 
@@ -194,7 +212,8 @@ def plot(data: dict) -> None:
     a.set_ylim(1e-12, 1e3)
     a.set_xlabel("broadcast period T (s)")
     a.set_ylabel("spectral radius of the period map (-)")
-    a.set_title("(d) formlearn check: rho per period (markers at rho = 1: simulated T, green ok)")
+    a.plot([], [], "o", color="g", mfc="none", label="simulated T (zoh o, propagate s), ok")
+    a.set_title("(d) formlearn check: spectral radius vs period")
     a.legend(fontsize=7)
     fig.suptitle(f"scaled preset, learning runs of {DURATION:g} s from converged estimates")
     fig.tight_layout()
@@ -226,9 +245,20 @@ def table(data: dict) -> str:
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--plot-only", action="store_true")
+    p.add_argument("--resume", action="store_true")
     a = p.parse_args(argv)
     if not a.plot_only:
-        data = {"duration_s": DURATION, "runs": [run_one(*r) for r in RUNS], "radii": radii()}
+        done, old = {}, {}
+        if a.resume and JSON_PATH.is_file():
+            old = json.loads(JSON_PATH.read_text(encoding="utf-8"))
+            done = {r["label"]: r for r in old["runs"]}
+        data = {"duration_s": DURATION, "runs": [], "radii": old.get("radii")}
+        for r in RUNS:  # saved after every run: an interrupted study resumes where it stopped
+            data["runs"].append(done[r[0]] if r[0] in done else run_one(*r))
+            if data["radii"] is not None:
+                data["bitrates"] = bitrate_rows(data["runs"])
+                JSON_PATH.write_text(json.dumps(data, indent=1), encoding="utf-8")
+        data["radii"] = data["radii"] or radii()
         data["bitrates"] = bitrate_rows(data["runs"])
         JSON_PATH.write_text(json.dumps(data, indent=1), encoding="utf-8")
     data = json.loads(JSON_PATH.read_text(encoding="utf-8"))
