@@ -18,6 +18,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import ScenarioError
+from .comms_model import CommsSettings
 from .sea import Current, NavigationNoise, Waves
 from .schema import (POSITIVE, Rule, boolean, check_instance, custom, expressions, gain_matrix, integer, integers,
                      limits, matrix, number, string, table, vector)
@@ -426,8 +427,9 @@ class Scenario:
     edges : tuple of (int, int, float)
         Digraph edges ``(j, i, a_ij)``: agent i hears node j with weight a_ij > 0;
         node 0 is the leader.
-    leader, gains, lattice, phases, solver, envelope, actuators, current, waves, navigation
-        See the respective classes (the last three: :mod:`formlearn_sym.scenario.sea`).
+    leader, gains, lattice, phases, solver, envelope, actuators, current, waves, navigation, comms
+        See the respective classes (current, waves, navigation: :mod:`formlearn_sym.scenario.sea`;
+        comms: :mod:`formlearn_sym.scenario.comms_model`).
     description : str
         Free text.
     """
@@ -456,6 +458,9 @@ class Scenario:
     navigation: NavigationNoise = table(NavigationNoise, omit_default=True,
                                         doc="Noise on the controller's measurements (beyond the "
                                             "paper; default: none).")
+    comms: CommsSettings = table(CommsSettings, omit_default=True,
+                                 doc="Acoustic links between the agents (beyond the paper; default: "
+                                     "ideal and continuous, docs/comms.md).")
     description: str = string("", doc="Free text.")
 
     @property

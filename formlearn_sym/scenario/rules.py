@@ -42,6 +42,7 @@ __all__ = [
     "sea_options_need_cvodes",
     "navigation_is_held",
     "navigation_rate_fits_output_step",
+    "comms_is_consistent",
 ]
 
 #: Largest number of neurons over all agents (N × lattice size). Every neuron carries 3
@@ -276,6 +277,19 @@ def navigation_rate_fits_output_step(sc: Scenario) -> None:
 
 
 #: The cross-field rules in the order they are checked (the first broken one is reported).
+def comms_is_consistent(sc: Scenario) -> None:
+    """`[comms]` maps onto a link model (per-agent lists of length N, TDMA order, topology modes
+    over edges of [graph], outages, overrides), and a non-ideal one runs on CVODES: solver.method
+    = "lowrank" cannot take the held messages (docs/comms.md)."""
+    from ..comms.setup import comms_setup
+
+    setup = comms_setup(sc)
+    if not setup.ideal and sc.solver.method == "lowrank":
+        raise ScenarioError("solver.method", "\"lowrank\" cannot simulate a non-ideal [comms] "
+                                             "(held messages are parameters of the CVODES hybrid "
+                                             "run); use \"bdf\" or \"adams\"")
+
+
 RULES: tuple[Callable[[Scenario], None], ...] = (
     mass_matrices_are_spd,
     gain_matrices_are_spd,
@@ -293,6 +307,7 @@ RULES: tuple[Callable[[Scenario], None], ...] = (
     sea_options_need_cvodes,
     navigation_is_held,
     navigation_rate_fits_output_step,
+    comms_is_consistent,
 )
 
 
