@@ -71,10 +71,10 @@ _TOL = 1e-9  # two grid times closer than this are one point (s)
 
 @dataclass(frozen=True)
 class HybridLayout(StateLayout):
-    """:class:`~formlearn_sym.network.StateLayout` with ``n_extra`` states after the leader
+    """:class:`~formlearn_sym.network.StateLayout` with ``n_hold`` states after the leader
     (the propagating hold's y, 12 per sampled link)."""
 
-    n_extra: int = 0
+    n_hold: int = 0
 
     @property
     def base_size(self) -> int:
@@ -83,7 +83,7 @@ class HybridLayout(StateLayout):
 
     @property
     def size(self) -> int:
-        return self.base_size + self.n_extra
+        return self.base_size + self.n_hold
 
     @property
     def leader(self) -> slice:
@@ -180,7 +180,7 @@ def build_hybrid_network(network: Network, setup: CommsSetup | None = None) -> H
     sampled = [e for e, (j, _) in enumerate(links) if j in senders]
     L = len(sampled)
     base_lay = network.layout
-    lay = HybridLayout(N, nn, base_lay.with_weights, 12 * L if setup.hold == "propagate" else 0)
+    lay = HybridLayout(N, nn, base_lay.with_weights, n_hold=12 * L if setup.hold == "propagate" else 0)
     n_params = network.n_params + len(links) + 48 * L
     upper_s = sampled_upper_function(sc, network.kernels, links, sampled)
     hn = HybridNetwork(network, setup, links, sampled, lay, n_params, None, None, None,
@@ -200,13 +200,13 @@ def build_hybrid_network(network: Network, setup: CommsSetup | None = None) -> H
     else:
         W = None
     low = network.lower.call([agent_states[0:6, :], refs, *([] if W is None else [W])], True, False)
-    l_dot, S, tau, z1, z2, WS, Fs = low
+    l_dot, S, tau, z1, z2, WS, Fs, z2_train = low
     parts = []
     if network.mode == "learning":
         from .lower.adaptation import adaptation_function
 
         adapt = adaptation_function(nn).map(N)
-        parts.append(ca.vec(adapt(S, z2, W, ca.DM([g.Gamma] * N).T, ca.DM([g.sigma] * N).T)))
+        parts.append(ca.vec(adapt(S, z2_train, W, ca.DM([g.Gamma] * N).T, ca.DM([g.sigma] * N).T)))
     parts += [ca.vec(ca.vertcat(l_dot, obs_dot)), chi0_dot, y_dot]
     hn.rhs = ca.Function("hybrid_rhs", [x, p], [ca.vertcat(*parts)], ["x", "p"], ["x_dot"])
     hn.outputs = ca.Function("hybrid_outputs", [x, p], [tau, z1, z2, WS, Fs, refs[0:3, :]],
@@ -231,6 +231,10 @@ class HybridNewtonJacobian(NewtonJacobian):
         self.n_base_params = hnet.base.n_params
         self.upper = None
         self.lower = hnet.lower
+        # the sea's time input and held noise are refused with a non-ideal [comms]
+        # (scenario rule comms_without_sea_options): only the base W block can be in p
+        self.p_blocks = tuple(hnet.base.p_blocks)
+        self.time_input = False
         self._upper_aug = hnet.upper_aug
         self._n_comms = hnet.n_comms_params
         lower, obs = _index_sets(hnet.base)
@@ -243,7 +247,7 @@ class HybridNewtonJacobian(NewtonJacobian):
         N = self.scenario.n_agents
         O = ca.MX.sym("obs", 42, N)
         c0 = ca.MX.sym("chi0", 6)
-        y = ca.MX.sym("y", self.layout.n_extra)
+        y = ca.MX.sym("y", self.layout.n_hold)
         pc = ca.MX.sym("pc", self._n_comms)
         obs_dot, chi0_dot, refs, _, y_dot = self._upper_aug(O, c0, y, pc)
         o_vec = ca.vertcat(ca.vec(O), c0, y)
@@ -468,7 +472,7 @@ def simulate_hybrid(network: Network, duration: float, x0: np.ndarray | None = N
             else np.zeros(0)
         y = np.concatenate([np.concatenate([boot_q[hn.links[e][0]][0:6],
                                             boot_q[hn.links[e][0]][42:48]]) for e in hn.sampled]) \
-            if hn.layout.n_extra else np.zeros(0)
+            if hn.layout.n_hold else np.zeros(0)
         xa = np.concatenate([x, y])
         p = np.concatenate([p_base, hn.weights_at(0.0), held])
 
@@ -577,7 +581,7 @@ def simulate_hybrid(network: Network, duration: float, x0: np.ndarray | None = N
                     continue
                 v = buffers.value(i, j, t, setup.hold)
                 p[nbp + E + 48 * k: nbp + E + 48 * (k + 1)] = v
-                if hn.layout.n_extra:
+                if hn.layout.n_hold:
                     off = nb + 12 * k
                     xa[off: off + 6] = v[0:6]
                     xa[off + 6: off + 12] = v[42:48]

@@ -80,6 +80,11 @@ def test_comms_section_round_trips(scaled):
     ({"comms.periods": 1.0, "comms.outages": {"mean_up": 10.0}}, "comms.outages.mean_down", "> 0"),
     ({"comms.periods": 1.0, "solver.method": "lowrank"}, "solver.method", "lowrank"),
     ({"comms.peroids": 1.0}, "comms.peroids", "unknown key"),
+    # the hybrid run does not carry the sea's time input, held noise or actuator states yet
+    ({"comms.periods": 1.0, "current.velocity": [0.1, 0.0]}, "comms", "[current]"),
+    ({"comms.periods": 1.0, "navigation.sigma_eta": [0.01, 0.01, 0.0]}, "comms", "[navigation]"),
+    ({"comms.periods": 1.0, "actuators.tau_max": [50.0, 50.0, 50.0],
+      "actuators.anti_windup": True}, "comms", "actuators.anti_windup"),
 ])
 def test_bad_comms_names_the_field(scaled, upd, path, words):
     with pytest.raises(ScenarioError) as exc:

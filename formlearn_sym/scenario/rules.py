@@ -43,6 +43,7 @@ __all__ = [
     "navigation_is_held",
     "navigation_rate_fits_output_step",
     "comms_is_consistent",
+    "comms_without_sea_options",
 ]
 
 #: Largest number of neurons over all agents (N × lattice size). Every neuron carries 3
@@ -290,6 +291,23 @@ def comms_is_consistent(sc: Scenario) -> None:
                                              "run); use \"bdf\" or \"adams\"")
 
 
+def comms_without_sea_options(sc: Scenario) -> None:
+    """A non-ideal `[comms]` runs the hybrid simulation, which does not yet carry the sea's time
+    input, held navigation noise or extra actuator states: `[current]`, `[waves]`, `[navigation]`,
+    `actuators.rate_max` and `actuators.anti_windup` cannot be combined with it (thrust limits can)."""
+    from ..comms.setup import comms_setup
+
+    on = _sea_sections(sc)
+    if sc.rate_limited:
+        on.append("actuators.rate_max")
+    if sc.actuators.anti_windup:
+        on.append("actuators.anti_windup")
+    if on and not comms_setup(sc).ideal:
+        raise ScenarioError("comms", "a non-ideal [comms] cannot yet be combined with "
+                            f'{", ".join(s if "." in s else f"[{s}]" for s in on)} '
+                            "(the hybrid simulation has no time input, held noise or actuator states)")
+
+
 RULES: tuple[Callable[[Scenario], None], ...] = (
     mass_matrices_are_spd,
     gain_matrices_are_spd,
@@ -308,6 +326,7 @@ RULES: tuple[Callable[[Scenario], None], ...] = (
     navigation_is_held,
     navigation_rate_fits_output_step,
     comms_is_consistent,
+    comms_without_sea_options,
 )
 
 
