@@ -24,7 +24,6 @@ import math
 from typing import Sequence
 
 import numpy as np
-from scipy.signal import lfilter
 
 __all__ = ["stream", "ar1_coefficient", "gauss_markov_sequence"]
 
@@ -92,5 +91,7 @@ def gauss_markov_sequence(rng: np.random.Generator, n: int, sigma: Sequence[floa
     if n > 1:
         # x_k = φ x_{k−1} + g w_k for k ≥ 1, started from x_0 (the filter's state is φ x_0)
         g = math.sqrt(1.0 - phi * phi)
+        from scipy.signal import lfilter  # 1.5 s to import: only when a current is sampled
+
         x[1:] = lfilter([g], [1.0, -phi], w[1:], axis=0, zi=phi * x[0][None, :])[0]
     return x * s[None, :]
