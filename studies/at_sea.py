@@ -100,6 +100,7 @@ def _plot(results: dict, path: Path) -> None:
 
     fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
     for c, (name, (label, values, _)) in enumerate(SWEEPS.items()):
+        values = [v for v in values if str(v) in results.get(name, {})]  # a partial sweep too
         pts = [_summary(results[name][str(v)]) for v in values]
         ax = axes[0, c]
         ax.plot(values, [p["learn"] for p in pts], "o-", label="learning (16)(17)")
@@ -126,7 +127,11 @@ def main() -> None:
     ap.add_argument("--learn", type=float, default=400.0, help="learning phase (s)")
     ap.add_argument("--reuse", type=float, default=190.0, help="experience phase (s)")
     ap.add_argument("--only", choices=[*SWEEPS, "thrust"], nargs="*", default=None)
+    ap.add_argument("--plot-only", action="store_true", help="redraw the figure from at_sea.json")
     args = ap.parse_args()
+    if args.plot_only:
+        _plot(json.loads((FIG / "at_sea.json").read_text()), FIG / "at_sea_sweeps.png")
+        return
     base = load_preset("scaled")
     FIG.mkdir(parents=True, exist_ok=True)
     out_json = FIG / "at_sea.json"
