@@ -366,7 +366,11 @@ def test_signal_during_rerun_keeps_partial_and_previous(tmp_path, good_run, sig)
     good_w = _sha(out / "weights.npz")
     p = _start("run", "--out", str(out), "--duration", "2000", "--no-figures", "--no-progress")
     _wait_for(lambda: any((s / "summary.json").exists() for s in _staging(out)))
-    time.sleep(1.5)  # inside the learning phase
+    # inside the learning phase's integration: building the networks and finding the cached
+    # libraries (their C is generated again to compute the cache keys) takes 1-4 s on a
+    # loaded machine and a signal then ends the run before any sample exists; the 2000 s
+    # phase itself lasts about a minute
+    time.sleep(6.0)
     p.send_signal(sig)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 128 + sig, err

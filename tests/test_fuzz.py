@@ -194,21 +194,23 @@ py_values = st.one_of(values, st.builds(np.array, st.lists(st.floats(), max_size
 def test_python_scenario_is_accepted_or_scenario_error(target, value, k):
     top, sub = target
     sc = SCALED
-    if top == "agents[]":
-        agents = list(sc.agents)
-        agents[k] = dataclasses.replace(agents[k], **{sub: value})
-        bad = dataclasses.replace(sc, agents=tuple(agents))
-    elif top == "hydro[]":
-        agents = list(sc.agents)
-        agents[k] = dataclasses.replace(agents[k], hydro=dataclasses.replace(agents[k].hydro, **{sub: value}))
-        bad = dataclasses.replace(sc, agents=tuple(agents))
-    elif sub is None:
-        bad = dataclasses.replace(sc, **{top: value})
-    else:
-        bad = dataclasses.replace(sc, **{top: dataclasses.replace(getattr(sc, top), **{sub: value})})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
+            # sections that check themselves on construction ([current], [actuators] ...)
+            # raise the same ScenarioError already here
+            if top == "agents[]":
+                agents = list(sc.agents)
+                agents[k] = dataclasses.replace(agents[k], **{sub: value})
+                bad = dataclasses.replace(sc, agents=tuple(agents))
+            elif top == "hydro[]":
+                agents = list(sc.agents)
+                agents[k] = dataclasses.replace(agents[k], hydro=dataclasses.replace(agents[k].hydro, **{sub: value}))
+                bad = dataclasses.replace(sc, agents=tuple(agents))
+            elif sub is None:
+                bad = dataclasses.replace(sc, **{top: value})
+            else:
+                bad = dataclasses.replace(sc, **{top: dataclasses.replace(getattr(sc, top), **{sub: value})})
             validate(bad)
         except ScenarioError as exc:
             assert "\n" not in str(exc)

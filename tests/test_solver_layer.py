@@ -341,7 +341,9 @@ def test_a_callers_interrupt_keeps_its_signal_number(scaled):
     so = _solver(scaled, compile=False, method="adams", chunk_s=0.5)
     simulate(net, 0.5, settings=so)  # integrators built: the run below starts at once
     old = signal.signal(signal.SIGTERM, raise_it)
-    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGTERM))
+    # 2 s: well after the (cached) integrators are found even on a loaded machine (a signal
+    # during creation interrupts at once, by design), long before the ~17 s run ends
+    timer = threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM))
     try:
         timer.start()
         r = simulate(net, 10000.0, settings=so)  # ~1.7 ms per simulated second: never ends first

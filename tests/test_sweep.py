@@ -190,10 +190,14 @@ class TestSpec:
         assert [p.scenario is None for p in pts] == [False, False, True, True]
         assert "gains.Gamma" in pts[2].error
 
-    def test_example_spec_loads(self):
+    @pytest.mark.parametrize("name, n", [("sweep_gamma.toml", 32), ("sweep_at_sea.toml", 9)])
+    def test_example_spec_loads(self, name, n):
         here = os.path.dirname(__file__)
-        spec = load_sweep_spec(os.path.join(here, "..", "examples", "sweep_gamma.toml"))
-        assert spec.n_points == len(expand_points(spec)) > 1
+        spec = load_sweep_spec(os.path.join(here, "..", "examples", name))
+        pts = expand_points(spec)
+        # every point is a valid scenario (its paths exist and its values pass the rules)
+        assert spec.n_points == len(pts) == n
+        assert all(p.scenario is not None for p in pts), [p.error for p in pts if p.error]
 
     @pytest.mark.parametrize("extra, where, count", [
         ({"grid": [{"path": "gains.Gamma", "linspace": [1.0, 2.0, 10**8]}]}, "grid[0].linspace[2]",

@@ -47,25 +47,59 @@ def resolve_path(data: Any, path: str, where: str) -> list[tuple[Any, str | int]
         did-you-mean hint).
     """
     pairs: list[tuple[Any, str | int]] = []
-    _resolve(data, path.split("."), where, path, pairs)
+    _resolve(data, path.split("."), where, path, pairs, ())
     return pairs
 
 
-def _resolve(data: Any, parts: list[str], where: str, full: str, out: list) -> None:
+def _section(trail: tuple[str, ...]):
+    """The scenario dataclass of the table at ``trail`` (from the root), or None."""
+    from ..scenario import Scenario
+    from ..scenario.schema import specs
+
+    cls = Scenario
+    for part in trail:
+        spec = next((s for _, s, key in specs(cls) if key == part and s.kind == "table"), None)
+        if spec is None:
+            return None
+        cls = spec.section
+    return cls
+
+
+def _declared(trail: tuple[str, ...], head: str, rest: list[str]) -> bool:
+    """True when ``head`` is a field of the table at ``trail`` that the scenario dict may
+    leave out while it holds its default (a section declared ``omit_default`` such as
+    ``[current]`` or ``[comms.loss]``, or a field inside one): the path may set it."""
+    from ..scenario.schema import specs
+
+    if rest:
+        return _section((*trail, head)) is not None
+    cls = _section(trail)
+    return cls is not None and any(key == head for _, _, key in specs(cls))
+
+
+def _resolve(data: Any, parts: list[str], where: str, full: str, out: list,
+             trail: tuple[str, ...] | None) -> None:
     head, rest = parts[0], parts[1:]
     if isinstance(data, list):
         for i in _indices(data, head, where, full):
             if rest:
-                _resolve(data[i], rest, where, full, out)
+                _resolve(data[i], rest, where, full, out, None)
             else:
                 out.append((data, i))
         return
     if isinstance(data, dict):
+        here = None if trail is None else (*trail, head)
+        if head not in data and trail is not None and _declared(trail, head, rest):
+            if rest:
+                data[head] = {}  # an omitted section: the path starts it from its defaults
+            else:
+                out.append((data, head))
+                return
         # phases.period_s may be absent from the dict and still set (the loader reads it)
         if head not in data and not (not rest and head == "period_s"):
             raise ScenarioError(where, f"{full!r}: no field {head!r} here{did_you_mean(head, data)}")
         if rest:
-            _resolve(data[head], rest, where, full, out)
+            _resolve(data[head], rest, where, full, out, here)
         else:
             out.append((data, head))
         return
