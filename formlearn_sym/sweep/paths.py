@@ -31,6 +31,9 @@ def _indices(data: list, head: str, where: str, full: str) -> list[int]:
 def resolve_path(data: Any, path: str, where: str) -> list[tuple[Any, str | int]]:
     """The (container, key) pairs that ``path`` names in ``data``.
 
+    A section that the scenario dict leaves out while it holds its defaults (``[current]``,
+    ``[comms.loss]`` ...) is added to ``data`` as an empty table when the path goes into it.
+
     Parameters
     ----------
     data : dict or list
