@@ -54,7 +54,8 @@ def test_presets_command(capsys):
 @pytest.mark.parametrize("script,args", [
     ("one_agent_blocks.py", []),
     ("custom_scenario.py", []),
-    ("reproduce_default.py", ["{tmp}/ex"]),
+    # the full default pipeline (~70 s): with the slow tests, which CI runs too
+    pytest.param("reproduce_default.py", ["{tmp}/ex"], marks=pytest.mark.slow),
 ])
 def test_examples_run(tmp_path, script, args):
     env = dict(os.environ, FORMLEARN_QUICK="1", MPLBACKEND="Agg")
@@ -106,6 +107,7 @@ def test_cache_info_and_clear_use_the_cache_folder(tmp_path, monkeypatch, capsys
     assert (tmp_path / "xdg" / "formlearn_sym" / "mine.txt").read_text() == "not ours"
 
 
+@pytest.mark.slow  # three phases of a full run (~40 s); CI runs -m slow
 def test_progress_labels_the_baseline(tmp_path, monkeypatch):
     """The W_bar = 0 phase's bar says so (it was labelled like the experience phase)."""
     import formlearn_sym.simulate as sim

@@ -136,6 +136,7 @@ def lib_saturated(tmp_path_factory, saturated):
     return FirmwareLibrary(build_shared(out, ["fl_firmware"]), "double")
 
 
+@pytest.mark.slow  # two SIL resolutions (~30 s); CI runs -m slow
 def test_sil_with_thrust_limits_tracks_continuous(saturated, W_bar, lib_saturated):
     """The clamped firmware step against the clamped CVODES network: the same tolerance
     logic as the unsaturated SIL (first order in h, millimetres at 10 ms). Measured: sway

@@ -164,6 +164,7 @@ def test_embedded_figure_decodes_in_the_browser(tmp_path):
     assert "<title>180x120</title>" in dom
 
 
+@pytest.mark.slow  # a full pipeline run (~40 s); CI runs -m slow
 def test_pipeline_writes_report_and_summary_fields(tmp_path, scaled):
     from formlearn_sym.pipeline import run_pipeline
 

@@ -218,6 +218,7 @@ def test_zero_sigma_run_is_the_default_run(scaled):
     assert_array_equal(a.tau, b.tau)
 
 
+@pytest.mark.slow  # 1,000 hold edges (~20 s); CI runs -m slow
 def test_noisy_run_stops_at_every_hold_edge(scaled):
     """The run equals integrating hold period by period with the held noise in p, and the
     recorded η is the true state (the measured one differs by the noise)."""
