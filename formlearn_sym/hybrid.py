@@ -269,18 +269,7 @@ class HybridNewtonJacobian(NewtonJacobian):
         else:
             W = []
         J_ll, J_lr = self.lower_jac(x[self.lower_idx], refs_now, *W)
-        m = lay.size - nw
-        from .newton import _selector
-
-        P_l = _selector(m, [k - nw for k in self.lower_idx])
-        P_o = _selector(m, [k - nw for k in self.obs_idx])
-        J_rest = (ca.mtimes([P_l, J_ll, P_l.T]) + ca.mtimes([P_l, ca.mtimes(J_lr, J_ro), P_o.T])
-                  + ca.mtimes([P_o, J_oo, P_o.T]))
-        J_rest = ca.project(J_rest, self.rest_sparsity)
-        if not nw:
-            return J_rest
-        g = sc.gains
-        return ca.diagcat(ca.MX(ca.DM(ca.Sparsity.diag(nw), -g.Gamma * g.sigma)), J_rest)
+        return self._assemble(J_ll, J_lr, J_oo, J_ro)
 
 
 # ----------------------------------------------------------------------------- cache

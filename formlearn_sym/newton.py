@@ -149,9 +149,15 @@ class NewtonJacobian:
         if self._block(p, "nav") is not None:
             W.append(ca.reshape(self._block(p, "nav"), 6, N))
         J_ll, J_lr = self.lower_jac(x[self.lower_idx], refs_now, *W)
+        return self._assemble(J_ll, J_lr, J_oo, J_ro)
+
+    def _assemble(self, J_ll, J_lr, J_oo, J_ro):
+        """The whole matrix from the lower block, its coupling to the observer through the
+        references (chain rule) and the observer block, with the weights' diagonal."""
+        nw = self.layout.n_weights
         # the non-weight states are contiguous at the end of x: assemble their block with
         # small selectors, then put the weights' diagonal in front
-        m = lay.size - nw
+        m = self.layout.size - nw
         P_l = _selector(m, [k - nw for k in self.lower_idx])
         P_o = _selector(m, [k - nw for k in self.obs_idx])
         J_rest = (ca.mtimes([P_l, J_ll, P_l.T]) + ca.mtimes([P_l, ca.mtimes(J_lr, J_ro), P_o.T])
@@ -159,7 +165,7 @@ class NewtonJacobian:
         J_rest = ca.project(J_rest, self.rest_sparsity)
         if not nw:
             return J_rest
-        g = sc.gains
+        g = self.scenario.gains
         return ca.diagcat(ca.MX(ca.DM(ca.Sparsity.diag(nw), -g.Gamma * g.sigma)), J_rest)
 
     @cached_property
