@@ -38,6 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this checkout's formlearn_sym, not another installed one
 
+from formlearn_sym.check.lower_layer import reference_thrust  # noqa: E402
 from formlearn_sym.learning import learn, reuse  # noqa: E402
 from formlearn_sym.metrics import approximation_rel_rms, tracking_rms  # noqa: E402
 from formlearn_sym.scenario import Scenario, load_preset  # noqa: E402
@@ -45,8 +46,12 @@ from formlearn_sym.sea.actuators import saturation_fraction  # noqa: E402
 
 FIG = ROOT / "docs" / "figures"
 
-#: the orbit's thrust need of `scaled` (max |τ| along the reference, `formlearn check`)
-NEED = np.array([9.21, 162.7, 21.33])
+
+
+def thrust_need(scenario: Scenario) -> np.ndarray:
+    """The orbit's thrust need per axis: max over agents of max |τ_ref| (`formlearn check`)."""
+    report = reference_thrust(scenario)
+    return np.max([a.max_abs for a in report.agents], axis=0)
 
 SWEEPS = {
     "current": ("current speed (m/s, earth x)", [0.0, 0.05, 0.1, 0.2],
@@ -162,9 +167,10 @@ def main() -> None:
             out_json.write_text(json.dumps(results, indent=1))
     if "thrust" in todo:
         results["thrust"] = {}
+        need = thrust_need(base)
         for f in THRUST:
             for aw in (False, True):
-                upd = {"actuators.tau_max": (f * NEED).tolist(), "actuators.anti_windup": aw}
+                upd = {"actuators.tau_max": (f * need).tolist(), "actuators.anti_windup": aw}
                 r = run_point(base.with_updates(upd), args.learn, args.reuse)
                 results["thrust"][f"{f}x{'_aw' if aw else ''}"] = r
                 sat = np.max(r.get("saturated", [[np.nan]]))
