@@ -45,6 +45,7 @@ def lib_sea(tmp_path_factory, at_sea):
     return FirmwareLibrary(build_shared(out, ["fl_firmware"]), "double")
 
 
+@pytest.mark.slow  # two SIL runs and two noisy continuous references (1,000 hold edges): ~30-60 s
 def test_sil_at_sea_tracks_continuous(scaled, at_sea, lib_sea):
     W_bar = load_knowledge(WEIGHTS, scaled)
     init = on_orbit_initial(at_sea, W_bar)

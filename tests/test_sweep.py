@@ -508,6 +508,7 @@ except ImportError:  # pragma: no cover
 
 @pytest.mark.skipif(not HAVE_DASK, reason="formlearn sweep on Dask needs distributed (extra 'sweep')")
 class TestDask:
+    @pytest.mark.slow  # a local Dask cluster per test: 30-100 s each
     def test_two_workers_match_serial(self, tmp_path, recwarn):
         spec = sweep_spec_from_dict(GAMMA_SEEDS)
         ser = run_sweep(spec, tmp_path / "serial", serial=True, progress=False, plots=False,
@@ -543,6 +544,7 @@ class TestDask:
         assert again.n_run == 0
         assert read_table(again.table) == read_table(res.table)
 
+    @pytest.mark.slow  # a local Dask cluster per test: 30-100 s each
     def test_killed_worker_is_retried(self, tmp_path):
         from distributed import Client, LocalCluster
 
@@ -570,6 +572,7 @@ class TestDask:
         assert res.counts == {"ok": 4}
         assert all(not r["worker"].endswith(f":{killed}") for r in res.rows)
 
+    @pytest.mark.slow  # a local Dask cluster per test: 30-100 s each
     def test_sigterm_on_dask_interrupts_and_resumes(self, tmp_path):
         from formlearn_sym.sweep import SweepInterrupted
 
