@@ -189,6 +189,19 @@ def c_comment_safe(text: str, limit: int = 200) -> str:
     return t if len(t) <= limit else t[: limit - 3] + "..."
 
 
+
+def _anti_windup_lines(scenario: Scenario) -> list[str]:
+    """The header's note on the learning step's extra anti-windup state (none by default)."""
+    if not scenario.actuators.anti_windup:
+        return []
+    lines = [" *   anti-windup ([actuators] anti_windup): the learning step also takes xi[6]",
+             " *        (xi1, xi2 of the auxiliary system, start at 0) and returns xi_next[6] last;"]
+    if scenario.rate_limited:
+        lines.append(" *        with rate limits it reads tau_applied[3], the thrust delivered at t_k,"
+                     " after xi;")
+    lines.append(" *        law (17) trains on z2 - xi2.")
+    return lines
+
 def _api_header(scenario: Scenario, prefix: str, unit: str, sizes: dict, names: Sequence[str],
                 source: dict, weights_sha: str | None) -> str:
     P = prefix.upper()
@@ -213,6 +226,7 @@ def _api_header(scenario: Scenario, prefix: str, unit: str, sizes: dict, names: 
         " *        A_hat[6x6] (column-major), W[N_n x 3] (learning only, column-major)",
         " *   out: tau[3], chi_hat_next[6], A_hat_next[6x6], W_next (learning only),",
         " *        msg[48] (this agent's broadcast for t_{k+1}), z1[3] (tracking error at t_k)",
+        *_anti_windup_lines(scenario),
         f" * {prefix}_message(nbr_msgs, nbr_weights, chi_hat, A_hat) -> msg: boot message.",
         f" * {prefix}_leader_step(h, chi0) -> (chi0_next, msg), {prefix}_leader_message(chi0)"
         " -> msg:",

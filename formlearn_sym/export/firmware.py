@@ -21,6 +21,13 @@ Discretization (:data:`DISCRETIZATION` is the same text, copied into the C heade
   differentiated on the wire). RK4 is stable here with margin (h·β1·deg ≈ 0.1 at 10 ms).
 * **Adaptation (17)**: exact for the held regressor: with S = S(ν_k) and z2 = z2_k held,
   Ŵ(t_k+h) = φ Ŵ − ((1 − φ)/σ) S z2ᵀ, φ = exp(−Γσh) (``expm1`` keeps 1 − φ accurate).
+* **Anti-windup** (``[actuators] anti_windup``, learning step only): the auxiliary system
+  ξ̇1 = −K1 ξ1 + J(ψ) ξ2, ξ̇2 = M⁻¹(−Jᵀ(ψ) ξ1 − K2 ξ2 + Δτ) of
+  :func:`~formlearn_sym.sea.actuators.anti_windup_rates` is a state of the step (input
+  ``xi``, output ``xi_next``, after the other outputs), integrated by RK4 over [t_k, t_k+h]
+  with ψ_k and Δτ_k = τ_delivered − τ_cmd held, and (17) trains on z2 − ξ2. τ_delivered is
+  sat(τ_cmd) from the step's own clamp, or, with rate-limited thrusters
+  (``actuators.rate_max``), the thrust the actuators report (input ``tau_applied``).
 * **Message**: the step returns the message for t_k+1 (its own χ̂, Â at t_k+1 and χ̂̇
   evaluated there with the extrapolated neighbour information), so in a synchronous
   network every agent uses, at t_k, messages that describe t_k: no one-sample delay and
@@ -46,7 +53,7 @@ from ..lower.controller import controller_core_function
 from ..lower.plant import plant_function
 from ..lower.rbf import rbf_function
 from ..scenario import Agent, Scenario
-from ..sea.actuators import saturation_function
+from ..sea.actuators import anti_windup_rates, saturation_function
 from ..upper.graph import Digraph
 from ..upper.observer import MESSAGE_SIZE, leader_message, message_layout, observer_function
 
@@ -60,6 +67,7 @@ __all__ = [
     "experience_controller_function",
     "firmware_step_function",
     "saturated_command",
+    "anti_windup_step",
     "message_function",
     "leader_step_function",
     "leader_message_function",
@@ -250,7 +258,10 @@ def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learn
         (K), ``eta`` (3), ``nu`` (3), ``chi_hat`` (6), ``A_hat`` (6×6), and ``W``
         (N_n×3, learning only). Outputs ``tau`` (3), ``chi_hat_next`` (6),
         ``A_hat_next`` (6×6), ``W_next`` (N_n×3, learning only), ``msg`` (48, for
-        t_k+1) and ``z1`` (3, tracking error at t_k, telemetry).
+        t_k+1) and ``z1`` (3, tracking error at t_k, telemetry). With
+        ``actuators.anti_windup`` the learning step also takes ``xi`` (6) and, with
+        ``actuators.rate_max``, ``tau_applied`` (3, the thrust delivered at t_k), and
+        returns ``xi_next`` (6), after the others.
     """
     if mode not in STEP_MODES:
         raise ValueError(f"mode must be one of {STEP_MODES}, got {mode!r}")
@@ -287,10 +298,24 @@ def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learn
         if Wb.shape != (nn, 3):
             raise ValueError(f"W_bar of agent {agent_id}: shape {Wb.shape}, expected ({nn}, 3)")
         WS = ca.mtimes(ca.DM(Wb.T), S)
-    tau, z1, z2, _, _ = kern.controller_core(
+    tau_cmd, z1, z2, _, _ = kern.controller_core(
         eta, nu, chi[0:3], k1c[0:3], chi_ddot[0:3], ca.DM(a.offset), WS,
         ca.DM(a.hydro.mass_matrix()), ca.DM(g.K1), ca.DM(g.K2))
-    tau = saturated_command(scenario, agent_id, tau)
+    tau = saturated_command(scenario, agent_id, tau_cmd)
+    windup = mode == "learning" and scenario.actuators.anti_windup
+    extra_in, extra_out = [], []
+    if windup:
+        xi = ca.MX.sym("xi", 6)
+        extra_in.append(("xi", xi))
+        if scenario.rate_limited:  # the lagged thrusters' output is measured, not modelled
+            delivered = ca.MX.sym("tau_applied", 3)
+            extra_in.append(("tau_applied", delivered))
+        else:
+            delivered = tau
+        xi_next = anti_windup_step(a.hydro.mass_matrix(), g.K1, g.K2, eta[2], xi,
+                                   delivered - tau_cmd, h)
+        extra_out.append(("xi_next", xi_next))
+        z2 = z2 - xi[3:6]
 
     chi_next, A_next, msg_next = _observer_rk4(kern, chi, A, k1c, k1A, nbr_at, deg, h)
 
@@ -306,7 +331,47 @@ def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learn
         outs.append(W_next)
     out_names += ["msg", "z1"]
     outs += [msg_next, z1]
+    # appended last, so the positions of the paper's inputs and outputs do not move
+    in_names += [n for n, _ in extra_in]
+    ins += [v for _, v in extra_in]
+    out_names += [n for n, _ in extra_out]
+    outs += [v for _, v in extra_out]
     return ca.Function(name or f"fl_step_{mode}_{agent_id}", ins, outs, in_names, out_names)
+
+
+def anti_windup_step(M, K1, K2, psi, xi, delta_tau, h):
+    """The anti-windup auxiliary system over one period: RK4 with ψ and Δτ held.
+
+    Parameters
+    ----------
+    M, K1, K2 : (3, 3) array_like
+        The agent's mass matrix and the gains (compiled in as constants).
+    psi : MX
+        Measured heading at t_k (rad).
+    xi : MX (6)
+        [ξ1; ξ2] at t_k (m, m, rad; m/s, m/s, rad/s).
+    delta_tau : MX (3)
+        τ_delivered − τ_cmd at t_k (N, N, N·m), held over the period.
+    h : MX
+        Sample period (s).
+
+    Returns
+    -------
+    MX (6)
+        [ξ1; ξ2] at t_k + h. The system is linear with the error loops' rates (down to
+        about −114 1/s on ``scaled``): RK4 is stable for h·|λ| < 2.78, h < 24 ms there.
+    """
+    M, K1, K2 = (ca.DM(np.asarray(m, float)) for m in (M, K1, K2))
+
+    def rate(x):
+        x1, x2 = anti_windup_rates(psi, x[0:3], x[3:6], delta_tau, M, K1, K2)
+        return ca.vertcat(x1, x2)
+
+    k1 = rate(xi)
+    k2 = rate(xi + h / 2 * k1)
+    k3 = rate(xi + h / 2 * k2)
+    k4 = rate(xi + h * k3)
+    return xi + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def _observer_rk4(kern: Kernels, chi, A, k1c, k1A, nbr_at, deg, h):

@@ -27,6 +27,7 @@ from scipy.linalg import expm
 
 from ..lower.plant import plant_function
 from ..network import build_network, current_horizon
+from ..sea.actuators import actuator_function
 from ..sea.current import current_signal, plant_with_current_function
 from ..sea.navigation import noise_table
 from ..sea.waves import wave_train
@@ -167,6 +168,11 @@ class FirmwareAgent:
         Whether the step carries the weights Ŵ as state.
     chi_hat, A_hat, W : numpy.ndarray
         Internal state, in the firmware's precision.
+    xi : numpy.ndarray or None
+        [ξ1; ξ2] of the anti-windup system (``actuators.anti_windup``, learning only).
+    thrust_feedback : bool
+        Whether the step reads the delivered thrust (``tau_applied``: anti-windup with
+        rate-limited thrusters).
     """
 
     agent_id: int
@@ -177,6 +183,8 @@ class FirmwareAgent:
     chi_hat: np.ndarray
     A_hat: np.ndarray
     W: np.ndarray | None = None
+    xi: np.ndarray | None = None
+    thrust_feedback: bool = False
 
     def slots(self, bus: dict[int, np.ndarray]) -> np.ndarray:
         """The 48×K slot matrix from the bus (unused slots: zeros)."""
@@ -186,15 +194,27 @@ class FirmwareAgent:
                 m[:, s] = bus[j]
         return m
 
-    def __call__(self, h: float, bus: dict[int, np.ndarray], eta: np.ndarray, nu: np.ndarray):
-        """One firmware step; updates the internal state, returns (τ, message for t_k+1, z1)."""
+    def __call__(self, h: float, bus: dict[int, np.ndarray], eta: np.ndarray, nu: np.ndarray,
+                 tau_applied: np.ndarray | None = None):
+        """One firmware step; updates the internal state, returns (τ, message for t_k+1, z1).
+
+        ``tau_applied`` is the thrust the actuators deliver at t_k; only a step with
+        ``thrust_feedback`` reads it."""
         args = [h, self.slots(bus), self.slot_weights, eta, nu, self.chi_hat, self.A_hat]
         if self.learning:
             args.append(self.W)
-            tau, chi, A, W, msg, z1 = self.step(*args)
+        if self.xi is not None:
+            args.append(self.xi)
+            if self.thrust_feedback:
+                args.append(tau_applied)
+        res = list(self.step(*args))
+        if self.xi is not None:
+            self.xi = res.pop()
+        if self.learning:
+            tau, chi, A, W, msg, z1 = res
             self.W = W
         else:
-            tau, chi, A, msg, z1 = self.step(*args)
+            tau, chi, A, msg, z1 = res
         self.chi_hat, self.A_hat = chi, A
         return tau.ravel().astype(float), msg.ravel().astype(float), z1.ravel().astype(float)
 
@@ -229,7 +249,7 @@ class SilResult:
 
 def _plant_integrator(agent, h: float, rtol: float, atol: float,
                       scenario: Scenario | None = None) -> ca.Function:
-    if scenario is not None and scenario.time_varying:
+    if scenario is not None and (scenario.time_varying or scenario.rate_limited):
         return _sea_plant_integrator(scenario, agent, h, rtol, atol)
     f = plant_function(agent)
     x = ca.SX.sym("x", 6)
@@ -243,12 +263,23 @@ def _plant_integrator(agent, h: float, rtol: float, atol: float,
 def _sea_plant_integrator(scenario: Scenario, agent, h: float, rtol: float, atol: float) -> ca.Function:
     """The plant in the scenario's current and waves over one period, τ held:
     ``p = [τ (3); t_k]``, the same seeded realisations as the network
-    (:func:`~formlearn_sym.network.kernel_functions`), at t_abs = t_k + t."""
-    x = ca.MX.sym("x", 6)
+    (:func:`~formlearn_sym.network.kernel_functions`), at t_abs = t_k + t. With
+    rate-limited thrusters (``actuators.rate_max``) the state is [η, ν, τ_act] and τ is
+    the command driving the actuator lag (:func:`~formlearn_sym.sea.actuators.actuator_function`),
+    as in the network."""
+    lag = scenario.rate_limited
+    x = ca.MX.sym("x", 9 if lag else 6)
     p = ca.MX.sym("p", 4)
     t = ca.MX.sym("t")
     t_abs = p[3] + t
     tau = p[0:3]
+    act_dot = []
+    if lag:
+        k = [a.id for a in scenario.agents].index(agent.id)
+        rate, _ = actuator_function(scenario.actuators.smooth)(
+            tau, x[6:9], ca.DM(scenario.thrust_limits()[k]),
+            ca.DM(np.asarray(scenario.actuators.rate_max, float)), scenario.actuators.time_constant_s)
+        act_dot, tau = [rate], x[6:9]
     if scenario.waves.enabled:
         tau = tau + wave_train(scenario.waves).function()(t_abs)
     if scenario.current.enabled:
@@ -257,13 +288,14 @@ def _sea_plant_integrator(scenario: Scenario, agent, h: float, rtol: float, atol
     else:
         ed, nd = plant_function(agent)(x[0:3], x[3:6], tau)
     return ca.integrator(f"plant_sil_{agent.id}", "cvodes",
-                         {"x": x, "p": p, "t": t, "ode": ca.vertcat(ed, nd)}, 0.0, h,
+                         {"x": x, "p": p, "t": t, "ode": ca.vertcat(ed, nd, *act_dot)}, 0.0, h,
                          {"reltol": rtol, "abstol": atol})
 
 
 def _plant_params(scenario: Scenario, tau: np.ndarray, t: float) -> np.ndarray:
-    """The plant integrator's p over [t, t + h): τ, and t itself in a current or waves."""
-    return np.r_[tau, t] if scenario.time_varying else tau
+    """The plant integrator's p over [t, t + h): τ, and t itself in a current or waves
+    (or with the actuator lag, whose integrator is the sea's)."""
+    return np.r_[tau, t] if (scenario.time_varying or scenario.rate_limited) else tau
 
 
 def _navigation(scenario: Scenario, duration: float):
@@ -371,8 +403,8 @@ def run_sil(scenario: Scenario, library: FirmwareLibrary, h: float, duration: fl
         for n, ag in enumerate(agents):
             xi = x[ag.agent_id]
             # the firmware reads the navigation output (held noise); the plant stays true
-            meas = xi if n_k is None else xi + n_k[ag.agent_id]
-            tau, msg, z1 = ag(h, bus, meas[0:3], meas[3:6])
+            meas = xi[0:6] if n_k is None else xi[0:6] + n_k[ag.agent_id]
+            tau, msg, z1 = ag(h, bus, meas[0:3], meas[3:6], xi[6:9] if ag.thrust_feedback else None)
             out["eta"][k, n], out["nu"][k, n] = xi[0:3], xi[3:6]
             out["tau"][k, n], out["z1"][k, n] = tau, z1
             msgs[k, n] = msg
@@ -404,14 +436,18 @@ def _fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial, h: 
         nodes = [j for j, _ in nb] + [-1] * (K - len(nb))
         weights = np.array([w for _, w in nb] + [0.0] * (K - len(nb)))
         st = (initial or {}).get(a.id, {})
+        windup = mode == "learning" and scenario.actuators.anti_windup
         agents.append(FirmwareAgent(
             a.id, library.function(f"step_{mode}_{a.id}"), nodes, weights, mode == "learning",
             np.asarray(st.get("chi_hat", np.zeros(6)), real),
             np.asarray(st.get("A_hat", np.zeros((6, 6))), real),
-            np.asarray(st.get("W", np.zeros((nn, 3))), real) if mode == "learning" else None))
+            np.asarray(st.get("W", np.zeros((nn, 3))), real) if mode == "learning" else None,
+            np.zeros(6, real) if windup else None, windup and scenario.rate_limited))
         plants.append(_plant_integrator(a, h, rtol, atol, scenario))
+        # the actuators start at rest (τ_act = 0), as the network's extra states
         x[a.id] = np.concatenate([np.asarray(st.get("eta", a.eta0), float),
-                                  np.asarray(st.get("nu", a.nu0), float)])
+                                  np.asarray(st.get("nu", a.nu0), float)]
+                                 + ([np.zeros(3)] if scenario.rate_limited else []))
     return agents, plants, x
 
 
