@@ -133,3 +133,64 @@ def test_simulation_records_the_applied_force_and_the_saturated_fraction(scaled)
     assert summary_legend(sc)["units"]["saturated_fraction"] == SATURATION_UNITS["saturated_fraction"]
     assert "saturated_fraction" not in phase_summary(res, 0.01)
     assert "saturated_fraction" not in summary_legend(scaled)["units"]
+
+
+SEA_CASES = {
+    "current": {"current.velocity": [0.2, -0.1]},
+    "current_sinusoid": {"current.velocity": [0.1, 0.0], "current.sin_amplitude": [[0.05, 0.05]],
+                         "current.sin_period_s": [40.0]},
+    "waves": {"waves.amplitude": [[20.0, 20.0, 2.0]] * 3, "waves.frequency": [0.3, 0.7, 1.3]},
+}
+
+
+@pytest.mark.parametrize("case", sorted(SEA_CASES))
+def test_thrust_need_at_sea_makes_the_plant_follow_the_reference(scaled, case):
+    """By definition: with τ = τ_need(t) (plus the waves' τ_w(t), which the plant receives
+    too) the plant in the current accelerates exactly like the reference, ν̇ = ν̇_ref, with
+    ν̇_ref from central differences of the reference state along the orbit."""
+    from formlearn_sym.check.lower_layer import (reference_state_function, sea_thrust_function,
+                                                 _sea_samples)
+    from formlearn_sym.network import current_horizon
+    from formlearn_sym.sea.current import current_signal, plant_with_current_function
+    from formlearn_sym.sea.waves import wave_train
+
+    sc = scaled.with_updates(SEA_CASES[case])
+    t, chi = _sea_samples(sc, float(sc.leader.period), 128)
+    pick = np.array([3, 17, 250, 1001])
+    ref_fn = reference_state_function(sc)
+    need = sea_thrust_function(sc)
+    A0 = np.asarray(sc.leader.A0, float)
+    from scipy.linalg import expm
+    d = 1e-4
+    for k in pick:
+        eta, nu, ref, rd, rdd = (np.asarray(v) for v in ref_fn(chi[k]))
+        tau = np.asarray(need(eta, nu, ref, rd, rdd, t[k]))
+        nu_p = np.asarray(ref_fn(expm(A0 * d) @ chi[k])[1])
+        nu_m = np.asarray(ref_fn(expm(-A0 * d) @ chi[k])[1])
+        nu_dot_ref = (nu_p - nu_m) / (2 * d)
+        tau_w = wave_train(sc.waves).force(t[k])[0] if sc.waves.enabled else np.zeros(3)
+        if sc.current.enabled:
+            v_c, v_c_dot = (np.asarray(v).ravel() for v in
+                            current_signal(sc.current, current_horizon(sc)).function()(t[k]))
+        else:
+            v_c = v_c_dot = np.zeros(2)
+        for i, a in enumerate(sc.agents):
+            nd = np.asarray(plant_with_current_function(a)(eta[:, i], nu[:, i], tau[:, i] + tau_w,
+                                                          v_c, v_c_dot)[1]).ravel()
+            # central differences with d = 1e-4 s: O(d²|ν'''|) ≈ 1e-8 of |ν̇|
+            np.testing.assert_allclose(nd, nu_dot_ref[:, i], rtol=0,
+                                       atol=1e-6 * max(1.0, np.abs(nu_dot_ref).max()))
+
+
+def test_thrust_check_at_sea_reports_the_sea_and_changes_the_need(scaled):
+    from formlearn_sym.check.lower_layer import reference_thrust
+
+    still = reference_thrust(scaled)
+    assert still.warnings == () and still.samples == 128
+    waves = reference_thrust(scaled.with_updates(SEA_CASES["waves"]))
+    assert waves.warnings[0].condition == "thrust.sea"
+    # 16 samples per period of the fastest wave (1.3 rad/s) over the 1,000 s learning phase
+    assert waves.samples == int(np.ceil(1000.0 / (2 * np.pi / 1.3 / 16))) + 1
+    # surge needs ~9 N in still water; the 20 N wave force has to be cancelled on top
+    for a, b in zip(still.agents, waves.agents):
+        assert b.max_abs[0] > a.max_abs[0] + 20.0

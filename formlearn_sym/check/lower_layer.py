@@ -36,13 +36,15 @@ from ..errors import ScenarioError
 from ..lower.controller import virtual_control
 from ..network import kernel_functions, lower_graph, observer_graph
 from ..scenario import Scenario
+from ..sea.waves import wave_train
 from .inputs import leader_matrix, leader_state, scenario_graph
 from .report import AgentLowerLayer, AgentThrust, Finding, LowerLayerReport, ThrustReport
 from .text import fmt_c, fmt_rate, fmt_reals
 
 __all__ = ["DEFAULT_ORBIT_SAMPLES", "DEFAULT_THRUST_SAMPLES", "LEARNING_MARGIN", "THRUST_AXES",
            "observer_reference_function", "reference_state_function", "lower_layer_function",
-           "reference_orbit", "check_lower_layer", "reference_thrust"]
+           "reference_orbit", "check_lower_layer", "reference_thrust", "sea_thrust_function",
+           "SEA_SAMPLES_PER_PERIOD"]
 
 #: Samples of the reference orbit (one leader period) for the eigenvalues.
 DEFAULT_ORBIT_SAMPLES = 16
@@ -295,10 +297,21 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
     N = sc.n_agents
     kern = _kernels(sc, kernels)
     t, chi0, T = reference_orbit(sc, samples)
+    warns = []
+    if sc.time_varying:  # the need depends on where the sea is when the agent is where
+        t, chi0 = _sea_samples(sc, T, samples)
+        warns.append(Finding(
+            "thrust.sea", f"the need includes the scenario's current and waves (one seeded "
+            f"realisation), evaluated along the orbit over the learning phase, 0-{t[-1]:g} s, "
+            f"at {t.size} samples"))
     eta, nu, ref, rd, rdd = (np.asarray(v) for v in
                              reference_state_function(sc, kern).map(t.size)(chi0.T))
-    out = lower_layer_function(sc, kern, jacobian=False).map(t.size)(eta, nu, ref, rd, rdd)
-    tau = (np.asarray(out[2]) + np.asarray(out[3])).reshape(3, t.size, N)  # 3 × samples × N
+    if sc.time_varying:
+        out = sea_thrust_function(sc, kern).map(t.size)(eta, nu, ref, rd, rdd, t[None, :])
+        tau = np.asarray(out).reshape(3, t.size, N)
+    else:
+        out = lower_layer_function(sc, kern, jacobian=False).map(t.size)(eta, nu, ref, rd, rdd)
+        tau = (np.asarray(out[2]) + np.asarray(out[3])).reshape(3, t.size, N)  # 3 × samples × N
     limits = None
     if tau_max is not None:
         try:
@@ -329,4 +342,59 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
                     f"reference orbit, beyond tau_max = {fmt_reals(lim)} (margin "
                     f"{fmt_reals(margin)}): no controller holds this orbit (NECESSARY condition)"))
         agents.append(AgentThrust(id=a.id, max_abs=mx, rms=rms, tau_max=lim, margin=margin))
-    return ThrustReport(period=T, samples=int(t.size), agents=tuple(agents), failures=tuple(fails))
+    return ThrustReport(period=T, samples=int(t.size), agents=tuple(agents), failures=tuple(fails),
+                        warnings=tuple(warns))
+
+
+#: Samples per period of the fastest sea component (waves, current sinusoids) in the thrust
+#: check at sea: the max of a sinusoid sampled 16 times per period is within 1 − cos(π/16) ≈ 2 %.
+SEA_SAMPLES_PER_PERIOD = 16
+
+
+def _sea_samples(scenario: Scenario, T: float, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """Times over the learning phase and χ0 there: spacing T/samples, or finer for the sea."""
+    sc = scenario
+    horizon = float(sc.phases.learning_s)
+    dt = T / samples if math.isfinite(T) else horizon / samples
+    periods = list(sc.current.sin_period_s) if sc.current.enabled else []
+    if sc.waves.enabled:
+        w = wave_train(sc.waves).omega
+        periods += [2 * math.pi / float(x) for x in w if x > 0]
+    if periods:
+        dt = min(dt, min(periods) / SEA_SAMPLES_PER_PERIOD)
+    n = int(math.ceil(horizon / dt)) + 1
+    t = np.linspace(0.0, horizon, n)
+    step = leader_step(leader_matrix(sc), t[1] - t[0]) if n > 1 else np.eye(6)
+    chi = np.empty((n, 6))
+    chi[0] = leader_state(sc)
+    with np.errstate(all="ignore"):
+        for k in range(1, n):
+            chi[k] = step @ chi[k - 1]
+    return t, chi
+
+
+def sea_thrust_function(scenario: Scenario, kernels: dict | None = None) -> ca.Function:
+    """The thrust each agent needs on its reference at time t in the scenario's sea.
+
+    M ν̇ = τ + τ_w − F_eff(η, ν − Jᵀv_c) in a current v_c(t) and waves τ_w(t)
+    (docs/at_sea.md), so on the reference (z = 0, Ŵ = 0, where (16) commands M α̇ = M ν̇_ref)
+    τ_need = M ν̇_ref + F_eff − τ_w.
+
+    Returns
+    -------
+    casadi.Function
+        Inputs ``eta``, ``nu``, ``eta_ref``, ``eta_ref_dot``, ``eta_ref_ddot`` (3×N), ``t``
+        (absolute time, s); output ``tau_need`` (3×N; N, N, N·m).
+    """
+    sc = scenario
+    N, nn = sc.n_agents, sc.lattice.size
+    kern = _kernels(sc, kernels)
+    eta, nu = ca.MX.sym("eta", 3, N), ca.MX.sym("nu", 3, N)
+    ref, rd, rdd = (ca.MX.sym(n, 3, N) for n in ("eta_ref", "eta_ref_dot", "eta_ref_ddot"))
+    t = ca.MX.sym("t")
+    low = lower_graph(sc, kern, eta, nu, ca.MX.zeros(nn, 3 * N), ref, rd, rdd, t=t)
+    need = low["tau_cmd"] + low["F"]  # F is F_eff in the current at t
+    if sc.waves.enabled:
+        need = need - ca.repmat(wave_train(sc.waves).function()(t), 1, N)
+    return ca.Function("sea_thrust", [eta, nu, ref, rd, rdd, t], [need],
+                       ["eta", "nu", "eta_ref", "eta_ref_dot", "eta_ref_ddot", "t"], ["tau_need"])
