@@ -293,7 +293,8 @@ def load_generated(directory: str | Path) -> tuple[Scenario, np.ndarray | None, 
 
 
 def generate(scenario: Scenario, out_dir: str | Path, weights: str | Path | None = None,
-             source: dict | None = None, accept_foreign: bool = False) -> dict:
+             source: dict | None = None, accept_foreign: bool = False,
+             wire: bool | None = None) -> dict:
     """Generate the C of ``scenario`` into ``out_dir``; return the manifest.
 
     Parameters
@@ -309,6 +310,12 @@ def generate(scenario: Scenario, out_dir: str | Path, weights: str | Path | None
     accept_foreign : bool
         Use weights whose provenance names another plant or lattice (see
         :meth:`~formlearn_sym.learning.Knowledge.check`).
+    wire : bool, optional
+        Also emit the message packers ``fl_wire.c/.h`` (:mod:`formlearn_sym.export.wire`,
+        in ``comms.format`` with ``[comms.ranges]``) and a ``"wire"`` manifest entry. Default
+        (None): emit them when the scenario's ``[comms]`` is not ideal
+        (:func:`~formlearn_sym.comms.setup.comms_active`); the presets have no ``[comms]``,
+        so their output is unchanged.
 
     Returns
     -------
@@ -349,9 +356,26 @@ def generate(scenario: Scenario, out_dir: str | Path, weights: str | Path | None
     files["fl_registry.h"], files["fl_registry.c"] = rh.encode(), rc.encode()
     rh, rc = _registry("fl_registry_f32", ["fl_firmware_f32.h"], fw32_names)
     files["fl_registry_f32.h"], files["fl_registry_f32.c"] = rh.encode(), rc.encode()
+    wire_entry = _wire_files(scenario, files, wire)
     manifest = _manifest(scenario, source, units, opts, sizes, files, weights_sha)
+    if wire_entry is not None:
+        manifest["wire"] = wire_entry
     _write_generated(out, files, manifest, Path(weights) if weights is not None else None, old)
     return manifest
+
+
+def _wire_files(scenario: Scenario, files: dict[str, bytes], wire: bool | None) -> dict | None:
+    """Add ``fl_wire.c/.h`` to ``files`` if asked (or, by default, if ``[comms]`` is active)."""
+    from ..comms.setup import comms_active, comms_setup
+    from .wire import wire_manifest, wire_sources
+
+    if wire is None:
+        wire = comms_active(scenario)
+    if not wire:
+        return None
+    quant = comms_setup(scenario).quant
+    files.update(wire_sources(quant.format, quant.ranges, scenario.name))
+    return wire_manifest(quant.format, quant.ranges)
 
 
 def _c_sources(units: dict[str, list[ca.Function]], opts: dict) -> dict[str, bytes]:
@@ -491,6 +515,9 @@ def add_codegen_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true",
                         help="also write into a folder under version control or one that "
                              "holds other files and no formlearn manifest")
+    parser.add_argument("--wire", action=argparse.BooleanOptionalAction, default=None,
+                        help="emit the message packers fl_wire.c/.h (comms.format, "
+                             "comms.ranges); default: when the scenario's [comms] is not ideal")
 
 
 def _git_tracked(folder: Path) -> bool:
@@ -532,7 +559,8 @@ def codegen_command(args: argparse.Namespace) -> int:
         if not args.force:
             _refuse_foreign(out)
         manifest = generate(scenario, out, weights=args.weights, source=source,
-                            accept_foreign=getattr(args, "accept_foreign_weights", False))
+                            accept_foreign=getattr(args, "accept_foreign_weights", False),
+                            wire=getattr(args, "wire", None))
     except (ScenarioError, KnowledgeError, OutputError) as exc:
         print(f"formlearn codegen: error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
@@ -547,4 +575,9 @@ def codegen_command(args: argparse.Namespace) -> int:
         if not with_w:
             text = text.replace(", constant-weight controller (27) per agent", "")
         print(f"  {unit}.c/.h: {text}")
+    if manifest.get("wire"):
+        w = manifest["wire"]
+        print(f"  fl_wire.c/.h: message pack/unpack, {w['format']} "
+              f"({w['packet_bytes'][w['format']]} bytes per packet; float64/float32/int16 "
+              f"{'/'.join(str(v) for v in w['packet_bytes'].values())})")
     return ExitCode.OK

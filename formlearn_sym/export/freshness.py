@@ -38,7 +38,7 @@ def stale_files(directory: str | Path = "generated") -> list[str]:
     weights = d / manifest["weights"]["file"] if manifest["weights"] else None
     problems = []
     with tempfile.TemporaryDirectory() as tmp:
-        generate(scenario, tmp, weights=weights, source=src)
+        generate(scenario, tmp, weights=weights, source=src, wire=bool(manifest.get("wire")))
         # hidden files (the folder's lock) are bookkeeping, not generated output
         fresh = {p.name for p in Path(tmp).iterdir() if p.is_file() and not p.name.startswith(".")}
         have = {p.name for p in d.iterdir() if p.is_file() and not p.name.startswith(".")}
