@@ -114,3 +114,22 @@ def test_int16_message_function_matches_quantize_and_compiles(tmp_path):
     r = subprocess.run(["gcc", "-c", "-O2", str(tmp_path / "fl_message_int16.c"), "-o",
                         str(tmp_path / "q.o")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_sil_with_the_generated_wire_c_is_the_python_codec(scaled, lib, tmp_path):
+    # the C packer/unpacker (fl_wire.c) in the loop instead of encode/decode: the same bytes
+    # (tests/test_comms_wire.py), hence the same run to the last bit
+    from formlearn_sym.comms.setup import comms_setup
+    from formlearn_sym.export.wire import build_wire_library
+
+    W_bar = load_knowledge(WEIGHTS, scaled)
+    sc = _comms(scaled, "int16")
+    q = comms_setup(sc).quant
+    wl = build_wire_library(tmp_path, q.format, q.ranges)
+    init = on_orbit_initial(sc, W_bar)
+    a = run_sil_comms(sc, lib, 0.01, 1.0, "learning", initial=init)
+    b = run_sil_comms(sc, lib, 0.01, 1.0, "learning", initial=init, wire_library=wl)
+    assert b.info["wire"] == "c" and a.info["wire"] == "python"
+    assert b.info["bytes_sent"] == a.info["bytes_sent"] == a.info["packets_sent"] * 104
+    np.testing.assert_array_equal(b.eta, a.eta)
+    np.testing.assert_array_equal(b.messages, a.messages)

@@ -18,9 +18,9 @@ import pytest
 from formlearn_sym.comms.quantize import (FORMATS, MessageRanges, QuantSettings, decode, encode,
                                           error_bound, message_bytes, quantize)
 from formlearn_sym.errors import ScenarioError
-from formlearn_sym.export.build import allocation_symbols, build_shared, compile_objects
+from formlearn_sym.export.build import allocation_symbols, compile_objects
 from formlearn_sym.export.codegen import generate
-from formlearn_sym.export.wire import wire_sources
+from formlearn_sym.export.wire import build_wire_library, wire_sources
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not available")
 
@@ -28,44 +28,20 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not ava
 RANGES = MessageRanges(position=250.0, velocity=20.0, A_hat=3.0, chi_hat_dot=40.0)
 
 
-class _Packet(ctypes.Structure):
-    _fields_ = [("sender", ctypes.c_uint8), ("format", ctypes.c_uint8),
-                ("sequence", ctypes.c_uint16), ("stamp_ms", ctypes.c_uint32),
-                ("stamp", ctypes.c_double), ("msg", ctypes.c_double * 48)]
-
-
 @pytest.fixture(scope="module")
 def wire(tmp_path_factory):
     d = tmp_path_factory.mktemp("wire")
-    for name, data in wire_sources("int16", RANGES, "test").items():
-        (d / name).write_bytes(data)
-    lib = ctypes.CDLL(str(build_shared(d, ["fl_wire"], out=d / "libfl_wire.so")))
-    for fmt in FORMATS:
-        f = getattr(lib, f"fl_msg_pack_{fmt}")
-        f.argtypes = [ctypes.POINTER(ctypes.c_double), ctypes.c_uint8, ctypes.c_uint16,
-                      ctypes.c_double, ctypes.POINTER(ctypes.c_uint8)]
-        f.restype = ctypes.c_int
-    lib.fl_msg_unpack.argtypes = [ctypes.POINTER(ctypes.c_uint8), ctypes.c_size_t,
-                                  ctypes.POINTER(_Packet)]
-    lib.fl_msg_unpack.restype = ctypes.c_int
-    lib.fl_msg_pack.argtypes = lib.fl_msg_pack_int16.argtypes
-    lib.fl_msg_pack.restype = ctypes.c_int
+    lib = build_wire_library(d, "int16", RANGES)
     lib.dir = d
     return lib
 
 
 def _c_pack(lib, fmt, msg, sender, seq, stamp):
-    buf = (ctypes.c_uint8 * message_bytes(fmt))()
-    m = np.ascontiguousarray(msg, float)
-    ret = getattr(lib, f"fl_msg_pack_{fmt}")(m.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
-                                              sender, seq, stamp, buf)
-    return bytes(buf), ret
+    return lib.pack(fmt, msg, sender, seq, stamp)
 
 
 def _c_unpack(lib, data):
-    buf = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
-    p = _Packet()
-    return lib.fl_msg_unpack(buf, len(data), ctypes.byref(p)), p
+    return lib.unpack(data)
 
 
 def _messages(seed: int, n: int = 40) -> np.ndarray:
@@ -145,7 +121,9 @@ def test_header_layout_by_hand(wire):
     # the scenario's format: fl_msg_pack is the int16 packer here
     buf = (ctypes.c_uint8 * 104)()
     m = np.ascontiguousarray(msg)
-    wire.fl_msg_pack(m.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), 0, 0, 0.0, buf)
+    f = wire._lib.fl_msg_pack
+    f.argtypes = wire._lib.fl_msg_pack_int16.argtypes
+    f(m.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), 0, 0, 0.0, buf)
     assert bytes(buf) == data
 
 

@@ -503,7 +503,8 @@ def _reference_at_sea(net, x0: np.ndarray, p: np.ndarray, t: np.ndarray, opts: d
 
 def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, duration: float,
                   mode: str = "learning", initial: dict[int, dict] | None = None,
-                  plant_rtol: float = 1e-10, plant_atol: float = 1e-12) -> SilResult:
+                  plant_rtol: float = 1e-10, plant_atol: float = 1e-12,
+                  wire_library=None) -> SilResult:
     """:func:`run_sil` with the messages routed through the scenario's ``[comms]`` link model.
 
     The synchronous bus is replaced by the events of
@@ -519,11 +520,17 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
     topology sets each slot's weight to a_ij while its link is up, 0 otherwise. Links from a
     continuous sender (the leader by default) use the bus as in :func:`run_sil`.
 
+    With ``wire_library`` (a :class:`~formlearn_sym.export.wire.WireLibrary` built from the
+    scenario's ``fl_wire.c``) the packets are packed and unpacked by the generated C instead
+    of :func:`~formlearn_sym.comms.quantize.encode` / ``decode`` (the same bytes, tested), so
+    the firmware's wire format is in the loop.
+
     Returns
     -------
     SilResult
         ``info`` holds ``packet_bytes`` (the size of one packet in the format),
-        ``bytes_sent``, ``packets_sent``, ``deliveries`` and ``format``.
+        ``bytes_sent``, ``packets_sent``, ``deliveries``, ``format`` and ``wire``
+        (``"python"`` or ``"c"``).
     """
     from ..comms.quantize import decode, encode, message_bytes
     from ..comms.schedule import DELIVERED, EventSchedule, ReceiverBuffers
@@ -544,14 +551,23 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
     seq = {j: 0 for j in senders}
 
     def wire(j: int, msg: np.ndarray, stamp: float) -> np.ndarray:
-        data = encode(msg, j, seq[j], stamp, qs)
+        if wire_library is None:
+            data = encode(msg, j, seq[j], stamp, qs)
+        else:
+            data = wire_library.pack(qs.format, msg, j, seq[j], stamp)[0]
         seq[j] += 1
         info["bytes_sent"] += len(data)
         info["packets_sent"] += 1
-        return decode(data, qs).message
+        if wire_library is None:
+            return decode(data, qs).message
+        rc, pkt = wire_library.unpack(data)
+        if rc != 0:
+            raise RuntimeError(f"fl_msg_unpack refused the packet of agent {j} (code {rc})")
+        return np.array(pkt.msg)
 
     info = {"packet_bytes": message_bytes(qs.format), "bytes_sent": 0, "packets_sent": 0,
-            "deliveries": 0, "format": qs.format}
+            "deliveries": 0, "format": qs.format,
+            "wire": "python" if wire_library is None else "c"}
     boot_w = {j: wire(j, bus[j], 0.0) for j in senders}
     buffers = ReceiverBuffers(boot_w)
     ev = EventSchedule(lm, setup.topology, duration, setup.outages).all()

@@ -287,3 +287,81 @@ def wire_manifest(fmt: str, ranges: MessageRanges) -> dict:
             "header_bytes": HEADER_BYTES,
             "int16_ranges": {"position": ranges.position, "velocity": ranges.velocity,
                              "A_hat": ranges.A_hat, "chi_hat_dot": ranges.chi_hat_dot}}
+
+
+class _CPacket:  # built lazily (ctypes imported only when a library is loaded)
+    cls = None
+
+    @classmethod
+    def get(cls):
+        if cls.cls is None:
+            import ctypes
+
+            class Packet(ctypes.Structure):
+                _fields_ = [("sender", ctypes.c_uint8), ("format", ctypes.c_uint8),
+                            ("sequence", ctypes.c_uint16), ("stamp_ms", ctypes.c_uint32),
+                            ("stamp", ctypes.c_double), ("msg", ctypes.c_double * MESSAGE_SIZE)]
+            cls.cls = Packet
+        return cls.cls
+
+
+class WireLibrary:
+    """The compiled ``fl_wire`` unit, called through ctypes (the tests and the SIL).
+
+    Parameters
+    ----------
+    path : str or Path
+        Shared library built from ``fl_wire.c`` (:func:`build_wire_library`).
+    """
+
+    def __init__(self, path):
+        import ctypes
+
+        self.path = str(path)
+        self._lib = lib = ctypes.CDLL(self.path)
+        P = ctypes.POINTER
+        for fmt in FORMATS:
+            f = getattr(lib, f"fl_msg_pack_{fmt}")
+            f.argtypes = [P(ctypes.c_double), ctypes.c_uint8, ctypes.c_uint16, ctypes.c_double,
+                          P(ctypes.c_uint8)]
+            f.restype = ctypes.c_int
+        lib.fl_msg_unpack.argtypes = [P(ctypes.c_uint8), ctypes.c_size_t, P(_CPacket.get())]
+        lib.fl_msg_unpack.restype = ctypes.c_int
+
+    def pack(self, fmt: str, msg, sender: int, sequence: int, stamp: float) -> tuple[bytes, int]:
+        """``fl_msg_pack_<fmt>``: the packet bytes and the number of clipped entries."""
+        import ctypes
+
+        import numpy as np
+
+        buf = (ctypes.c_uint8 * message_bytes(fmt))()
+        m = np.ascontiguousarray(np.asarray(msg, float).reshape(MESSAGE_SIZE))
+        n = getattr(self._lib, f"fl_msg_pack_{fmt}")(
+            m.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), int(sender), int(sequence) % 65536,
+            float(stamp), buf)
+        return bytes(buf), int(n)
+
+    def unpack(self, data: bytes):
+        """``fl_msg_unpack``: (return code, the C packet struct)."""
+        import ctypes
+
+        buf = (ctypes.c_uint8 * len(data)).from_buffer_copy(data)
+        p = _CPacket.get()()
+        return int(self._lib.fl_msg_unpack(buf, len(data), ctypes.byref(p))), p
+
+
+def build_wire_library(directory, fmt: str = "float64",
+                       ranges: MessageRanges = MessageRanges()) -> WireLibrary:
+    """Write ``fl_wire.c/.h`` for (fmt, ranges) into ``directory`` and build it (gcc, strict flags)."""
+    from pathlib import Path
+
+    from .build import build_shared
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    for name, data in wire_sources(fmt, ranges).items():
+        (d / name).write_bytes(data)
+    return WireLibrary(build_shared(d, [WIRE_UNIT], out=d / f"lib{WIRE_UNIT}.so"))
+
+
+__all__ += ["WireLibrary", "build_wire_library"]
