@@ -215,13 +215,16 @@ class Network:
     _noise: object = field(default=None, repr=False, compare=False)
 
     def initial_state(self, weights: np.ndarray | None = None) -> np.ndarray:
-        """x(0): agents' η(0), ν(0), zero observers, leader χ0(0), weights (default zero)."""
+        """x(0): agents' η(0), ν(0), observers (``leader.estimates0``: zero by default),
+        leader χ0(0), weights (default zero)."""
         sc, lay = self.scenario, self.layout
         x = np.zeros(lay.size)
         for a in sc.agents:
             x[lay.field(a.id, "eta")] = a.eta0
             x[lay.field(a.id, "nu")] = a.nu0
         x[lay.leader] = sc.leader.chi0
+        if sc.leader.estimates0 == "converged":
+            converge_estimates(self, x)
         if weights is not None and lay.with_weights:
             x[: lay.n_weights] = pack_weights(weights)
         return x
@@ -738,3 +741,34 @@ def _blocks_of(p, blocks) -> dict:
         out[name] = p[off: off + n]
         off += n
     return out
+
+
+def converge_estimates(network: "Network", x: np.ndarray | None = None) -> np.ndarray:
+    """Set every agent's observer estimates to the leader's: χ̂_i = χ0(0), Â_i = vec A0.
+
+    What ``leader.estimates0 = "converged"`` does to :meth:`Network.initial_state`: the state
+    Theorem 1's observer (3)(4) converges to, from t = 0 (the mission plan loaded on every
+    vehicle). Sampled ``[comms]`` links need it: from zero estimates the first delivery is a
+    jump of the held estimate by |χ0(0)| (docs/comms.md).
+
+    Parameters
+    ----------
+    network : Network
+    x : (n,) array, optional
+        State to modify in place (default: a copy of ``network.initial_state()``).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``x`` with the estimate blocks set (Â column-major, as the layout stores it).
+    """
+    sc, lay = network.scenario, network.layout
+    if x is None:
+        x = network.initial_state()
+    for i in range(1, sc.n_agents + 1):
+        x[lay.field(i, "chi_hat")] = sc.leader.chi0
+        x[lay.field(i, "A_hat")] = np.asarray(sc.leader.A0, float).ravel(order="F")
+    return x
+
+
+__all__ += ["converge_estimates"]

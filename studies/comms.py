@@ -67,21 +67,13 @@ RUNS: list[tuple[str, str, float, dict]] = (
 )
 
 
-def _converged_x0(net) -> np.ndarray:
-    sc, lay = net.scenario, net.layout
-    x0 = net.initial_state()
-    for i in range(1, sc.n_agents + 1):
-        x0[lay.field(i, "chi_hat")] = sc.leader.chi0
-        x0[lay.field(i, "A_hat")] = np.asarray(sc.leader.A0).ravel(order="F")
-    return x0
-
-
 def run_one(label: str, axis: str, value: float, upd: dict) -> dict:
     """One learning run and its three figures of merit."""
-    sc = load_preset("scaled").with_updates(upd)
+    # converged estimates (leader.estimates0): the same x(0) the recorded runs used
+    sc = load_preset("scaled").with_updates({"leader.estimates0": "converged", **upd})
     net = build_network(sc, "learning")
     c = time.process_time()
-    r = simulate(net, DURATION, x0=_converged_x0(net))
+    r = simulate(net, DURATION)
     rec = {"label": label, "axis": axis, "value": value, "status": r.status,
            "cpu_s": time.process_time() - c, "comms": r.stats.get("comms")}
     if r.ok:

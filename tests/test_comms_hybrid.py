@@ -24,13 +24,7 @@ def _vm(sc, **upd):
     return sc.with_updates({"solver.compile": False, **upd})
 
 
-def _converged_x0(net):
-    sc, lay = net.scenario, net.layout
-    x0 = net.initial_state()
-    for i in range(1, sc.n_agents + 1):
-        x0[lay.field(i, "chi_hat")] = sc.leader.chi0
-        x0[lay.field(i, "A_hat")] = np.asarray(sc.leader.A0).ravel(order="F")
-    return x0
+CONVERGED = {"leader.estimates0": "converged"}
 
 
 # ----------------------------------------------------------------------------- scenario
@@ -98,8 +92,9 @@ def test_bad_comms_names_the_field(scaled, upd, path, words):
 
 @pytest.fixture(scope="module")
 def oracle(scaled):
-    net = build_network(_vm(scaled), "oracle")
-    return net, _converged_x0(net)
+    # the estimates start converged (leader.estimates0); x0 is passed on to the sampled runs
+    net = build_network(_vm(scaled, **CONVERGED), "oracle")
+    return net, net.initial_state()
 
 
 def test_ideal_comms_takes_todays_path_bit_for_bit(scaled):

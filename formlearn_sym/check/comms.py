@@ -24,7 +24,7 @@ import numpy as np
 
 from .report import Finding, _Conditions
 
-__all__ = ["CommsCheckReport", "check_comms", "format_comms"]
+__all__ = ["zero_start_jump", "CommsCheckReport", "check_comms", "format_comms"]
 
 
 @dataclass(frozen=True)
@@ -139,6 +139,9 @@ def check_comms(sc) -> CommsCheckReport | None:
                                     "lag the moving leader by about |chi0_dot| x (period + delay) "
                                     "per sampled hop (an accuracy loss the map does not show; "
                                     "hold = \"propagate\" removes it once A_hat has converged)"))
+        jump = zero_start_jump(sc, setup)
+        if jump is not None:
+            warnings.append(Finding("comms.zero_estimates", jump[1]))
         horizon = max(horizon, 10 * period)
     window = setup.window or setup.topology.cycle or horizon
     modes = EventSchedule(lm, setup.topology, horizon, setup.outages).effective_modes(0.0, horizon)
@@ -165,6 +168,36 @@ def check_comms(sc) -> CommsCheckReport | None:
         text += "\n      caveats: " + "; ".join(caveats)
     return CommsCheckReport(sampled, tdma_rho, cdict, tuple(caveats), text, tuple(failures),
                             tuple(warnings))
+
+
+def zero_start_jump(sc, setup) -> tuple[float, str] | None:
+    """The reference-velocity jump the first sampled deliveries make from zero estimates.
+
+    With ``leader.estimates0 = "zero"`` every agent boots holding its sampled neighbours'
+    χ̂_j(0) = 0; agents that hear the leader converge to χ0 within ~1/β1 s, so the first
+    delivery from them jumps the held estimate by about |χ0(0)| (position part) and the
+    reference velocity χ̂̇_i of eq. (3) by β1 · Σ_{sampled j} a_ij · |χ0(0)|. Returns
+    (jump in m/s, message) for the largest receiver, or None when the estimates start
+    converged or no agent-to-agent link is sampled.
+    """
+    if sc.leader.estimates0 != "zero":
+        return None
+    senders = {j for j in setup.link_model.senders(sc.n_agents) if j > 0}
+    w = {}
+    for j, i, a in setup.graph.edges:
+        if j in senders:
+            w[i] = w.get(i, 0.0) + a
+    if not w:
+        return None
+    pos = float(np.linalg.norm(np.asarray(sc.leader.chi0, float)[0:2]))
+    if pos == 0.0:
+        return None
+    i = max(w, key=w.get)
+    jump = sc.gains.beta1 * w[i] * pos
+    return jump, (f"from zero observer estimates the first sampled deliveries jump the held "
+                  f"estimate by |chi0(0)| = {pos:.3g} m and agent {i}'s reference velocity by "
+                  f"beta1 x {w[i]:g} x {pos:.3g} m = {jump:.3g} m/s (the run may leave the "
+                  f"envelope or fail); set leader.estimates0 = \"converged\"")
 
 
 def format_comms(r) -> list[str]:

@@ -166,6 +166,11 @@ class Leader:
         Initial state χ0(0).
     period_s : float or None
         Period of the reference orbit; ``None`` derives 2π / (smallest non-zero |Im λ(A0)|).
+    estimates0 : {"zero", "converged"}
+        The agents' observer estimates at t = 0 (eqs. (3)(4)): ``"zero"`` (default, the
+        paper: χ̂_i(0) = 0, Â_i(0) = 0) or ``"converged"`` (χ̂_i(0) = χ0(0), Â_i(0) = A0: the
+        mission plan loaded on every vehicle; what sampled ``[comms]`` links need, see
+        docs/comms.md).
     """
 
     A0: tuple[tuple[float, ...], ...] = matrix(6, unit="1/s", doc="System matrix of eq. (2), on χ0 = col(η0, ν0).")
@@ -173,6 +178,10 @@ class Leader:
     period_s: float | None = number(None, unit="s", rule=POSITIVE, optional=True,
                                     doc="Period of the reference orbit (default: 2π / smallest "
                                         "non-zero |Im λ(A0)|).")
+    estimates0: str = string("zero", choices=("zero", "converged"), omit_default=True,
+                             doc="The agents' observer estimates at t = 0: zero (the paper) or "
+                                 "converged (χ̂_i(0) = χ0(0), Â_i(0) = A0; for sampled [comms] "
+                                 "links, docs/comms.md).")
 
     @property
     def period(self) -> float:
