@@ -381,6 +381,12 @@ def _merge(times: np.ndarray) -> np.ndarray:
     return t[keep]
 
 
+def _leader_message(A0: np.ndarray, chi0: np.ndarray) -> np.ndarray:
+    """The leader's broadcast m_0 = [χ0, vec A0 (column-major), A0 χ0] (48 numbers)."""
+    chi0 = np.asarray(chi0, float).ravel()
+    return np.concatenate([chi0, A0.ravel(order="F"), A0 @ chi0])
+
+
 def _boot_messages(network: Network, x0: np.ndarray) -> np.ndarray:
     """Every agent's message at t = 0 of the continuous observer (the boot exchange), 48×N."""
     sc = network.scenario
@@ -456,6 +462,8 @@ def simulate_hybrid(network: Network, duration: float, x0: np.ndarray | None = N
             return v
 
         boot_q = {j: q(boot[:, j - 1]) for j in range(1, N + 1)}
+        A0 = np.asarray(sc.leader.A0, float)
+        boot_q[0] = q(_leader_message(A0, x[network.layout.leader]))  # a sampled leader's boot
         buffers = ReceiverBuffers(boot_q)
         held = np.concatenate([boot_q[hn.links[e][0]] for e in hn.sampled]) if hn.sampled \
             else np.zeros(0)
@@ -483,7 +491,8 @@ def simulate_hybrid(network: Network, duration: float, x0: np.ndarray | None = N
         bounds = bounds[bounds <= duration + _TOL]
         out_t = np.concatenate([t0 + grid for t0, _, grid in plan.chunks()])
         senders = setup.link_model.senders(N)
-        send_t = {j: setup.link_model.broadcast_times(j, N, 0.0, duration) for j in senders if j > 0}
+        # the leader too when it is sampled (comms.leader_period > 0): its message is χ0's
+        send_t = {j: setup.link_model.broadcast_times(j, N, 0.0, duration) for j in senders}
         all_send = _merge(np.concatenate([v for v in send_t.values()] + [np.zeros(0)]))
         sent: dict[tuple[int, float], np.ndarray] = {}
 
@@ -492,9 +501,13 @@ def simulate_hybrid(network: Network, duration: float, x0: np.ndarray | None = N
                 msgs = None
                 for j, times in send_t.items():
                     if times.size and np.min(np.abs(times - t)) <= _TOL:
+                        k = float(times[np.argmin(np.abs(times - t))])
+                        if j == 0:
+                            sent[(j, k)] = q(_leader_message(A0, X[network.layout.leader, c]))
+                            st.sends += 1
+                            continue
                         if msgs is None:
                             msgs = np.asarray(hn.messages(x=X[:, c], p=pp)["msgs"])
-                        k = float(times[np.argmin(np.abs(times - t))])
                         sent[(j, k)] = q(msgs[:, j - 1])
                         st.sends += 1
 

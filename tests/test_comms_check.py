@@ -88,3 +88,56 @@ def test_tdma_frame_map_reported(scaled):
     assert 0 < c.tdma_frame_radius < 1
     assert "TDMA frame map" in c.text
     assert any(w.condition == "comms.zoh_lag" for w in c.warnings)
+
+
+@pytest.mark.parametrize("delay, hand", [
+    # hand: k v (T + d − 1/b + T e^-bT / (1 − e^-bT)), b = β1 = 5, k = 1, v = 2 m/s, T = 1 s
+    (0.0, 2 * (1 - 0.2 + np.exp(-5) / (1 - np.exp(-5)))),
+    (0.5, 2 * (1.5 - 0.2 + np.exp(-5) / (1 - np.exp(-5)))),
+])
+def test_sampled_leader_zoh_lag_matches_hybrid_run(scaled, delay, hand):
+    # the leader broadcasts every 1 s (agents continuous), zero-order hold, estimates
+    # converged: agent 1 hears only the leader; its estimate lags by the periodic steady
+    # state of the check. Measured max over 5-10 s: 1.6130 m vs 1.6136 (d = 0), 2.6115 vs
+    # 2.6136 (d = 0.5 s); 1 % covers the leader's turn (ωT = 0.1 rad) the formula neglects
+    sc = scaled.with_updates({"solver.compile": False, "leader.estimates0": "converged",
+                              "comms.leader_period": 1.0, "comms.delay": delay})
+    c = check_comms(sc)
+    lead = c.sampled["leader"]
+    assert lead["zoh_lag_m"] == pytest.approx(hand, rel=1e-12)
+    assert any(w.condition == "comms.zoh_lag" for w in c.warnings)
+    r = simulate(build_network(sc, "oracle"), 10.0)
+    assert r.ok and r.stats["comms"]["deliveries"] > 0
+    e = np.linalg.norm(r.chi_hat[:, 0, 0:2] - r.chi0[:, 0:2], axis=1)[r.time > 5]
+    assert e.max() == pytest.approx(hand, rel=0.01)
+
+
+@pytest.mark.parametrize("hold", ["propagate", "zoh"])
+def test_sampled_leader_keeps_the_spectral_radius_and_the_decay(scaled, hold):
+    # the leader's message is exact: its sampling (0.7 s, not a multiple of the agents' 1 s)
+    # adds no error state, so ρ is that of a continuous leader, and the simulated decay
+    # matches it. Under the zero-order hold the leader's lag forces the error (it does not
+    # decay), so the decay is fitted on the difference of two runs from different
+    # estimates (the forcing cancels: linear). Measured 0.9407 vs 0.9332 (propagate),
+    # 0.9349 vs 0.9331 (zoh); the issue asks 20 %
+    sc = scaled.with_updates({"graph.edges": RING, "solver.compile": False,
+                              "leader.estimates0": "converged", "comms.periods": 1.0,
+                              "comms.delay": 1.0, "comms.hold": hold, "comms.leader_period": 0.7})
+    rho = check_comms(sc).sampled["spectral_radius"]
+    rho_cont = check_comms(sc.with_updates({"comms.leader_period": 0.0})).sampled["spectral_radius"]
+    assert rho == rho_cont and 0.5 < rho < 1
+    net = build_network(sc, "oracle")
+    x0, lay = net.initial_state(), net.layout
+    xp = x0.copy()
+    rng = np.random.default_rng(1)
+    for i in range(1, 6):
+        xp[lay.field(i, "chi_hat")] += rng.normal(size=6) * [1, 1, 0.1, 0.1, 0.1, 0.01]
+    n = 40
+    rp = simulate(net, float(n), x0=xp)
+    assert rp.ok and rp.stats["comms"]["sends"] > 5 * n  # the leader's sends counted too
+    ref = simulate(net, float(n), x0=x0).chi_hat if hold == "zoh" else rp.chi0[:, None, :]
+    err = np.linalg.norm((rp.chi_hat - ref).reshape(len(rp.time), -1), axis=1)
+    idx = [int(np.argmin(abs(rp.time - k))) for k in range(n + 1)]
+    k0 = int(0.3 * n)
+    fit = float(np.exp(np.polyfit(np.arange(k0, n + 1), np.log(err[idx][k0:]), 1)[0]))
+    assert abs(fit - rho) <= 0.2 * rho, (fit, rho)

@@ -133,3 +133,12 @@ def test_sil_with_the_generated_wire_c_is_the_python_codec(scaled, lib, tmp_path
     assert b.info["bytes_sent"] == a.info["bytes_sent"] == a.info["packets_sent"] * 104
     np.testing.assert_array_equal(b.eta, a.eta)
     np.testing.assert_array_equal(b.messages, a.messages)
+
+
+def test_sil_refuses_a_sampled_leader(scaled, lib):
+    from formlearn_sym.errors import ScenarioError
+
+    sc = scaled.with_updates({"comms.periods": 0.5, "comms.leader_period": 1.0})
+    with pytest.raises(ScenarioError) as exc:
+        run_sil_comms(sc, lib, 0.01, 0.1)
+    assert exc.value.path == "comms.leader_period"

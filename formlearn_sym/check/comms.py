@@ -103,8 +103,6 @@ def check_comms(sc) -> CommsCheckReport | None:
         if lm.link.loss.loss_rate > 0 or any(o.loss for o in lm.overrides):
             caveats.append("a burst of b lost packets ages the held estimate by b periods: hold "
                            "delay + b x period against the delay boundary")
-        if 0 in lm.senders(N):
-            caveats.append("the leader's message is sampled: the map assumes it continuous")
         if setup.quant.format != "float64":
             caveats.append(f"{setup.quant.format} quantisation adds a bounded error, not in the map")
         settings = SamplingSettings(period, delay, setup.hold)
@@ -143,6 +141,15 @@ def check_comms(sc) -> CommsCheckReport | None:
         if jump is not None:
             warnings.append(Finding("comms.zero_estimates", jump[1]))
         horizon = max(horizon, 10 * period)
+    lead = _sampled_leader(sc, setup)
+    if lead is not None:
+        sampled = {**sampled, "leader": lead[0]}
+        text = "\n".join(x for x in (text, lead[1]) if x)
+        if setup.hold == "zoh" and not any(w.condition == "comms.zoh_lag" for w in warnings):
+            warnings.append(Finding("comms.zoh_lag", f"with the zero-order hold the estimates of "
+                                    f"the agents hearing the sampled leader lag it by up to "
+                                    f"{lead[0]['zoh_lag_m']:.3g} m (hold = \"propagate\" removes it)"))
+        horizon = max(horizon, 10 * lm.leader_period)
     window = setup.window or setup.topology.cycle or horizon
     modes = EventSchedule(lm, setup.topology, horizon, setup.outages).effective_modes(0.0, horizon)
     conn = connectivity_report(modes, window)
@@ -168,6 +175,35 @@ def check_comms(sc) -> CommsCheckReport | None:
         text += "\n      caveats: " + "; ".join(caveats)
     return CommsCheckReport(sampled, tdma_rho, cdict, tuple(caveats), text, tuple(failures),
                             tuple(warnings))
+
+
+def _sampled_leader(sc, setup) -> tuple[dict, str] | None:
+    """The sampled leader's part: no error state (its message is exact), the zero-order-hold lag."""
+    from ..comms.error_map import leader_hold_lag
+
+    lm, N = setup.link_model, sc.n_agents
+    if not lm.leader_period > 0:
+        return None
+    A0, chi0 = np.asarray(sc.leader.A0, float), np.asarray(sc.leader.chi0, float)
+    speed = float(np.linalg.norm((A0 @ chi0)[0:2]))  # |χ̇0| is constant on the orbit
+    deg: dict[int, float] = {}
+    a0: dict[int, float] = {}
+    for j, i, a in setup.graph.edges:
+        deg[i] = deg.get(i, 0.0) + a
+        if j == 0:
+            a0[i] = a
+    lags = {i: (0.0 if setup.hold == "propagate" else
+                leader_hold_lag(sc.gains.beta1, a0[i], deg[i], speed, lm.leader_period,
+                                lm.link_settings(0, i).max_delay)) for i in sorted(a0)}
+    worst = max(lags.values()) if lags else 0.0
+    d = {"period": float(lm.leader_period), "error_state": False, "hold": setup.hold,
+         "speed": speed, "zoh_lag_m": worst, "lag_per_agent_m": {str(i): v for i, v in lags.items()}}
+    txt = (f"      sampled leader every {lm.leader_period:g} s: its message is exact, no error "
+           f"state, the spectral radius is unchanged; "
+           + ("propagating hold: no lag" if setup.hold == "propagate" else
+              f"zero-order hold: lag of the agents hearing it up to {worst:.3g} m "
+              f"(|chi0_dot| = {speed:.3g} m/s)"))
+    return d, txt
 
 
 def zero_start_jump(sc, setup) -> tuple[float, str] | None:

@@ -11,8 +11,11 @@ with F = I⊗A0 − β1 D⊗I6 (D = diag of in-degrees Σ_{j=0..N} a_ij), G = β
 the agents) and E = −β1 D⊗I6, all taken from the CasADi Jacobian of the observer Function of
 :mod:`formlearn_sym.upper.observer`. u is what the receivers hold: the neighbours' estimates
 sent at t_{n−m} (d = (m + θ)T), either held constant (zero-order hold, u̇ = 0) or propagated from
-their time stamp with A0 (u̇ = (I⊗A0) u). The leader's message is continuous (its state is a
-reference the agents that see it compute) and adds no error term.
+their time stamp with A0 (u̇ = (I⊗A0) u). The leader's message adds no error state, continuous
+or sampled (``comms.leader_period > 0``): it is χ0 itself, exact at its stamp, so the
+propagating hold delivers exp(A0·age) χ0(t_s) = χ0(t) and the map is unchanged; the zero-order
+hold adds the forcing β1 a_i0 (χ0(t_s) − χ0(t)), independent of χ̃ (stability unchanged, an
+accuracy loss :func:`leader_hold_lag` computes).
 
 Over one period the exact solution of the augmented linear system ż = [[F, G, E], [0, Q, 0],
 [0, 0, 0]] z is the matrix exponential; stacking x_n, x_{n−1}, …, x_{n−L} turns the delay into
@@ -42,6 +45,7 @@ __all__ = [
     "error_jacobian",
     "period_map",
     "spectral_radius",
+    "leader_hold_lag",
 ]
 
 _HOLDS = ("zoh", "propagate")
@@ -286,3 +290,37 @@ def period_map(jac: ErrorJacobian, settings: SamplingSettings) -> PeriodMap:
 def spectral_radius(M: np.ndarray) -> float:
     """max |λ(M)|."""
     return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+
+
+def leader_hold_lag(beta1: float, a_i0: float, degree: float, speed: float, period: float,
+                    delay: float = 0.0) -> float:
+    """Lag of agent i's estimate behind a sampled, zero-order-held leader (periodic steady state).
+
+    Agent i hears the leader with weight a_i0 and has in-degree D_i = Σ_j a_ij. With its
+    neighbours' errors neglected and the leader moving at ``speed`` along a straight line
+    (ω·T ≪ 1), the error of eq. (3) obeys ė = −b e − b k v·age(t), b = β1 D_i, k = a_i0 / D_i,
+    age(t) = d + (t − t_n) ∈ [d, d + T). Its periodic solution e(s) = −k v (d + s − 1/b)
+    + C e^(−bs), C = −k v T / (1 − e^(−bT)), is concave and largest in magnitude at the
+    deliveries:
+
+        |e|_max = k v (T + d − 1/b + T e^(−bT) / (1 − e^(−bT)))
+
+    (``scaled``, agent 1: β1 = 5, k = 1, v = 2 m/s, T = 1 s, d = 0: 1.61 m, the measured
+    1.61 m of docs/comms.md). Under the propagating hold the lag is 0 (the leader's message is
+    exact).
+
+    Parameters
+    ----------
+    beta1 : float
+        Observer gain β1.
+    a_i0, degree : float
+        Weight of the leader link and agent i's in-degree (both > 0).
+    speed : float
+        |χ̇0| of the position, m/s.
+    period, delay : float
+        The leader's broadcast period (> 0) and the delay of its link, s.
+    """
+    b = beta1 * degree
+    k = a_i0 / degree
+    q = math.exp(-b * period)
+    return k * speed * (period + delay - 1.0 / b + period * q / (1.0 - q))

@@ -539,6 +539,12 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
     if mode not in ("learning", "experience"):
         raise ValueError(f"mode must be 'learning' or 'experience', got {mode!r}")
     setup = comms_setup(scenario)
+    if setup.link_model.leader_period > 0:
+        from ..errors import ScenarioError
+
+        raise ScenarioError("comms.leader_period", "the fleet SIL routes the agents' messages only; "
+                                                   "a sampled leader (> 0) is simulated by the "
+                                                   "hybrid run, not by run_sil_comms yet")
     N = scenario.n_agents
     agents, plants, x = _fleet(scenario, library, mode, initial, h, plant_rtol, plant_atol)
     A0 = np.asarray(scenario.leader.A0, float)
