@@ -442,3 +442,31 @@ def test_period_to_zero_recovers_theorem1_rate(jac_ring):
     assert all(e > 0 for e in err)                              # sampling only slows it
     assert err[2] / cont < 3e-3 and err[3] / cont < 1e-2
     assert 8 < err[0] / err[2] < 12                             # first order in T
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_stepped_hold_matches_direct_exponential(seed):
+    # a random (unconverged) Â and χ̂: stepping exp(Â h) for 500 steps of 10 ms vs
+    # exp(Â·age) each time; ‖Â‖ ~ 0.3 keeps exp(Â·5 s) moderate, so rounding stays near
+    # 500 · 1e-16 relative: 1e-12 relative to the largest entry
+    from formlearn_sym.comms.schedule import ReceiverBuffers, SteppedHold
+
+    rng = np.random.default_rng(seed)
+    m = rng.normal(size=48)
+    m[6:42] *= 0.3 / 6
+    buf = ReceiverBuffers({1: m})
+    sh = SteppedHold(buf, 0.01)
+    for k in range(501):
+        t = 0.003 + k * 0.01
+        direct = buf.value(2, 1, t, "propagate")
+        np.testing.assert_allclose(sh.value(2, 1, t), direct, rtol=0,
+                                   atol=1e-12 * np.abs(direct).max())
+        if k == 250:  # the same instant again, another receiver: no new exponential
+            n = sh.exponentials
+            sh.value(3, 1, t)
+            assert sh.exponentials == n
+    assert sh.exponentials == 2  # exp(Â·0.003) at the first use, then exp(Â h) once
+    # a newer message restarts from the direct exponential
+    buf.offer(2, 1, 4.0, m)
+    sh.value(2, 1, 5.0)
+    assert sh.exponentials == 3

@@ -142,3 +142,21 @@ def test_sil_refuses_a_sampled_leader(scaled, lib):
     with pytest.raises(ScenarioError) as exc:
         run_sil_comms(sc, lib, 0.01, 0.1)
     assert exc.value.path == "comms.leader_period"
+
+
+def test_stepped_propagating_hold_is_the_direct_one(scaled, lib):
+    # the SIL's propagating hold by steps of exp(Â h) (SteppedHold) against exp(Â·age) per
+    # slot and step. Exponentials, hand-counted for 1 s (0.5 s messages, 0.25 s delay): the
+    # 4 boot messages of the senders that have receivers (agent 5 has none) at t = 0, one
+    # exp(A0 h) (every Â is A0 on the orbit), the 4 messages stamped 0.5 s at their
+    # delivery (0.75 s); the message stamped 0 s is the boot message. Direct: one per
+    # sampled slot (5) and step (101). Measured differences 1.4e-13 (messages) and 3.8e-11 m
+    # (η) over 5 s: rounding only
+    W_bar = load_knowledge(WEIGHTS, scaled)
+    sc = scaled.with_updates({"comms.periods": 0.5, "comms.delay": 0.25, "comms.hold": "propagate"})
+    init = on_orbit_initial(sc, W_bar)
+    a = run_sil_comms(sc, lib, 0.01, 1.0, "learning", initial=init, stepped_hold=False)
+    b = run_sil_comms(sc, lib, 0.01, 1.0, "learning", initial=init)
+    assert a.info["hold_exponentials"] is None and b.info["hold_exponentials"] == 4 + 1 + 4
+    np.testing.assert_allclose(b.messages, a.messages, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(b.eta, a.eta, rtol=0, atol=1e-9)

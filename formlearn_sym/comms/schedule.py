@@ -312,3 +312,70 @@ class ReceiverBuffers:
         out[lay["chi_hat"]] = E @ m[lay["chi_hat"]]
         out[lay["chi_hat_dot"]] = E @ m[lay["chi_hat_dot"]]
         return out
+
+
+class SteppedHold:
+    """The propagating hold evaluated on a fixed step h, for the firmware SIL.
+
+    :meth:`ReceiverBuffers.value` with ``hold="propagate"`` computes exp(Â·(t − stamp)) for
+    every slot and step (a 6×6 matrix exponential each). Here the first use of a held message
+    (sender j, stamp t_s) at t computes it once as there; at the next step t + h the
+    propagated χ̂ and χ̂̇ blocks are multiplied by E_h = exp(Â h), one exponential per distinct
+    Â (all of them A0 once converged): exp(Â (a + h)) = exp(Â h) exp(Â a) exactly in
+    arithmetic, so the two differ only by rounding (≈ 1e-16 relative per step, tested to
+    1e-12 over 500 steps). Any other time falls back to the direct exponential. A message's
+    propagated value is shared by every receiver that holds it.
+
+    Parameters
+    ----------
+    buffers : ReceiverBuffers
+    h : float
+        The step (> 0), s.
+    max_entries : int
+        Propagated messages kept (least recently used dropped; default 4096).
+    """
+
+    def __init__(self, buffers: ReceiverBuffers, h: float, max_entries: int = 4096):
+        from collections import OrderedDict
+
+        if not (math.isfinite(h) and h > 0):
+            raise ValueError(f"h must be a finite number > 0, got {h!r}")
+        self.buffers, self.h = buffers, float(h)
+        self._Eh: dict[bytes, np.ndarray] = {}
+        self._state: "OrderedDict[tuple[int, float], tuple[float, np.ndarray]]" = OrderedDict()
+        self._max = int(max_entries)
+        self.exponentials = 0  #: matrix exponentials evaluated
+
+    def _expm(self, A: np.ndarray, tau: float) -> np.ndarray:
+        self.exponentials += 1
+        return expm(A * tau)
+
+    def value(self, receiver: int, sender: int, t: float) -> np.ndarray:
+        """The message ``receiver`` uses at ``t`` for ``sender`` (propagating hold)."""
+        stamp, m = self.buffers.held(receiver, sender)
+        key = (sender, stamp)
+        lay = message_layout()
+        blocks = np.concatenate([m[lay["chi_hat"]], m[lay["chi_hat_dot"]]]).reshape(2, 6).T
+        st = self._state.get(key)
+        A = m[lay["A_hat"]].reshape(6, 6, order="F")
+        if st is not None and st[0] == t:
+            prop = st[1]
+        elif st is not None and abs(t - st[0] - self.h) <= 1e-9 * max(1.0, abs(t)):
+            kA = A.tobytes()
+            Eh = self._Eh.get(kA)
+            if Eh is None:
+                Eh = self._Eh[kA] = self._expm(A, self.h)
+            prop = Eh @ st[1]
+        else:
+            prop = self._expm(A, t - stamp) @ blocks
+        self._state[key] = (t, prop)
+        self._state.move_to_end(key)
+        while len(self._state) > self._max:
+            self._state.popitem(last=False)
+        out = m.copy()
+        out[lay["chi_hat"]] = prop[:, 0]
+        out[lay["chi_hat_dot"]] = prop[:, 1]
+        return out
+
+
+__all__ += ["SteppedHold"]

@@ -504,7 +504,7 @@ def _reference_at_sea(net, x0: np.ndarray, p: np.ndarray, t: np.ndarray, opts: d
 def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, duration: float,
                   mode: str = "learning", initial: dict[int, dict] | None = None,
                   plant_rtol: float = 1e-10, plant_atol: float = 1e-12,
-                  wire_library=None) -> SilResult:
+                  wire_library=None, stepped_hold: bool = True) -> SilResult:
     """:func:`run_sil` with the messages routed through the scenario's ``[comms]`` link model.
 
     The synchronous bus is replaced by the events of
@@ -520,6 +520,10 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
     topology sets each slot's weight to a_ij while its link is up, 0 otherwise. Links from a
     continuous sender (the leader by default) use the bus as in :func:`run_sil`.
 
+    The propagating hold is evaluated by :class:`~formlearn_sym.comms.schedule.SteppedHold`
+    (one exp(Â h) per distinct Â, then a 6×6 product per message and step; the same values
+    to rounding); ``stepped_hold=False`` computes exp(Â·age) directly for every slot and step.
+
     With ``wire_library`` (a :class:`~formlearn_sym.export.wire.WireLibrary` built from the
     scenario's ``fl_wire.c``) the packets are packed and unpacked by the generated C instead
     of :func:`~formlearn_sym.comms.quantize.encode` / ``decode`` (the same bytes, tested), so
@@ -529,11 +533,12 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
     -------
     SilResult
         ``info`` holds ``packet_bytes`` (the size of one packet in the format),
-        ``bytes_sent``, ``packets_sent``, ``deliveries``, ``format`` and ``wire``
-        (``"python"`` or ``"c"``).
+        ``bytes_sent``, ``packets_sent``, ``deliveries``, ``format``, ``wire``
+        (``"python"`` or ``"c"``) and ``hold_exponentials`` (matrix exponentials the
+        propagating hold evaluated with the stepped hold, else None).
     """
     from ..comms.quantize import decode, encode, message_bytes
-    from ..comms.schedule import DELIVERED, EventSchedule, ReceiverBuffers
+    from ..comms.schedule import DELIVERED, EventSchedule, ReceiverBuffers, SteppedHold
     from ..comms.setup import comms_setup
 
     if mode not in ("learning", "experience"):
@@ -576,6 +581,7 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
             "wire": "python" if wire_library is None else "c"}
     boot_w = {j: wire(j, bus[j], 0.0) for j in senders}
     buffers = ReceiverBuffers(boot_w)
+    stepped = SteppedHold(buffers, h) if setup.hold == "propagate" and stepped_hold else None
     ev = EventSchedule(lm, setup.topology, duration, setup.outages).all()
     dl = ev.outcome == DELIVERED
     d_time, d_send = ev.deliver[dl], ev.send[dl]
@@ -615,7 +621,8 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
             view = dict(bus)
             for j in ag.slot_nodes:
                 if j in senders:
-                    view[j] = buffers.value(ag.agent_id, j, tk, setup.hold)
+                    view[j] = (buffers.value(ag.agent_id, j, tk, setup.hold) if stepped is None
+                               else stepped.value(ag.agent_id, j, tk))
             ag.slot_weights = np.array([w_graph.get((j, ag.agent_id), 0.0)
                                         if (j, ag.agent_id) in up else 0.0 for j in ag.slot_nodes])
             xi = x[ag.agent_id]
@@ -635,6 +642,7 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
         chi0 = Phi @ chi0
         new_bus[0] = leader_message_np(A0, chi0)
         bus = new_bus
+    info["hold_exponentials"] = None if stepped is None else stepped.exponentials
     t = h * np.arange(steps + 1)
     return SilResult(t, out["eta"], out["nu"], out["tau"], out["z1"], msgs, h,
                      library.precision, mode, info)
