@@ -81,3 +81,24 @@ def test_check_warns_of_the_zero_start_jump(scaled, periods, agent, jump):
     assert "leader.estimates0" in w[0].message
     conv = check_comms(sc.with_updates(CONVERGED))
     assert not any(f.condition == "comms.zero_estimates" for f in conv.warnings)
+
+
+def test_sil_boots_the_firmware_with_the_scenario_estimates(scaled):
+    # _fleet (run_sil, run_sil_comms): the firmware agents' internal χ̂, Â follow
+    # leader.estimates0 when no per-agent initial state is given
+    from formlearn_sym.export.sil import _fleet
+
+    class _Lib:  # the firmware functions are not called while the fleet is assembled
+        precision, real = "double", np.float64
+
+        def function(self, name):
+            return None
+
+    for est, chi, A in (("zero", np.zeros(6), np.zeros((6, 6))),
+                        ("converged", np.asarray(scaled.leader.chi0, float),
+                         np.asarray(scaled.leader.A0, float))):
+        agents, _, _ = _fleet(scaled.with_updates({"leader.estimates0": est}), _Lib(), "learning",
+                              None, 0.01, 1e-8, 1e-10)
+        for ag in agents:
+            np.testing.assert_array_equal(ag.chi_hat, chi)
+            np.testing.assert_array_equal(ag.A_hat, A)

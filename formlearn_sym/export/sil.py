@@ -399,6 +399,10 @@ def _fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial, h: 
     agents: list[FirmwareAgent] = []
     plants = []
     x = {}
+    # leader.estimates0 = "converged": the firmware boots with χ̂ = χ0(0), Â = A0 (as x(0))
+    conv = scenario.leader.estimates0 == "converged"
+    chi_hat0 = np.asarray(scenario.leader.chi0, float) if conv else np.zeros(6)
+    A_hat0 = np.asarray(scenario.leader.A0, float) if conv else np.zeros((6, 6))
     for a in scenario.agents:
         nb = graph.neighbours(a.id)
         nodes = [j for j, _ in nb] + [-1] * (K - len(nb))
@@ -406,8 +410,8 @@ def _fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial, h: 
         st = (initial or {}).get(a.id, {})
         agents.append(FirmwareAgent(
             a.id, library.function(f"step_{mode}_{a.id}"), nodes, weights, mode == "learning",
-            np.asarray(st.get("chi_hat", np.zeros(6)), real),
-            np.asarray(st.get("A_hat", np.zeros((6, 6))), real),
+            np.asarray(st.get("chi_hat", chi_hat0), real),
+            np.asarray(st.get("A_hat", A_hat0), real),
             np.asarray(st.get("W", np.zeros((nn, 3))), real) if mode == "learning" else None))
         plants.append(_plant_integrator(a, h, rtol, atol, scenario))
         x[a.id] = np.concatenate([np.asarray(st.get("eta", a.eta0), float),
