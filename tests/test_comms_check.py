@@ -118,8 +118,8 @@ def test_sampled_leader_keeps_the_spectral_radius_and_the_decay(scaled, hold):
     # adds no error state, so ρ is that of a continuous leader, and the simulated decay
     # matches it. Under the zero-order hold the leader's lag forces the error (it does not
     # decay), so the decay is fitted on the difference of two runs from different
-    # estimates (the forcing cancels: linear). Measured 0.9407 vs 0.9332 (propagate),
-    # 0.9349 vs 0.9331 (zoh); the issue asks 20 %
+    # estimates (the forcing cancels: linear). Measured over 30 periods 0.9437 vs 0.9332
+    # (propagate), 0.9360 vs 0.9331 (zoh), 7 and 9 CPU s; the issue asks 20 %
     sc = scaled.with_updates({"graph.edges": RING, "solver.compile": False,
                               "leader.estimates0": "converged", "comms.periods": 1.0,
                               "comms.delay": 1.0, "comms.hold": hold, "comms.leader_period": 0.7})
@@ -132,7 +132,7 @@ def test_sampled_leader_keeps_the_spectral_radius_and_the_decay(scaled, hold):
     rng = np.random.default_rng(1)
     for i in range(1, 6):
         xp[lay.field(i, "chi_hat")] += rng.normal(size=6) * [1, 1, 0.1, 0.1, 0.1, 0.01]
-    n = 40
+    n = 30  # 30 periods (the test above uses 40): enough for the fit, half the CPU
     rp = simulate(net, float(n), x0=xp)
     assert rp.ok and rp.stats["comms"]["sends"] > 5 * n  # the leader's sends counted too
     ref = simulate(net, float(n), x0=x0).chi_hat if hold == "zoh" else rp.chi0[:, None, :]
