@@ -114,3 +114,49 @@ def test_int16_message_function_matches_quantize_and_compiles(tmp_path):
     r = subprocess.run(["gcc", "-c", "-O2", str(tmp_path / "fl_message_int16.c"), "-o",
                         str(tmp_path / "q.o")], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_sil_with_the_generated_wire_c_is_the_python_codec(scaled, lib, tmp_path):
+    # the C packer/unpacker (fl_wire.c) in the loop instead of encode/decode: the same bytes
+    # (tests/test_comms_wire.py), hence the same run to the last bit
+    from formlearn_sym.comms.setup import comms_setup
+    from formlearn_sym.export.wire import build_wire_library
+
+    W_bar = load_knowledge(WEIGHTS, scaled)
+    sc = _comms(scaled, "int16")
+    q = comms_setup(sc).quant
+    wl = build_wire_library(tmp_path, q.format, q.ranges)
+    init = on_orbit_initial(sc, W_bar)
+    a = run_sil_comms(sc, lib, 0.01, 1.0, "learning", initial=init)
+    b = run_sil_comms(sc, lib, 0.01, 1.0, "learning", initial=init, wire_library=wl)
+    assert b.info["wire"] == "c" and a.info["wire"] == "python"
+    assert b.info["bytes_sent"] == a.info["bytes_sent"] == a.info["packets_sent"] * 104
+    np.testing.assert_array_equal(b.eta, a.eta)
+    np.testing.assert_array_equal(b.messages, a.messages)
+
+
+def test_sil_refuses_a_sampled_leader(scaled, lib):
+    from formlearn_sym.errors import ScenarioError
+
+    sc = scaled.with_updates({"comms.periods": 0.5, "comms.leader_period": 1.0})
+    with pytest.raises(ScenarioError) as exc:
+        run_sil_comms(sc, lib, 0.01, 0.1)
+    assert exc.value.path == "comms.leader_period"
+
+
+def test_stepped_propagating_hold_is_the_direct_one(scaled, lib):
+    # the SIL's propagating hold by steps of exp(Â h) (SteppedHold) against exp(Â·age) per
+    # slot and step. Exponentials, hand-counted for 1 s (0.5 s messages, 0.25 s delay): the
+    # 4 boot messages of the senders that have receivers (agent 5 has none) at t = 0, one
+    # exp(A0 h) (every Â is A0 on the orbit), the 4 messages stamped 0.5 s at their
+    # delivery (0.75 s); the message stamped 0 s is the boot message. Direct: one per
+    # sampled slot (5) and step (101). Measured differences 1.4e-13 (messages) and 3.8e-11 m
+    # (η) over 5 s: rounding only
+    W_bar = load_knowledge(WEIGHTS, scaled)
+    sc = scaled.with_updates({"comms.periods": 0.5, "comms.delay": 0.25, "comms.hold": "propagate"})
+    init = on_orbit_initial(sc, W_bar)
+    a = run_sil_comms(sc, lib, 0.01, 1.0, "learning", initial=init, stepped_hold=False)
+    b = run_sil_comms(sc, lib, 0.01, 1.0, "learning", initial=init)
+    assert a.info["hold_exponentials"] is None and b.info["hold_exponentials"] == 4 + 1 + 4
+    np.testing.assert_allclose(b.messages, a.messages, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(b.eta, a.eta, rtol=0, atol=1e-9)

@@ -431,6 +431,10 @@ def _fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial, h: 
     agents: list[FirmwareAgent] = []
     plants = []
     x = {}
+    # leader.estimates0 = "converged": the firmware boots with χ̂ = χ0(0), Â = A0 (as x(0))
+    conv = scenario.leader.estimates0 == "converged"
+    chi_hat0 = np.asarray(scenario.leader.chi0, float) if conv else np.zeros(6)
+    A_hat0 = np.asarray(scenario.leader.A0, float) if conv else np.zeros((6, 6))
     for a in scenario.agents:
         nb = graph.neighbours(a.id)
         nodes = [j for j, _ in nb] + [-1] * (K - len(nb))
@@ -439,8 +443,8 @@ def _fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial, h: 
         windup = mode == "learning" and scenario.actuators.anti_windup
         agents.append(FirmwareAgent(
             a.id, library.function(f"step_{mode}_{a.id}"), nodes, weights, mode == "learning",
-            np.asarray(st.get("chi_hat", np.zeros(6)), real),
-            np.asarray(st.get("A_hat", np.zeros((6, 6))), real),
+            np.asarray(st.get("chi_hat", chi_hat0), real),
+            np.asarray(st.get("A_hat", A_hat0), real),
             np.asarray(st.get("W", np.zeros((nn, 3))), real) if mode == "learning" else None,
             np.zeros(6, real) if windup else None, windup and scenario.rate_limited))
         plants.append(_plant_integrator(a, h, rtol, atol, scenario))
@@ -539,7 +543,8 @@ def _reference_at_sea(net, x0: np.ndarray, p: np.ndarray, t: np.ndarray, opts: d
 
 def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, duration: float,
                   mode: str = "learning", initial: dict[int, dict] | None = None,
-                  plant_rtol: float = 1e-10, plant_atol: float = 1e-12) -> SilResult:
+                  plant_rtol: float = 1e-10, plant_atol: float = 1e-12,
+                  wire_library=None, stepped_hold: bool = True) -> SilResult:
     """:func:`run_sil` with the messages routed through the scenario's ``[comms]`` link model.
 
     The synchronous bus is replaced by the events of
@@ -555,19 +560,36 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
     topology sets each slot's weight to a_ij while its link is up, 0 otherwise. Links from a
     continuous sender (the leader by default) use the bus as in :func:`run_sil`.
 
+    The propagating hold is evaluated by :class:`~formlearn_sym.comms.schedule.SteppedHold`
+    (one exp(Â h) per distinct Â, then a 6×6 product per message and step; the same values
+    to rounding); ``stepped_hold=False`` computes exp(Â·age) directly for every slot and step.
+
+    With ``wire_library`` (a :class:`~formlearn_sym.export.wire.WireLibrary` built from the
+    scenario's ``fl_wire.c``) the packets are packed and unpacked by the generated C instead
+    of :func:`~formlearn_sym.comms.quantize.encode` / ``decode`` (the same bytes, tested), so
+    the firmware's wire format is in the loop.
+
     Returns
     -------
     SilResult
         ``info`` holds ``packet_bytes`` (the size of one packet in the format),
-        ``bytes_sent``, ``packets_sent``, ``deliveries`` and ``format``.
+        ``bytes_sent``, ``packets_sent``, ``deliveries``, ``format``, ``wire``
+        (``"python"`` or ``"c"``) and ``hold_exponentials`` (matrix exponentials the
+        propagating hold evaluated with the stepped hold, else None).
     """
     from ..comms.quantize import decode, encode, message_bytes
-    from ..comms.schedule import DELIVERED, EventSchedule, ReceiverBuffers
+    from ..comms.schedule import DELIVERED, EventSchedule, ReceiverBuffers, SteppedHold
     from ..comms.setup import comms_setup
 
     if mode not in ("learning", "experience"):
         raise ValueError(f"mode must be 'learning' or 'experience', got {mode!r}")
     setup = comms_setup(scenario)
+    if setup.link_model.leader_period > 0:
+        from ..errors import ScenarioError
+
+        raise ScenarioError("comms.leader_period", "the fleet SIL routes the agents' messages only; "
+                                                   "a sampled leader (> 0) is simulated by the "
+                                                   "hybrid run, not by run_sil_comms yet")
     N = scenario.n_agents
     agents, plants, x = _fleet(scenario, library, mode, initial, h, plant_rtol, plant_atol)
     A0 = np.asarray(scenario.leader.A0, float)
@@ -580,16 +602,26 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
     seq = {j: 0 for j in senders}
 
     def wire(j: int, msg: np.ndarray, stamp: float) -> np.ndarray:
-        data = encode(msg, j, seq[j], stamp, qs)
+        if wire_library is None:
+            data = encode(msg, j, seq[j], stamp, qs)
+        else:
+            data = wire_library.pack(qs.format, msg, j, seq[j], stamp)[0]
         seq[j] += 1
         info["bytes_sent"] += len(data)
         info["packets_sent"] += 1
-        return decode(data, qs).message
+        if wire_library is None:
+            return decode(data, qs).message
+        rc, pkt = wire_library.unpack(data)
+        if rc != 0:
+            raise RuntimeError(f"fl_msg_unpack refused the packet of agent {j} (code {rc})")
+        return np.array(pkt.msg)
 
     info = {"packet_bytes": message_bytes(qs.format), "bytes_sent": 0, "packets_sent": 0,
-            "deliveries": 0, "format": qs.format}
+            "deliveries": 0, "format": qs.format,
+            "wire": "python" if wire_library is None else "c"}
     boot_w = {j: wire(j, bus[j], 0.0) for j in senders}
     buffers = ReceiverBuffers(boot_w)
+    stepped = SteppedHold(buffers, h) if setup.hold == "propagate" and stepped_hold else None
     ev = EventSchedule(lm, setup.topology, duration, setup.outages).all()
     dl = ev.outcome == DELIVERED
     d_time, d_send = ev.deliver[dl], ev.send[dl]
@@ -629,7 +661,8 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
             view = dict(bus)
             for j in ag.slot_nodes:
                 if j in senders:
-                    view[j] = buffers.value(ag.agent_id, j, tk, setup.hold)
+                    view[j] = (buffers.value(ag.agent_id, j, tk, setup.hold) if stepped is None
+                               else stepped.value(ag.agent_id, j, tk))
             ag.slot_weights = np.array([w_graph.get((j, ag.agent_id), 0.0)
                                         if (j, ag.agent_id) in up else 0.0 for j in ag.slot_nodes])
             xi = x[ag.agent_id]
@@ -649,6 +682,7 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
         chi0 = Phi @ chi0
         new_bus[0] = leader_message_np(A0, chi0)
         bus = new_bus
+    info["hold_exponentials"] = None if stepped is None else stepped.exponentials
     t = h * np.arange(steps + 1)
     return SilResult(t, out["eta"], out["nu"], out["tau"], out["z1"], msgs, h,
                      library.precision, mode, info)
