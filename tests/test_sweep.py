@@ -190,7 +190,8 @@ class TestSpec:
         assert [p.scenario is None for p in pts] == [False, False, True, True]
         assert "gains.Gamma" in pts[2].error
 
-    @pytest.mark.parametrize("name, n", [("sweep_gamma.toml", 32), ("sweep_at_sea.toml", 9)])
+    @pytest.mark.parametrize("name, n", [("sweep_gamma.toml", 32), ("sweep_at_sea.toml", 9),
+                                         ("sweep_comms.toml", 12)])
     def test_example_spec_loads(self, name, n):
         here = os.path.dirname(__file__)
         spec = load_sweep_spec(os.path.join(here, "..", "examples", name))
