@@ -372,6 +372,23 @@ class TestDryRun:
         lo, hi = point_seconds(expand_points(learn)[0].scenario, learn.run)
         assert lo == pytest.approx(0.3 + 100 * per_s, rel=1e-12)
 
+    @pytest.mark.parametrize("comms, factors", [
+        ({}, (1.0, 1.0)),
+        ({"periods": 2.0, "hold": "propagate"}, (1.0, 2.2)),
+        ({"periods": [1.0, 0, 0, 0, 0]}, (4.0, 6.8)),           # zoh is the default hold
+        ({"leader_period": 0.5, "hold": "zoh"}, (4.0, 6.8)),
+        ({"periods": 0.0, "tdma": {"slot": 0.4}, "hold": "propagate"}, (1.0, 2.2)),
+    ])
+    def test_estimate_charges_sampled_links(self, comms, factors):
+        from formlearn_sym.sweep.estimate import point_seconds
+
+        spec = sweep_spec_from_dict(spec_dict(run={"steps": "learn", "duration": 100.0}))
+        sc = dict(expand_points(spec)[0].scenario, comms=comms)
+        per_s = 5e-3 + 5.2e-6 * 5 * 64  # as above: 5 agents x 4^3 neurons, compiled
+        lo, hi = point_seconds(sc, spec.run)
+        assert lo == pytest.approx(0.3 + 100 * per_s * factors[0], rel=1e-12)
+        assert hi == pytest.approx(7.0 + 100 * per_s * factors[1], rel=1e-12)
+
     def test_dry_run_lists_points_and_estimate(self, tmp_path, capsys):
         spec = write_spec(tmp_path / "s.toml", grid=[{"path": "gains.Gamma", "values": [1.0, 2.0]}])
         assert sweep_command(sweep_args(spec, "--dry-run", "--workers", 2)) == ExitCode.OK

@@ -12,7 +12,12 @@ the ``scaled`` preset with 4×4×4 and 8×8×8 lattices, BDF, compiled right-han
   hold yet, 0.3 s to create the integrator otherwise. Whether a point finds its library in
   the cache is only known once its C code exists, so the estimate is a range: every
   library cached (low) to every phase network compiled anew (high). The baseline runs on
-  the experience network and needs no setup of its own.
+  the experience network and needs no setup of its own;
+- sampled acoustic links (a ``[comms]`` section with a broadcast period, TDMA or a sampled
+  leader): the hybrid simulation restarts CVODES at every delivery, :data:`COMMS_FACTOR`
+  times the continuous cost per simulated second (low, high), by hold; measured on
+  ``scaled``, 300 s, periods 0.25–8 s (docs/comms.md's study): the propagating hold
+  1.0–2.2×, the zero-order hold 4.0–6.8× (its error keeps the steps short).
 
 The estimate is of the wall time of the workers; it says nothing of a loaded machine.
 """
@@ -25,7 +30,7 @@ from typing import Iterable, Mapping
 
 from .spec import PIPELINE_STEPS, RunOptions
 
-__all__ = ["SIM_COST", "VM_FACTOR", "SETUP_S", "CLUSTER_START_S", "Estimate", "point_seconds",
+__all__ = ["SIM_COST", "VM_FACTOR", "SETUP_S", "COMMS_FACTOR", "CLUSTER_START_S", "Estimate", "point_seconds",
            "estimate_sweep"]
 
 #: (seconds, seconds per agent·neuron) of worker time per simulated second.
@@ -37,8 +42,21 @@ VM_FACTOR = 4.0
 #: Setup of one phase network (s): compiling it, or only creating its integrator.
 SETUP_S: dict[str, float] = {"compile": 7.0, "create": 0.3}
 
+#: (low, high) factor on the cost per simulated second of a point over sampled links, by hold.
+COMMS_FACTOR: dict[str, tuple[float, float]] = {"propagate": (1.0, 2.2), "zoh": (4.0, 6.8)}
+
 #: Starting a LocalCluster and importing formlearn_sym in its workers (s).
 CLUSTER_START_S = 3.0
+
+
+def _comms_factor(scenario: Mapping) -> tuple[float, float]:
+    """:data:`COMMS_FACTOR` of the point's hold when its links are sampled, else (1, 1)."""
+    c = scenario.get("comms") or {}
+    periods = c.get("periods", 0.0)
+    periods = periods if isinstance(periods, (list, tuple)) else [periods]
+    sampled = (any(float(p) > 0 for p in periods) or float(c.get("leader_period", 0.0)) > 0
+               or float((c.get("tdma") or {}).get("slot", 0.0)) > 0)
+    return COMMS_FACTOR.get(c.get("hold", "zoh"), COMMS_FACTOR["zoh"]) if sampled else (1.0, 1.0)
 
 
 def point_seconds(scenario: Mapping, run: RunOptions) -> tuple[float, float]:
@@ -54,8 +72,9 @@ def point_seconds(scenario: Mapping, run: RunOptions) -> tuple[float, float]:
     simulated = t_learn + t_exp * (("reuse" in steps) + ("baseline" in steps))
     networks = 1 + ("reuse" in steps)
     high_setup = SETUP_S["compile"] if compiled else SETUP_S["create"]
-    return (networks * SETUP_S["create"] + simulated * per_s,
-            networks * high_setup + simulated * per_s)
+    lo_f, hi_f = _comms_factor(scenario)
+    return (networks * SETUP_S["create"] + simulated * per_s * lo_f,
+            networks * high_setup + simulated * per_s * hi_f)
 
 
 @dataclass(frozen=True)
