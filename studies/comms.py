@@ -139,9 +139,12 @@ def plot(data: dict) -> None:
 
     def draw(a, axis, xlab, key, style, name):
         rs = series(axis)
-        if axis == "delay_zoh":  # the zero-delay point of the same period
-            rs = [r for r in recs if r["axis"] == "period_zoh" and r["value"] == 0.5] + rs
-            rs = [dict(r, value=0.0) if r["axis"] == "period_zoh" else r for r in rs]
+        # the zero-delay / zero-loss point of the same hold and period
+        base = {"delay_zoh": ("period_zoh", 0.5), "loss_zoh": ("period_zoh", 0.5),
+                "loss": ("period_propagate", 1.0)}.get(axis)
+        if base is not None:
+            rs = [dict(r, value=0.0) for r in recs
+                  if r["axis"] == base[0] and r["value"] == base[1]] + rs
         xs = [r["value"] for r in rs if r["status"] == "ok"]
         ys = [r[key] for r in rs if r["status"] == "ok"]
         if xs:
@@ -158,7 +161,7 @@ def plot(data: dict) -> None:
     a.axhline(cont["tracking_rms_m"], color="k", lw=0.8, label="tracking, continuous")
     a.set_xscale("log")
     a.set_yscale("log")
-    a.set_ylim(1e-2, 50)
+    a.set_ylim(1e-2, 3e3)  # room above the data for the legend
     a.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     a.set_xticks([0.25, 0.5, 1, 2, 4, 8], ["0.25", "0.5", "1", "2", "4", "8"])
     a.text(0.3, 0.02, "observer error, propagating hold: < 1e-14 m (below the axis)", fontsize=7)
@@ -185,6 +188,7 @@ def plot(data: dict) -> None:
     draw(a, "loss_zoh", xl, "learning_error", "^--", "learning error (-), zero-order hold, T = 0.5 s")
     a.axhline(cont["learning_error"], color="k", lw=0.8, label="learning error, continuous")
     a.set_yscale("log")
+    a.set_ylim(0.05, 3e3)
     a.set_ylabel("tracking RMS (m); learning error RMS(W^T S - F)/RMS(F) (-)")
     a.set_title("(c) vs loss rate")
     a.legend(fontsize=7)
