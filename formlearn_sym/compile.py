@@ -16,6 +16,17 @@ The cache is not trusted blindly:
   process, with a one-line warning;
 * file names do not grow with the scenario name: a short prefix of it plus the hash.
 
+A warm run need not generate the C at all to find its library: ``index/`` holds one small
+entry per **fast key** — the SHA-256 of the CasADi Functions' serialization (which holds
+the whole graph and every constant), the source of this package (:func:`package_digest`:
+a change of the code that generates C or derives a Jacobian misses), CasADi's version, the
+compiler command and flags — naming the library built for it (:func:`index_get`,
+:func:`index_put`). An entry is written atomically and carries a checksum of its own
+content; the library it names must still pass its ``.sha256`` check. Anything else is a
+miss, and the library is found (or built) by the SHA-256 of the generated C as before.
+The same index stores other results that are expensive to derive and keyed the same way
+(the operation counts of :func:`formlearn_sym.metrics.compute_cost`).
+
 Where the cache lives (:func:`cache_dir`): ``$FORMLEARN_CACHE``, else
 ``$XDG_CACHE_HOME/formlearn_sym``, else ``~/.cache/formlearn_sym``.
 :func:`cache_info` and :func:`clear_cache` show and free it; they only ever touch the
@@ -40,7 +51,8 @@ import casadi as ca
 
 __all__ = ["CompileInfo", "CompileError", "CacheWarning", "CacheInfo", "cache_dir",
            "cache_info", "clear_cache", "compile_functions", "compiler_available",
-           "compile_network_rhs", "install_library", "verified_library"]
+           "compile_network_rhs", "install_library", "verified_library", "package_digest",
+           "fast_key", "index_get", "index_put"]
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
 #: Longest part of a library file name taken from the (user-chosen) library name.
@@ -49,7 +61,10 @@ NAME_PREFIX_CHARS = 40
 # files this package writes into the cache folder (and nothing else is ever removed)
 _LIB_RE = re.compile(r"^[^/]+_[0-9a-f]{20}\.so$")
 _EXPORT_RE = re.compile(r"^lib[A-Za-z0-9_]+_[0-9a-f]{16}\.so$")
+_INDEX_RE = re.compile(r"^[a-z_]+_[0-9a-f]{40}\.idx$")
 _TMP_PREFIX = ".fl-tmp-"
+INDEX_DIR = "index"
+_package_digest: str | None = None
 _fallback_root: Path | None = None
 
 
@@ -122,7 +137,8 @@ def cache_dir() -> Path:
 def _owned_files(root: Path) -> list[Path]:
     """The files of ``root`` (and ``root/export``) that formlearn_sym wrote."""
     out: list[Path] = []
-    for folder, pattern in ((root, _LIB_RE), (root / "export", _EXPORT_RE)):
+    for folder, pattern in ((root, _LIB_RE), (root / "export", _EXPORT_RE),
+                            (root / INDEX_DIR, _INDEX_RE)):
         try:
             entries = list(folder.iterdir())
         except OSError:
@@ -243,6 +259,91 @@ def _install(src: Path, dest: Path, data: bytes | None = None) -> None:
         raise
 
 
+def package_digest() -> str:
+    """SHA-256 of this package's source (every ``.py``, ``.c`` and ``.toml`` file under
+    ``formlearn_sym/``, by relative path), computed once per process (a few ms)."""
+    global _package_digest
+    if _package_digest is None:
+        pkg = Path(__file__).resolve().parent
+        h = hashlib.sha256()
+        files = sorted(p for p in pkg.rglob("*") if p.suffix in (".py", ".c", ".toml")
+                       and "__pycache__" not in p.parts and p.is_file())
+        for p in files:
+            data = p.read_bytes()
+            h.update(f"{p.relative_to(pkg).as_posix()}\0{len(data)}\0".encode())
+            h.update(data)
+        _package_digest = h.hexdigest()
+    return _package_digest
+
+
+def fast_key(functions: Sequence[ca.Function], *parts: str) -> str:
+    """The index key of ``functions`` (40 hex digits): SHA-256 of their serialization,
+    :func:`package_digest`, CasADi's version and ``parts`` (compiler, flags, what is built)."""
+    h = hashlib.sha256()
+    for f in functions:
+        text = f.serialize()
+        h.update(f"{len(text)}\0".encode())
+        h.update(text.encode())
+    h.update("\0".join([package_digest(), ca.__version__, *parts]).encode())
+    return h.hexdigest()[:40]
+
+
+def _index_file(root: Path, kind: str, key: str) -> Path:
+    return root / INDEX_DIR / f"{kind}_{key}.idx"
+
+
+def _entry_sum(kind: str, key: str, text: str) -> str:
+    return hashlib.sha256(f"{kind}\0{key}\0{text}".encode()).hexdigest()
+
+
+def index_get(kind: str, key: str, directory: Path | None = None) -> str | None:
+    """The text stored under (``kind``, ``key``), or None if absent or not vouched for by
+    its checksum (a truncated or edited entry is a miss)."""
+    roots = [Path(directory) if directory is not None else cache_dir()]
+    if _fallback_root is not None:
+        roots.append(_fallback_root)
+    for root in roots:
+        try:
+            raw = _index_file(root, kind, key).read_text()
+        except (OSError, UnicodeDecodeError):
+            continue
+        head, sep, text = raw.partition("\n")
+        if sep and head == _entry_sum(kind, key, text):
+            return text
+    return None
+
+
+def index_put(kind: str, key: str, text: str, directory: Path | None = None) -> None:
+    """Store ``text`` under (``kind``, ``key``): atomically, its checksum on the first line.
+    A cache that cannot be written is not an error (the entry is simply not kept)."""
+    root = Path(directory) if directory is not None else cache_dir()
+    try:
+        folder = _writable(root) / INDEX_DIR
+        folder.mkdir(exist_ok=True)
+        dest = folder / f"{kind}_{key}.idx"
+        _install(dest, dest, f"{_entry_sum(kind, key, text)}\n{text}".encode())
+    except (OSError, CompileError):
+        pass
+
+
+def _indexed_library(key: str, directory: Path | None) -> tuple[Path, int] | None:
+    """The verified library the index names for ``key`` and its C size, or None."""
+    text = index_get("lib", key, directory)
+    if text is None:
+        return None
+    fields = text.split()
+    if len(fields) != 2 or not _LIB_RE.match(fields[0]) or not fields[1].isdigit():
+        return None
+    roots = [Path(directory) if directory is not None else cache_dir()]
+    if _fallback_root is not None:
+        roots.append(_fallback_root)
+    for root in roots:
+        lib = root / fields[0]
+        if _verified(lib):
+            return lib, int(fields[1])
+    return None
+
+
 def _file_prefix(name: str) -> str:
     """A short file-name-safe prefix of ``name`` (the hash that follows makes it unique)."""
     return re.sub(r"[^A-Za-z0-9_]", "_", name)[:NAME_PREFIX_CHARS] or "lib"
@@ -291,11 +392,13 @@ def compile_functions(functions: Sequence[ca.Function], name: str,
     return loaded, info
 
 
-def _load(parts, name, flags, directory, symbols) -> tuple[dict[str, ca.Function], CompileInfo]:
+def _load(parts, name, flags, directory, symbols,
+          index_key: str | None = None) -> tuple[dict[str, ca.Function], CompileInfo]:
     """Build or reuse the library of ``parts`` and load ``symbols`` from it (one rebuild on failure)."""
     for attempt in (0, 1):
         try:
-            info = _build_library(parts, name, flags, directory, force=bool(attempt))
+            info = _build_library(parts, name, flags, directory, force=bool(attempt),
+                                  index_key=index_key)
         except OSError as exc:  # e.g. no writable temporary folder for the generated C
             raise CompileError(f"cannot build the library {name}: {exc.strerror or exc}") from None
         try:
@@ -310,11 +413,32 @@ def _load(parts, name, flags, directory, symbols) -> tuple[dict[str, ca.Function
 
 
 def _build_library(functions: Sequence[ca.Function], name: str, flags: Sequence[str],
-                   directory: Path | None, force: bool = False) -> CompileInfo:
-    """Generate one C file for ``functions`` (as given, no derivatives added), compile or reuse."""
+                   directory: Path | None, force: bool = False,
+                   index_key: str | None = None) -> CompileInfo:
+    """Generate one C file for ``functions`` (as given, no derivatives added), compile or reuse.
+
+    ``index_key``: the fast key of the index (default: :func:`fast_key` of ``functions``,
+    the compiler and the flags; ``""``: no index). A verified library under it is returned
+    without generating C; a library found or built by the C's hash is entered under it.
+    """
     cc = os.environ.get("CC", "gcc")
     t0 = time.perf_counter()
     root = Path(directory) if directory is not None else cache_dir()
+    if index_key is None:
+        index_key = fast_key(functions, "lib", name, cc, *flags)
+    if index_key and not force:
+        hit = _indexed_library(index_key, directory)
+        if hit is not None:
+            return CompileInfo(hit[0], True, time.perf_counter() - t0, 0.0, hit[1],
+                               [f.name() for f in functions])
+    info = _build_by_source(functions, name, flags, directory, force, cc, t0, root)
+    if index_key:
+        index_put("lib", index_key, f"{info.library.name} {info.source_bytes}", directory)
+    return info
+
+
+def _build_by_source(functions, name, flags, directory, force, cc, t0, root) -> CompileInfo:
+    """The library of ``functions`` found or built by the SHA-256 of their generated C."""
     with tempfile.TemporaryDirectory(prefix="formlearn_sym-build-") as tmp:
         cfile = "fl_library.c"
         cg = ca.CodeGenerator(cfile, {"with_header": False})
@@ -412,6 +536,22 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
         else ([x, p], ["x", "p"])
     rhs = ca.Function("network_rhs", ins, [network.rhs(*ins)], names, ["x_dot"])
     name = f"{network.scenario.name}_{network.mode}_rhs"
+    # the index key: the right-hand side's graph, the Jacobian's class (its code is in
+    # package_digest), the compiler: a warm run loads the library without deriving the
+    # Newton matrix or generating 1.5 MB of C (0.9 s CPU on `scaled`)
+    t0 = time.perf_counter()
+    cc = os.environ.get("CC", "gcc")
+    key = fast_key([rhs], "network_rhs+fwd1+jac", f"{type(nj).__module__}.{type(nj).__qualname__}",
+                   name, cc, *flags)
+    hit = _indexed_library(key, directory)
+    if hit is not None:
+        try:
+            f = ca.external("network_rhs", str(hit[0]))
+            return f, CompileInfo(hit[0], True, time.perf_counter() - t0, 0.0, hit[1],
+                                  ["network_rhs"])
+        except RuntimeError:
+            pass  # the full path below rebuilds it (with its warning)
     loaded, info = _load([rhs, rhs.forward(1), nj.external()], name, flags, directory,
-                         ["network_rhs"])
+                         ["network_rhs"], index_key="")
+    index_put("lib", key, f"{info.library.name} {info.source_bytes}", directory)
     return loaded["network_rhs"], info

@@ -31,6 +31,7 @@ from .network import Network
 from .recorder import SIGNALS, Recorder
 from .recorder import Window as _Window  # noqa: F401  (kept for callers)
 from .resources import ChunkPlan, check_resources, estimate_resources
+from .solver_choice import AUTO, resolve_settings
 
 __all__ = ["SimulationResult", "simulate", "integrator_options", "SIGNALS", "estimate_resources"]
 
@@ -202,12 +203,17 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         The run would need more memory than the limit (before anything is allocated).
     """
     sc = network.scenario
+    requested = (settings or sc.solver).method
+    # solver.method = "auto": lowrank where it applies, else bdf (formlearn_sym.solver_choice)
+    so = resolve_settings(sc, settings, rhs)
     if _comms_active(sc):  # sampled/delayed/lossy links: the event loop of hybrid.py
         from .hybrid import simulate_hybrid
 
-        return simulate_hybrid(network, duration, x0, weights, window, progress, rhs, settings,
-                               max_memory_gb)
-    so = settings or sc.solver
+        res = simulate_hybrid(network, duration, x0, weights, window, progress, rhs,
+                              so if requested == AUTO else settings, max_memory_gb)
+        if requested == AUTO:
+            res.stats["method_requested"] = AUTO
+        return res
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration must be positive and finite, got {duration}")
     plan = ChunkPlan.of(duration, so)
@@ -245,6 +251,8 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
     totals.update({"create_s": create_s, "wall_s": wall, "n_chunks": run.n_done,
                    "n_states": network.layout.size, "method": so.method, "rtol": so.rtol,
                    "atol": so.atol})
+    if requested == AUTO:
+        totals["method_requested"] = AUTO
     return _result(run, window)
 
 

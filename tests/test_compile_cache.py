@@ -169,15 +169,20 @@ def test_cache_info_and_clear_touch_only_our_files(tmp_path, monkeypatch):
     (root / "link_0123456789abcdef0123.so").symlink_to(outside)
     (root / "sub").mkdir()
     ours = [info.library, info2.library, exported]
+    index = sorted((root / "index").glob("*.idx"))  # one fast-key entry per library built
+    assert len(index) == 2
+    (root / "index" / "notes.txt").write_bytes(b"mine")
     expected_bytes = sum(p.stat().st_size for p in ours) + sum(
-        Path(str(p) + ".sha256").stat().st_size for p in ours[:2])
+        Path(str(p) + ".sha256").stat().st_size for p in ours[:2]) + sum(
+        p.stat().st_size for p in index)
 
     ci = cache_info()
     assert (ci.path, ci.n_libraries, ci.total_bytes) == (root, 3, expected_bytes)
     removed = clear_cache()
     assert (removed.n_libraries, removed.total_bytes) == (3, expected_bytes)
     left = sorted(str(p.relative_to(root)) for p in root.rglob("*"))
-    assert left == sorted([*foreign, "export", "link_0123456789abcdef0123.so", "sub"])
+    assert left == sorted([*foreign, "export", "index", "index/notes.txt",
+                           "link_0123456789abcdef0123.so", "sub"])
     assert outside.read_bytes() == b"keep"
     assert cache_info().n_libraries == 0
 

@@ -27,11 +27,13 @@ import platform
 import subprocess
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from ..compile import CompileInfo, _build_library, cache_dir
+from ..compile import (CacheWarning, CompileInfo, _build_library, cache_dir, install_library,
+                       verified_library)
 from ..network import Network
 from .kernels import lowrank_kernels
 
@@ -66,16 +68,22 @@ def _build_source(src: Path, name: str, flags: Sequence[str], directory: Path | 
     code = src.read_bytes()
     key = hashlib.sha256(code + " ".join([cc, *flags]).encode()).hexdigest()[:20]
     lib = root / f"{name}_{key}.so"
-    if lib.exists():
+    state = verified_library(lib)
+    if state:
         return CompileInfo(lib, True, 0.0, 0.0, len(code), [])
+    if state is False and lib.with_name(lib.name + ".sha256").exists():  # (older builds had none)
+        warnings.warn(f"cached library {lib} failed its checksum (truncated or replaced); "
+                      "rebuilding it", CacheWarning, stacklevel=3)
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(dir=root) as tmp:
+    with tempfile.TemporaryDirectory(prefix="formlearn_sym-build-") as tmp:
         tmp_lib = Path(tmp, f"{name}.so")
         proc = subprocess.run([cc, *flags, str(src), "-o", str(tmp_lib), "-lm"],
                               capture_output=True, text=True)
         if proc.returncode != 0:
             raise RuntimeError(f"{cc} failed on {src.name}:\n{proc.stderr[-4000:]}")
-        os.replace(tmp_lib, lib)  # atomic: concurrent runs never load half a file
+        # atomic, with its checksum (concurrent runs never load half a file, a damaged
+        # one is rebuilt instead of loaded)
+        install_library(tmp_lib, lib)
     return CompileInfo(lib, False, 0.0, time.perf_counter() - t0, len(code), [])
 
 

@@ -37,8 +37,9 @@ __all__ = [
     "SOLVER_METHODS",
 ]
 
-#: The linear multistep methods of CVODES that ``solver.method`` may name.
-SOLVER_METHODS: tuple[str, ...] = ("bdf", "adams", "lowrank")
+#: The methods ``solver.method`` may name: CVODES' linear multistep methods, the low-rank
+#: DP5(4) loop, and ``auto`` (lowrank where it applies, else bdf: formlearn_sym.solver_choice).
+SOLVER_METHODS: tuple[str, ...] = ("bdf", "adams", "lowrank", "auto")
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 Vec3 = tuple[float, float, float]
@@ -287,8 +288,13 @@ class SolverSettings:
 
     Attributes
     ----------
-    method : {"bdf", "adams", "lowrank"}
-        Integration method (default ``bdf``, one of :data:`SOLVER_METHODS`). ``bdf``:
+    method : {"bdf", "adams", "lowrank", "auto"}
+        Integration method (default ``bdf``, one of :data:`SOLVER_METHODS`; the shipped
+        ``scaled*`` presets set ``auto``). ``auto``: ``lowrank`` when a C compiler exists
+        and the scenario has none of the options lowrank cannot take (``[current]``,
+        ``[waves]``, ``[navigation]``, ``actuators.rate_max``, ``actuators.anti_windup``, a
+        non-ideal ``[comms]``), else ``bdf`` (:mod:`formlearn_sym.solver_choice`; a run
+        records the method used). ``bdf``:
         Newton iteration with a sparse LU of the Newton matrix built from the block
         Jacobian of :mod:`formlearn_sym.newton`; it steps over the stiff error loops
         (eigenvalues to −114 1/s on ``scaled``) and is the measured fastest with
@@ -317,7 +323,8 @@ class SolverSettings:
     """
 
     method: str = string("bdf", choices=SOLVER_METHODS,
-                         doc="CVODES linear multistep method (bdf: Newton with the block Jacobian).")
+                         doc="Integration method: CVODES bdf (Newton with the block Jacobian) or adams, "
+                             "lowrank (DP5(4) in C), auto (lowrank where it applies, else bdf).")
     rtol: float = number(1e-6, rule=POSITIVE, doc="Relative tolerance.")
     atol: float = number(1e-8, rule=POSITIVE, doc="Absolute tolerance (in the units of each state).")
     output_dt: float = number(0.1, unit="s", rule=POSITIVE, doc="Spacing of the output grid.")

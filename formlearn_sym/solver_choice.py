@@ -1,0 +1,78 @@
+"""``solver.method = "auto"``: the low-rank integrator where it applies, else CVODES BDF.
+
+``auto`` resolves, once per simulation, to
+
+``lowrank``
+    when a C compiler (``$CC`` or gcc) is on the PATH and nothing in the scenario refuses
+    the method: the explicit DP5 loop of :mod:`formlearn_sym.lowrank` reads neither time,
+    nor held inputs, nor extra per-agent states, nor held messages;
+``bdf``
+    otherwise: the scenario has ``[current]``, ``[waves]``, ``[navigation]``,
+    ``actuators.rate_max`` or ``actuators.anti_windup`` (rule ``sea_options_need_cvodes``
+    for an explicit ``lowrank``), a non-ideal ``[comms]`` (the hybrid run of
+    :mod:`formlearn_sym.hybrid`, CVODES only), a replacement right-hand side was passed to
+    :func:`~formlearn_sym.simulate.simulate`, or no C compiler exists (BDF then runs on
+    CasADi's virtual machine as ``solver.compile`` and the compiler allow).
+
+The shipped ``scaled*`` presets use ``auto``: on them ``lowrank`` is faster (300 s of
+learning 7.9×, 1000 s 4.7–6.7× in CPU time, docs/speed.md) and closer to a tight run
+(max |η − η_tight| over 0–20 s 2.4e-3 m against BDF's 1.5e-2 m). ``paper`` keeps ``bdf``.
+The method actually used is what a run records (``stats["method"]``, and
+``stats["method_requested"] = "auto"``), so summaries and reports name it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+__all__ = ["AUTO", "lowrank_refusal", "resolve_method", "resolve_settings"]
+
+#: The ``solver.method`` value that picks a method per run.
+AUTO = "auto"
+
+
+def lowrank_refusal(scenario) -> str | None:
+    """Why ``lowrank`` cannot simulate ``scenario`` (a short phrase), or None if it can.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    """
+    on = [f"[{name}]" for name in ("current", "waves", "navigation")
+          if getattr(scenario, name).enabled]
+    if scenario.rate_limited:
+        on.append("actuators.rate_max")
+    if scenario.actuators.anti_windup:
+        on.append("actuators.anti_windup")
+    if on:
+        return "time or held inputs of " + ", ".join(on)
+    from .comms.setup import comms_active
+
+    if comms_active(scenario):
+        return "a non-ideal [comms] (the hybrid run)"
+    return None
+
+
+def resolve_method(scenario, settings=None, rhs=None) -> str:
+    """The method ``settings.method`` (default ``scenario.solver``) stands for in a run.
+
+    ``bdf``, ``adams`` and ``lowrank`` stand for themselves; ``auto`` is ``lowrank`` when a
+    C compiler exists, no replacement right-hand side ``rhs`` is given and
+    :func:`lowrank_refusal` finds nothing, else ``bdf``.
+    """
+    so = settings or scenario.solver
+    if so.method != AUTO:
+        return so.method
+    from .compile import compiler_available
+
+    if rhs is None and compiler_available() and lowrank_refusal(scenario) is None:
+        return "lowrank"
+    return "bdf"
+
+
+def resolve_settings(scenario, settings=None, rhs=None):
+    """``settings`` (default ``scenario.solver``) with ``auto`` replaced by the method used."""
+    so = settings or scenario.solver
+    if so.method != AUTO:
+        return so
+    return dataclasses.replace(so, method=resolve_method(scenario, so, rhs))

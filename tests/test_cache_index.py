@@ -1,0 +1,144 @@
+"""The compile cache's index (formlearn_sym.compile: fast keys without generating C) and the
+cached operation counts of compute_cost.
+
+A warm run finds its libraries by the fast key (serialized Functions + package source +
+CasADi version + compiler flags) without running CasADi's CodeGenerator; every change of
+what determines the C must miss, and a damaged entry must never be trusted.
+"""
+
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from formlearn_sym import compile as flc
+from formlearn_sym.compile import (compile_functions, compiler_available, fast_key, index_get,
+                                   index_put)
+
+needs_cc = pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+
+
+def _square(name="sq", k=2.0):
+    x = ca.SX.sym("x")
+    return ca.Function(name, [x], [k * x * x], ["x"], ["y"])
+
+
+class _NoCodegen:
+    """Stands in for casadi.CodeGenerator: generating C is an error in a hit."""
+
+    def __init__(self, *a, **k):
+        raise AssertionError("C was generated although the index holds the library")
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    root = tmp_path / "cache"
+    monkeypatch.setenv("FORMLEARN_CACHE", str(root))
+    return root
+
+
+@needs_cc
+def test_warm_compile_generates_no_c(cache, monkeypatch):
+    _, cold = compile_functions([_square()], "sq", with_forward=False)
+    assert not cold.cached
+    monkeypatch.setattr(flc.ca, "CodeGenerator", _NoCodegen)
+    f, warm = compile_functions([_square()], "sq", with_forward=False)
+    assert warm.cached and warm.library == cold.library
+    assert warm.source_bytes == cold.source_bytes
+    assert float(f["sq"](3.0)) == 18.0  # 2 * 3**2: the library itself, loaded
+
+
+@needs_cc
+@pytest.mark.parametrize("change", ["constant", "flags", "package", "casadi"])
+def test_any_change_of_what_determines_the_c_misses(cache, monkeypatch, change):
+    _, cold = compile_functions([_square()], "sq", with_forward=False)
+    key0 = fast_key([_square()], "lib", "sq", "gcc", *flc.DEFAULT_FLAGS)
+    k, flags = 2.0, flc.DEFAULT_FLAGS
+    if change == "constant":
+        k = 2.0 + 1e-15  # one ulp-scale change of a constant is another library
+    elif change == "flags":
+        flags = (*flc.DEFAULT_FLAGS, "-DFL_TEST_FLAG")
+    elif change == "package":
+        monkeypatch.setattr(flc, "_package_digest", "0" * 64)
+    else:
+        monkeypatch.setattr(flc.ca, "__version__", "0.0.0-test")
+    calls = []
+    real = flc.ca.CodeGenerator
+
+    def counting(*a, **kw):
+        calls.append(1)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(flc.ca, "CodeGenerator", counting)
+    f, info = compile_functions([_square(k=k)], "sq", flags=flags, with_forward=False)
+    assert calls, "a changed input must not be served from the index"
+    assert fast_key([_square(k=k)], "lib", "sq", "gcc", *flags) != key0
+    if change in ("constant", "flags"):
+        assert info.library != cold.library
+    np.testing.assert_allclose(float(f["sq"](3.0)), 9.0 * k, rtol=0)  # exactly k * 3**2
+
+
+@needs_cc
+@pytest.mark.parametrize("damage", ["edited_entry", "truncated_entry", "library_replaced",
+                                    "library_removed"])
+def test_a_damaged_entry_is_a_miss(cache, monkeypatch, damage):
+    _, cold = compile_functions([_square()], "sq", with_forward=False)
+    entry, = (cache / "index").glob("lib_*.idx")
+    if damage == "edited_entry":
+        head, text = entry.read_text().split("\n", 1)
+        entry.write_text(head + "\n" + text.replace("sq_", "sx_"))
+    elif damage == "truncated_entry":
+        entry.write_bytes(entry.read_bytes()[:30])
+    elif damage == "library_replaced":
+        # a new file under the name (rename): the loaded library's pages stay mapped, so
+        # this process does not take the SIGBUS an in-place overwrite would cause
+        tmp = cold.library.with_name("garbage.tmp")
+        tmp.write_bytes(b"garbage")
+        tmp.replace(cold.library)
+    else:
+        cold.library.unlink()
+    calls = []
+    real = flc.ca.CodeGenerator
+
+    def counting(*a, **kw):
+        calls.append(1)
+        return real(*a, **kw)
+
+    monkeypatch.setattr(flc.ca, "CodeGenerator", counting)
+    with pytest.warns(flc.CacheWarning) if damage == "library_replaced" else _nothing():
+        f, info = compile_functions([_square()], "sq", with_forward=False)
+    assert calls
+    assert float(f["sq"](3.0)) == 18.0
+    assert flc.verified_library(info.library)
+
+
+class _nothing:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+@pytest.mark.parametrize("text", ["", "a b c", "ünïcode\nsecond line"])
+def test_index_round_trip_and_checksum(cache, text):
+    key = "ab" * 20
+    assert index_get("cost", key) is None
+    index_put("cost", key, text)
+    assert index_get("cost", key) == text
+    assert index_get("lib", key) is None  # the kind is part of the entry's identity
+    f = cache / "index" / f"cost_{key}.idx"
+    raw = f.read_bytes()
+    f.write_bytes(raw + b"x")
+    assert index_get("cost", key) is None
+
+
+def test_fast_key_is_the_same_in_a_fresh_process():
+    code = ("import casadi as ca; from formlearn_sym.compile import fast_key;"
+            "x = ca.SX.sym('x'); f = ca.Function('sq', [x], [2.0 * x * x], ['x'], ['y']);"
+            "print(fast_key([f], 'lib', 'sq'))")
+    out = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout.strip() for _ in range(2)]
+    assert out[0] == out[1] == fast_key([_square()], "lib", "sq")
