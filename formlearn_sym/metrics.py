@@ -219,8 +219,21 @@ def step_cost(scenario: Scenario, agent_id: int, mode: str, W_bar: np.ndarray | 
     return _count(f)
 
 
-def compute_cost(scenario: Scenario, W_bar: np.ndarray) -> dict[str, Any]:
+def compute_cost(scenario: Scenario, W_bar: np.ndarray, cache: bool = True) -> dict[str, Any]:
     """Per-agent operation counts of the learning (16)(17) and experience (27) steps.
+
+    Counting walks every SX instruction of ten expanded firmware steps (≈ 100 k calls
+    into CasADi, 0.6 s), so the result is kept in the compile cache's index
+    (:func:`formlearn_sym.compile.index_put`) under the SHA-256 of the whole scenario,
+    the bits of W̄, this package's source and CasADi's version: any change of what the
+    counts depend on recomputes them.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    W_bar : (N, N_n, 3) array
+    cache : bool
+        Read and write the cached counts (default True).
 
     Returns
     -------
@@ -229,6 +242,35 @@ def compute_cost(scenario: Scenario, W_bar: np.ndarray) -> dict[str, Any]:
         ``sx_instructions``: lists over agents) and ``ratio`` (experience/learning flops
         per agent), as ``summary.json`` stores them.
     """
+    if not cache:
+        return _compute_cost(scenario, W_bar)
+    import hashlib
+    import json
+
+    from .compile import index_get, index_put, package_digest
+    from .scenario.load import scenario_to_dict
+
+    import casadi as ca
+
+    W = np.ascontiguousarray(W_bar, dtype=float)
+    h = hashlib.sha256(json.dumps(scenario_to_dict(scenario), sort_keys=True).encode())
+    h.update(f"\0{W.shape}\0".encode())
+    h.update(W.tobytes())
+    h.update(f"\0{package_digest()}\0{ca.__version__}\0compute_cost".encode())
+    key = h.hexdigest()[:40]
+    text = index_get("cost", key)
+    if text is not None:
+        try:
+            return json.loads(text)
+        except ValueError:
+            pass
+    out = _compute_cost(scenario, W_bar)
+    index_put("cost", key, json.dumps(out))
+    return out
+
+
+def _compute_cost(scenario: Scenario, W_bar: np.ndarray) -> dict[str, Any]:
+    """:func:`compute_cost` without the cache."""
     out: dict[str, Any] = {}
     for mode in ("learning", "experience"):
         costs = [step_cost(scenario, a.id, mode, W_bar[i] if mode == "experience" else None)

@@ -142,3 +142,43 @@ def test_fast_key_is_the_same_in_a_fresh_process():
     out = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True).stdout.strip() for _ in range(2)]
     assert out[0] == out[1] == fast_key([_square()], "lib", "sq")
+
+
+@pytest.fixture(scope="module")
+def scaled():
+    from formlearn_sym.scenario import load_preset
+
+    return load_preset("scaled")
+
+
+@pytest.mark.parametrize("change", ["W_bar_ulp", "scenario", "package"])
+def test_compute_cost_cached_exactly_and_keyed_completely(cache, scaled, monkeypatch, change):
+    from formlearn_sym import metrics
+
+    rng = np.random.default_rng(3)
+    W = rng.normal(size=(scaled.n_agents, scaled.lattice.size, 3))
+    W[:, ::2] = 0.0  # zero entries fold away in the experience step: counts depend on W̄
+    fresh = metrics.compute_cost(scaled, W, cache=False)
+    first = metrics.compute_cost(scaled, W)  # computes and stores
+    assert first == fresh
+    calls = []
+    real = metrics._compute_cost
+
+    def counting(*a):
+        calls.append(1)
+        return real(*a)
+
+    monkeypatch.setattr(metrics, "_compute_cost", counting)
+    assert metrics.compute_cost(scaled, W) == fresh  # the same numbers, from the index
+    assert not calls
+    sc, W2 = scaled, W.copy()
+    if change == "W_bar_ulp":
+        W2[0, 0, 0] = np.nextafter(0.0, 1.0)  # a zero that no longer folds away
+    elif change == "scenario":
+        sc = scaled.with_updates({"gains.sigma": scaled.gains.sigma * 2})
+    else:
+        monkeypatch.setattr(flc, "_package_digest", "1" * 64)
+    again = metrics.compute_cost(sc, W2)
+    assert calls == [1]
+    if change == "W_bar_ulp":  # one more nonzero weight: more experience-step operations
+        assert again["experience_step"]["flops"][0] > fresh["experience_step"]["flops"][0]
