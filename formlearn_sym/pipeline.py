@@ -313,6 +313,10 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, 
 
     log(f"[formlearn] {sc.name}: experience phase (27) with W_bar, {t_exp:g} s simulated")
     t0 = time.perf_counter()
+    if "experience" not in nets:  # one network for (27) and the W_bar = 0 baseline: its
+        from .network import build_network  # integrators and output maps are built once
+
+        nets["experience"] = build_network(sc, "experience")
     eres = reuse(sc, know, t_exp, progress=progress, network=nets.get("experience"))
     _interrupted("experience", eres, summary, phases, periods, lim)
     summary["experience"] = phase_summary(eres, periods, lim)

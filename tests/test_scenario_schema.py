@@ -26,10 +26,10 @@ ROOT = Path(__file__).resolve().parents[1]
 #: scenario_to_dict, so these pin every field's value and TOML name; they change only
 #: when a preset or the serialisation changes on purpose.
 HASHES = {
-    "scaled": "a58a5bb221b85989",
+    "scaled": "e1cf6bc283963564",  # a58a5bb221b85989 before solver.method = "auto"
     "paper": "6b5abbca389f68e1",
-    "scaled_original": "7310104debe3496c",
-    "scaled_reuse": "ee3a5ee950c10566",
+    "scaled_original": "07f4073134e15da2",  # was 7310104debe3496c (bdf)
+    "scaled_reuse": "43c6ecad8b4a5b6a",  # was ee3a5ee950c10566 (bdf)
     "custom_scenario.toml": "cbcf1ab1a3e9301c",
 }
 
