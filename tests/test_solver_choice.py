@@ -1,0 +1,110 @@
+"""``solver.method = "auto"`` (formlearn_sym.solver_choice): lowrank where it applies, else bdf.
+
+The shipped ``scaled*`` presets use it; a user who adds a sea option or a non-ideal
+``[comms]`` to them must get CVODES BDF, not an error, and every run must record the
+method it actually used.
+"""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from formlearn_sym import compile as flc
+from formlearn_sym.network import build_network
+from formlearn_sym.scenario import load_preset
+from formlearn_sym.simulate import simulate
+from formlearn_sym.solver_choice import lowrank_refusal, resolve_method, resolve_settings
+
+needs_cc = pytest.mark.skipif(not flc.compiler_available(), reason="no C compiler")
+
+#: Options lowrank cannot take, with the words of the refusal (the sea rule's fields).
+REFUSING = [
+    ({"current.velocity": [0.1, 0.0]}, "[current]"),
+    ({"waves.amplitude": [[1.0, 1.0, 0.5]], "waves.frequency": [0.8]}, "[waves]"),
+    ({"navigation.sigma_eta": [0.01, 0.01, 0.0]}, "[navigation]"),
+    ({"actuators.rate_max": [50.0, 50.0, 20.0]}, "actuators.rate_max"),
+    ({"actuators.tau_max": [40.0, 40.0, 10.0], "actuators.anti_windup": True},
+     "actuators.anti_windup"),
+    ({"comms.periods": 1.0}, "non-ideal [comms]"),
+]
+
+
+@pytest.fixture(scope="module")
+def scaled_auto():
+    return load_preset("scaled")
+
+
+@pytest.mark.parametrize("preset, method", [("scaled", "auto"), ("scaled_reuse", "auto"),
+                                            ("scaled_original", "auto"), ("paper", "bdf")])
+def test_shipped_presets(preset, method):
+    # paper diverges at t = 0.011 s: it keeps the CVODES diagnosis it was measured with
+    assert load_preset(preset).solver.method == method
+
+
+@needs_cc
+def test_auto_is_lowrank_on_the_plain_preset(scaled_auto):
+    assert lowrank_refusal(scaled_auto) is None
+    assert resolve_method(scaled_auto) == "lowrank"
+    assert resolve_settings(scaled_auto).method == "lowrank"
+
+
+@pytest.mark.parametrize("updates, words", REFUSING)
+def test_auto_is_bdf_where_lowrank_cannot_run(scaled_auto, updates, words):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # e.g. the lattice-orbit warning of a current
+        sc = scaled_auto.with_updates(updates)  # no error: auto takes any of these
+    assert words in lowrank_refusal(sc)
+    assert resolve_method(sc) == "bdf"
+    so = resolve_settings(sc)
+    assert so.method == "bdf" and (so.rtol, so.atol) == (sc.solver.rtol, sc.solver.atol)
+
+
+@pytest.mark.parametrize("updates, words", REFUSING[:1] + REFUSING[-1:])
+def test_explicit_lowrank_is_still_refused(scaled_auto, updates, words):
+    from formlearn_sym.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="solver.method"):
+        scaled_auto.with_updates({**updates, "solver.method": "lowrank"})
+
+
+def test_auto_without_a_compiler_is_bdf(scaled_auto, monkeypatch):
+    monkeypatch.setattr(flc, "compiler_available", lambda cc=None: False)
+    assert resolve_method(scaled_auto) == "bdf"
+
+
+def test_auto_with_a_replacement_rhs_is_bdf(scaled_auto):
+    assert resolve_method(scaled_auto, rhs=object()) == "bdf"
+
+
+@pytest.mark.parametrize("method", ["bdf", "adams", "lowrank"])
+def test_named_methods_stand_for_themselves(scaled_auto, method):
+    so = scaled_auto.with_updates({"solver.method": method}).solver
+    assert resolve_method(scaled_auto, so) == method
+    assert resolve_settings(scaled_auto, so) is so
+
+
+@needs_cc
+@pytest.mark.parametrize("updates, used", [({}, "lowrank"),
+                                           ({"current.velocity": [0.1, 0.0]}, "bdf"),
+                                           ({"comms.periods": 1.0}, "bdf")])
+def test_simulate_records_the_method_used(scaled_auto, updates, used):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sc = scaled_auto.with_updates(updates)
+    res = simulate(build_network(sc, "learning"), 0.5)
+    assert res.ok
+    assert res.stats["method"] == used and res.stats["method_requested"] == "auto"
+    assert math.isfinite(res.eta[-1].sum())
+
+
+@needs_cc
+def test_auto_run_is_the_lowrank_run(scaled_auto):
+    """auto on the preset is the lowrank method, not an approximation of it: same bits."""
+    net = build_network(scaled_auto, "learning")
+    a = simulate(net, 0.5)
+    b = simulate(net, 0.5, settings=resolve_settings(scaled_auto).__class__(
+        **{**scaled_auto.solver.__dict__, "method": "lowrank"}))
+    np.testing.assert_array_equal(a.final_state, b.final_state)
+    assert "method_requested" not in b.stats
