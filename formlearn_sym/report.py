@@ -48,7 +48,7 @@ _PHASES = (("learning", "learning (16)+(17), Ŵ adapting from 0"),
            ("experience", "experience (27), constant W̄"),
            ("experience_zero", "(27) with W̄ = 0 (no knowledge)"))
 _AXIS_UNITS = ("N", "N", "N·m")
-_SOLVER_KEYS = ("method", "rtol", "atol", "n_states", "n_chunks", "nsteps", "nfevals",
+_SOLVER_KEYS = ("method", "method_requested", "rtol", "atol", "n_states", "n_chunks", "nsteps", "nfevals",
                 "nlinsetups", "nniters", "netfails", "nncfails", "create_s", "compile_s",
                 "compile_cached", "rhs_wall_s", "wall_s")
 

@@ -108,3 +108,19 @@ def test_auto_run_is_the_lowrank_run(scaled_auto):
         **{**scaled_auto.solver.__dict__, "method": "lowrank"}))
     np.testing.assert_array_equal(a.final_state, b.final_state)
     assert "method_requested" not in b.stats
+
+
+@pytest.mark.parametrize("stats, shown", [({"method": "lowrank", "method_requested": "auto"},
+                                           ["lowrank", "auto"]),
+                                          ({"method": "bdf"}, ["bdf"])])
+def test_report_names_the_method_used(stats, shown):
+    import re
+
+    from formlearn_sym.report import render_run_report
+
+    phase = {"status": "ok", "duration_s": 10.0, "wall_s": 1.0, "tracking_rms": [0.01],
+             "solver": stats}
+    html = render_run_report({"scenario": "s", "status": "ok", "agents": [1], "axes": ["u", "v", "r"],
+                              "learning": phase, "wall_s": {"learning": 1.0}}, [], None)
+    for word in shown:
+        assert re.search(rf"<td>{word}</td>", html), word
