@@ -4,11 +4,13 @@ One run, same scenario and horizon for every path:
 
 (a) ``numpy``     the NumPy right-hand side (benchmarks/numpy_baseline.py) with SciPy
                   ``solve_ivp`` RK45, checked first against ``Network.rhs`` at random states;
-(b) ``default``   :func:`formlearn_sym.simulate.simulate` with the scenario's solver settings
-                  (shipped presets: BDF with the block Newton Jacobian of
-                  formlearn_sym.newton, right-hand side and Jacobian compiled to C, cached);
+(b) ``bdf``       CVODES BDF with the block Newton Jacobian of formlearn_sym.newton,
+                  right-hand side and Jacobian compiled to C, cached: the reference of the
+                  ratio columns (the shipped presets' method before ``auto``);
+    ``default``   :func:`formlearn_sym.simulate.simulate` with the scenario's own solver
+                  settings (``scaled*`` presets: ``auto``, i.e. lowrank with a compiler);
 (c) ``adams``     Adams with functional iteration (no Jacobian), compiled;
-    ``bdf_vm``    the default method on CasADi's virtual machine (no C compiler);
+    ``bdf_vm``    BDF on CasADi's virtual machine (no C compiler);
     ``adams_vm``  Adams on the virtual machine;
     ``lowrank``   Dormand–Prince 5(4) with the weights in low-rank stage form, the loop in C
                   (formlearn_sym.lowrank); its "loop s" column is the time inside the C loop,
@@ -22,10 +24,14 @@ compared with a tight-tolerance run (CVODES Adams, rtol 1e-10, atol 1e-12, compi
 ``--experience S`` also times the experience network (27) over S seconds, W̄ the final
 weights of the learning run of the first path.
 
+``--fresh`` times every path in its own fresh child process (spawned; the CPU column is
+then that process's ``time.process_time``), so no path runs in the memory, allocator and
+thread-pool state the paths before it left behind.
+
 Usage::
 
     python benchmarks/bench_speed.py            # 300 s, 3 repeats (medians)
-    python benchmarks/bench_speed.py --horizon 1000 --paths default,lowrank
+    python benchmarks/bench_speed.py --horizon 1000 --paths bdf,lowrank --fresh
     python benchmarks/bench_speed.py --quick    # 20 s, 1 repeat, CI (< 2 min)
     python benchmarks/bench_speed.py --json     # one JSON object on stdout
     python benchmarks/bench_speed.py --paths default,lowrank --full-run   # + formlearn run
@@ -48,6 +54,9 @@ import numpy as np
 
 warnings.filterwarnings("ignore", category=FutureWarning)
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+# this checkout's formlearn_sym, not whichever one is installed (a script's sys.path[0] is
+# its own folder, so without this an editable install elsewhere would be timed)
+sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
 
 from numpy_baseline import NumpyNetwork, solve_ivp_baseline  # noqa: E402
 
@@ -56,6 +65,7 @@ from formlearn_sym.scenario import load_preset  # noqa: E402
 from formlearn_sym.simulate import simulate  # noqa: E402
 
 PATHS = {
+    "bdf": {"method": "bdf", "compile": True},
     "default": {},
     "adams": {"method": "adams", "compile": True},
     "bdf_vm": {"method": "bdf", "compile": False},
@@ -123,7 +133,7 @@ def full_run(preset: str, method: str, repeats: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench-run-") as tmp:
         cmd = [sys.executable, "-m", "formlearn_sym.cli", "run", "--preset", preset,
                "--no-figures", "--no-progress", "--out", str(Path(tmp) / "run")]
-        if method != "default":
+        if method != "default":  # default: the preset's own solver.method (auto on scaled*)
             cmd += ["--method", method]
         for k in range(repeats + 1):
             r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -136,10 +146,34 @@ def full_run(preset: str, method: str, repeats: int) -> dict:
                 cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
         sm = json.loads((Path(tmp) / "run" / "summary.json").read_text())
     return {"wall_s": statistics.median(walls), "cpu_s": statistics.median(cpus),
+            "walls_s": walls, "cpus_s": cpus, "load_after": os.getloadavg(),
+            "method_used": sm["learning"].get("solver", {}).get("method"),
             "phase_wall_s": sm["wall_s"],
             "learning_rms_m": sm["learning"]["tracking_rms"],
             "experience_rms_m": sm["experience"]["tracking_rms"],
             "baseline_rms_m": sm["experience_zero"]["tracking_rms"]}
+
+
+def _run_path_child(preset, mode, horizon, overrides, repeats, weights):
+    """:func:`run_path` in a fresh process (``--fresh``); the result without the arrays
+    a parent cannot use."""
+    sc = load_preset(preset)
+    net = build_network(sc, mode)
+    r = run_path(sc, net, horizon, overrides, repeats, weights=weights)
+    r["eta"] = r["result"].eta if mode == "learning" else None
+    r.pop("result")
+    r["load_after"] = os.getloadavg()
+    return r
+
+
+def run_path_fresh(preset, mode, horizon, overrides, repeats, weights=None):
+    """:func:`run_path` in its own spawned process (no state left by earlier paths)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as ex:
+        return ex.submit(_run_path_child, preset, mode, horizon, overrides, repeats,
+                         weights).result()
 
 
 def run_path(sc, net, horizon, overrides, repeats, weights=None):
@@ -188,13 +222,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--no-numpy", action="store_true", help="skip the NumPy baseline run")
     ap.add_argument("--full-run", action="store_true",
                     help="also time the whole `formlearn run --no-figures` (warm) per method")
+    ap.add_argument("--fresh", action="store_true",
+                    help="time every path in its own fresh child process")
     ap.add_argument("--quick", action="store_true", help="CI mode: 20 s, 1 repeat, 5 s accuracy")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args(argv)
     horizon = a.horizon or (20.0 if a.quick else 300.0)
     repeats = a.repeats or (1 if a.quick else 3)
     acc_s = min(a.acc_s or (5.0 if a.quick else 20.0), horizon)
-    paths = (a.paths or ("default,adams,lowrank" if a.quick else ",".join(PATHS))).split(",")
+    paths = (a.paths or ("bdf,adams,lowrank" if a.quick else ",".join(PATHS))).split(",")
     for name in paths:
         if name not in PATHS:
             ap.error(f"--paths: unknown path {name!r} (one of {', '.join(PATHS)})")
@@ -206,7 +242,11 @@ def main(argv=None) -> dict:
     x0 = net.initial_state()
     out: dict = {"preset": a.preset, "horizon_s": horizon, "repeats": repeats,
                  "n_states": net.layout.size, "machine": machine(),
-                 "rtol": sc.solver.rtol, "atol": sc.solver.atol}
+                 "rtol": sc.solver.rtol, "atol": sc.solver.atol,
+                 "code": str(Path(sys.modules["formlearn_sym"].__file__).parent),
+                 "load_start": os.getloadavg()}
+    log(f"timing {out['code']} (load average {out['load_start'][0]:.2f}, "
+        f"{out['load_start'][1]:.2f}, {out['load_start'][2]:.2f})")
 
     rel = rhs_agreement(sc, net)
     out["rhs_rel_diff_numpy_vs_casadi"] = rel
@@ -235,7 +275,10 @@ def main(argv=None) -> dict:
                               for i in range(1, sc.n_agents + 1)])
     results = {}
     for name in paths:
-        r = run_path(sc, net, horizon, PATHS[name], repeats)
+        load0 = os.getloadavg()
+        r = run_path_fresh(a.preset, "learning", horizon, PATHS[name], repeats) if a.fresh \
+            else run_path(sc, net, horizon, PATHS[name], repeats)
+        r["load_before"] = load0
         results[name] = r
         loop = "" if r["loop_s"] is None else f" (C loop {r['loop_s']:.2f} s)"
         log(f"({'b' if name == 'default' else 'c'}) {name}: {r['wall_s']:.2f} s median{loop} "
@@ -251,10 +294,11 @@ def main(argv=None) -> dict:
         results[name]["eta_err_vs_tight_m"] = float(np.max(np.abs(r.eta - ref.eta)))
     out["acc_horizon_s"] = acc_s
 
-    base = results.get("default")
+    base = results.get("bdf", results.get("default"))
+    out["reference_path"] = "bdf" if "bdf" in results else "default"
     out["paths"] = {}
     for name, r in results.items():
-        d = {k: v for k, v in r.items() if k not in ("final_state", "result")}
+        d = {k: v for k, v in r.items() if k not in ("final_state", "result", "eta")}
         d["ratio_vs_numpy"] = out["numpy_wall_s"] / r["wall_s"]
         d["cpu_ratio_vs_numpy"] = out["numpy_cpu_s"] / r["cpu_s"]
         if base is not None:
@@ -275,8 +319,8 @@ def main(argv=None) -> dict:
     out["fastest_path"] = fastest
 
     if a.experience:
-        first = results[paths[0]]["result"]
-        W = first.final_state[: lay.n_weights].reshape(sc.n_agents, 3, -1).transpose(0, 2, 1)
+        first = results[paths[0]]
+        W = first["final_state"][: lay.n_weights].reshape(sc.n_agents, 3, -1).transpose(0, 2, 1)
         enet = build_network(sc, "experience")
         out["experience"] = {"horizon_s": a.experience, "paths": {}}
         for name in paths:
@@ -288,7 +332,7 @@ def main(argv=None) -> dict:
     if a.full_run:
         out["full_run"] = {}
         for name in paths:
-            if name not in ("default", "adams", "lowrank"):
+            if name not in ("default", "bdf", "adams", "lowrank"):
                 continue  # the run pipeline takes the scenario's solver: compiled methods only
             out["full_run"][name] = fr = full_run(a.preset, name, repeats)
             log(f"(f) formlearn run --no-figures, {name}: {fr['wall_s']:.2f} s wall, "
@@ -300,8 +344,8 @@ def main(argv=None) -> dict:
         print(f"\n{a.preset}, {horizon:g} s simulated, {out['n_states']} states, "
               f"medians of {repeats}; {out['machine']}")
         hdr = (f"{'path':<13}{'wall s':>8}{'CPU s':>8}{'loop s':>8}{'first s':>9}{'steps':>8}"
-               f"{'evals':>8}{'µs/RHS':>8}{'×np CPU':>8}{'×dflt CPU':>10}{'Δη end vs np':>14}"
-               f"{'Δη vs tight':>13}{'ΔRMS vs dflt':>14}")
+               f"{'evals':>8}{'µs/RHS':>8}{'×np CPU':>8}{'×' + out['reference_path'] + ' CPU':>10}{'Δη end vs np':>14}"
+               f"{'Δη vs tight':>13}{'ΔRMS vs ' + out['reference_path']:>14}{'load':>6}")
         print(hdr)
         print(f"{'numpy RK45':<13}{out['numpy_wall_s']:>8.2f}{out['numpy_cpu_s']:>8.2f}{'':>8}"
               f"{'':>9}{'':>8}{out['numpy_rhs_evals']:>8}{out['numpy_rhs_us']:>8.0f}{1.0:>8.2f}")
@@ -313,7 +357,7 @@ def main(argv=None) -> dict:
                   f"{d['steps']:>8}{d['rhs_evals']:>8}{rhs_us:>8}"
                   f"{d['cpu_ratio_vs_numpy']:>8.2f}{vs_default:>10.2f}"
                   f"{d['eta_final_diff_vs_numpy_m']:>14.2e}{d['eta_err_vs_tight_m']:>13.2e}"
-                  f"{d.get('rms_rel_diff_vs_default', float('nan')):>14.2e}")
+                  f"{d.get('rms_rel_diff_vs_default', float('nan')):>14.2e}{d['load_before'][0]:>6.1f}")
         if "experience" in out:
             print(f"experience network, {out['experience']['horizon_s']:g} s:")
             for name, d in out["experience"]["paths"].items():
@@ -323,13 +367,16 @@ def main(argv=None) -> dict:
             print("formlearn run --no-figures (learning + experience + W̄ = 0), a child process "
                   "with its imports, warm, medians:")
             for name, fr in out["full_run"].items():
-                print(f"{name:<13}{fr['wall_s']:>8.2f} s wall {fr['cpu_s']:>8.2f} s CPU   learning RMS "
+                print(f"{name:<13}{fr['wall_s']:>8.2f} s wall {fr['cpu_s']:>8.2f} s CPU "
+                      f"({fr['method_used']}, load {fr['load_after'][0]:.1f})   learning RMS "
                       + " ".join(f"{v:.4g}" for v in fr["learning_rms_m"]) + "   (27) RMS "
                       + " ".join(f"{v:.4g}" for v in fr["experience_rms_m"]))
         print(f"(Δη vs tight: max |η − η(rtol 1e-10)| over the first {acc_s:g} s; "
               f"Δη end: at {horizon:g} s, where the closed loop amplifies round-off; "
               f"ΔRMS vs dflt: max relative difference of the last-{sc.phases.metric_periods:g}-period "
-              f"tracking RMS per agent; CPU: time.process_time, all threads of this process)")
+              f"tracking RMS per agent; CPU: time.process_time, all threads of "
+              f"{'each path' + chr(39) + 's fresh child process' if a.fresh else 'this process'}; "
+              f"ratios against {out['reference_path']}; load: 1-min load average before the path)")
     return out
 
 

@@ -227,6 +227,8 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         so = _lowrank_settings(so)
     with StopSignals(defer=False) as stop:
         t_create = time.perf_counter()
+        if so.method == "lowrank" and rhs is None:
+            so = _lowrank_built(network, so, requested)
         # lowrank compiles its own kernels: the VM right-hand side serves the diagnosis only
         backend = rhs_backend(network, dataclasses.replace(so, compile=False)
                               if so.method == "lowrank" else so, rhs)
@@ -272,6 +274,26 @@ def _lowrank_settings(so):
     warnings.warn("solver.method = \"lowrank\" needs a C compiler ($CC or gcc), none found; "
                   "using CVODES Adams on CasADi's virtual machine", RuntimeWarning, stacklevel=3)
     return dataclasses.replace(so, method="adams", compile=False)
+
+
+def _lowrank_built(network: Network, so, requested: str):
+    """``so`` if the low-rank libraries build (or load) for ``network``; else, with one
+    warning, CVODES: ``bdf`` (as ``solver.compile`` says) when the method was ``auto``,
+    Adams on the virtual machine for an explicit ``lowrank`` (as without a compiler)."""
+    from .lowrank.build import build_lowrank
+
+    try:
+        build_lowrank(network)  # kept per network: the integrators reuse it
+        return so
+    except (RuntimeError, OSError) as exc:  # CompileError is a RuntimeError
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+        if requested == AUTO:
+            warnings.warn(f"solver.method = \"auto\": the lowrank libraries did not build "
+                          f"({first}); using CVODES BDF", RuntimeWarning, stacklevel=3)
+            return dataclasses.replace(so, method="bdf")
+        warnings.warn(f"solver.method = \"lowrank\": its libraries did not build ({first}); "
+                      "using CVODES Adams on CasADi's virtual machine", RuntimeWarning, stacklevel=3)
+        return dataclasses.replace(so, method="adams", compile=False)
 
 
 def _compiled_outputs(so) -> bool | None:

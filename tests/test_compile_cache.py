@@ -226,7 +226,7 @@ def test_a_failing_compiler_falls_back_to_the_vm(scaled, monkeypatch, tmp_path):
     monkeypatch.setenv("FORMLEARN_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # found on the PATH, fails on every input
     net = build_network(scaled, "oracle")
-    so = dataclasses.replace(scaled.solver, compile=True)
+    so = dataclasses.replace(scaled.solver, compile=True, method="bdf")  # the CVODES backend
     with pytest.warns(RuntimeWarning, match="compiling the network failed") as rec:
         r = simulate(net, 0.2, settings=so)
         simulate(net, 0.2, settings=so)
@@ -243,7 +243,8 @@ def test_a_240_character_scenario_name_compiles(scaled, monkeypatch, tmp_path):
 
     monkeypatch.setenv("FORMLEARN_CACHE", str(tmp_path))
     sc = dataclasses.replace(scaled, name="n" * 240)
-    r = simulate(build_network(sc, "oracle"), 0.2, settings=dataclasses.replace(sc.solver, compile=True))
+    r = simulate(build_network(sc, "oracle"), 0.2,
+                 settings=dataclasses.replace(sc.solver, compile=True, method="bdf"))
     assert r.ok and r.stats["compile_cached"] is False
     # the right-hand side's library and the output map's: both names bounded
     assert {len(p.name) for p in tmp_path.glob("*.so")} == {flc.NAME_PREFIX_CHARS + 24}

@@ -117,7 +117,8 @@ def test_envelope_max_abs(scaled):
 
 def test_non_finite_rhs_reported_with_solver_stats(scaled):
     W = np.full((5, scaled.lattice.size, 3), 1e300)  # τ overflows at once
-    res = simulate(build_network(scaled, "experience"), 1.0, weights=W)
+    sc = scaled.with_updates({"solver.method": "bdf"})  # CVODES' own failure flag is the subject
+    res = simulate(build_network(sc, "experience"), 1.0, weights=W)
     assert res.status in ("diverged", "failed")
     d = res.diagnosis
     assert "CVODES failed" in d["reason"] and "RHSFUNC" in d["reason"]
@@ -127,7 +128,7 @@ def test_non_finite_rhs_reported_with_solver_stats(scaled):
 
 def test_too_many_steps_is_a_solver_failure(scaled):
     """A step limit that is too small is not a divergence of the formation: status 'failed'."""
-    sc = scaled.with_updates({"solver.max_num_steps": 3})
+    sc = scaled.with_updates({"solver.max_num_steps": 3, "solver.method": "bdf"})  # CVODES' flag
     res = simulate(build_network(sc, "experience"), 2.0, weights=np.zeros((5, sc.lattice.size, 3)))
     assert res.status == "failed"
     d = res.diagnosis
@@ -176,7 +177,10 @@ def test_ctrl_c_leaves_complete_files(tmp_path):
     atomic_write_json(out / "summary.json", {"status": "ok", "scenario": "previous"})
 
     proc = subprocess.Popen(
-        [*CLI, "run", "--duration", "200", "--no-figures", "--no-progress", "--out", str(out)],
+        # bdf: the learning phase must still be running 3 s after it started (lowrank, the
+        # preset's auto, finishes 200 s in about that time)
+        [*CLI, "run", "--duration", "200", "--method", "bdf", "--no-figures", "--no-progress",
+         "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_child_env(),
         # a shell that started pytest in the background may have ignored SIGINT
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))

@@ -124,3 +124,18 @@ def test_report_names_the_method_used(stats, shown):
                               "learning": phase, "wall_s": {"learning": 1.0}}, [], None)
     for word in shown:
         assert re.search(rf"<td>{word}</td>", html), word
+
+
+@pytest.mark.parametrize("method, used, compiled_warning", [("auto", "bdf", True),
+                                                            ("lowrank", "adams", False)])
+def test_a_failing_compiler_falls_back_to_cvodes(scaled_auto, monkeypatch, tmp_path, method, used,
+                                                 compiled_warning):
+    """A compiler on the PATH that fails (here `false`) must not stop a run: auto takes BDF
+    (whose own compilation then fails too and runs on the VM), lowrank Adams on the VM."""
+    monkeypatch.setenv("FORMLEARN_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")
+    sc = scaled_auto.with_updates({"solver.method": method})
+    with pytest.warns(RuntimeWarning, match="did not build") as rec:
+        res = simulate(build_network(sc, "oracle"), 0.2)
+    assert res.ok and res.stats["method"] == used
+    assert any("compiling the network failed" in str(w.message) for w in rec) == compiled_warning
