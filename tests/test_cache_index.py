@@ -182,3 +182,27 @@ def test_compute_cost_cached_exactly_and_keyed_completely(cache, scaled, monkeyp
     assert calls == [1]
     if change == "W_bar_ulp":  # one more nonzero weight: more experience-step operations
         assert again["experience_step"]["flops"][0] > fresh["experience_step"]["flops"][0]
+
+
+@pytest.mark.slow  # one cold gcc build of the oracle network's right-hand side: ~60 s loaded
+@needs_cc
+def test_network_rhs_found_without_deriving_the_newton_matrix(cache, scaled, monkeypatch):
+    """compile_network_rhs's own key: a warm call generates no C and builds no Jacobian;
+    another graph of the same scenario (alpha_dot by AD) is another key."""
+    from formlearn_sym.compile import compile_network_rhs
+    from formlearn_sym.network import build_network
+    from formlearn_sym.newton import NewtonJacobian
+
+    sc = scaled.with_updates({"rbf.nodes": [2, 2, 2]})  # a small library: gcc in seconds
+    net = build_network(sc, "oracle")
+    f0, cold = compile_network_rhs(net)
+    assert not cold.cached
+    monkeypatch.setattr(flc.ca, "CodeGenerator", _NoCodegen)
+    monkeypatch.setattr(NewtonJacobian, "external",
+                        lambda self: pytest.fail("the Newton matrix was derived on a hit"))
+    f1, warm = compile_network_rhs(build_network(sc, "oracle"))
+    assert warm.cached and warm.library == cold.library
+    x = net.initial_state() + 0.01 * np.random.default_rng(0).normal(size=net.layout.size)
+    np.testing.assert_array_equal(np.asarray(f1(x, [])), np.asarray(f0(x, [])))  # one library
+    with pytest.raises(pytest.fail.Exception, match="Newton matrix was derived"):  # a miss
+        compile_network_rhs(build_network(sc, "oracle", alpha_dot="ad"))
