@@ -30,7 +30,7 @@ HASHES = {
     "paper": "6b5abbca389f68e1",
     "scaled_original": "07f4073134e15da2",  # was 7310104debe3496c (bdf)
     "scaled_reuse": "43c6ecad8b4a5b6a",  # was ee3a5ee950c10566 (bdf)
-    "custom_scenario.toml": "cbcf1ab1a3e9301c",
+    "custom_scenario.toml": "8adfba06334727aa",  # was cbcf1ab1a3e9301c (extends scaled: auto)
 }
 
 
