@@ -183,7 +183,7 @@ TOML_CASES: list[Case] = [
     T("type-string", "a number where a string is expected", "name", "must be a string, got integer",
       {"name": 7}),
     T("type-choice", "an unknown integrator method", "solver.method",
-      "must be one of 'bdf', 'adams', 'lowrank', got 'rk4'", {"solver.method": "rk4"}),
+      "must be one of 'bdf', 'adams', 'lowrank', 'auto', got 'rk4'", {"solver.method": "rk4"}),
     T("type-table", "a number where a table is expected", "leader", "must be a table, got integer",
       {"leader": 5}),
     T("type-agents", "agents not an array of tables", "agents",
