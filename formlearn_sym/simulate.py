@@ -31,6 +31,7 @@ from .network import Network
 from .recorder import SIGNALS, Recorder
 from .recorder import Window as _Window  # noqa: F401  (kept for callers)
 from .resources import ChunkPlan, check_resources, estimate_resources
+from .solver_choice import AUTO, resolve_settings
 
 __all__ = ["SimulationResult", "simulate", "integrator_options", "SIGNALS", "estimate_resources"]
 
@@ -202,12 +203,17 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         The run would need more memory than the limit (before anything is allocated).
     """
     sc = network.scenario
+    requested = (settings or sc.solver).method
+    # solver.method = "auto": lowrank where it applies, else bdf (formlearn_sym.solver_choice)
+    so = resolve_settings(sc, settings, rhs)
     if _comms_active(sc):  # sampled/delayed/lossy links: the event loop of hybrid.py
         from .hybrid import simulate_hybrid
 
-        return simulate_hybrid(network, duration, x0, weights, window, progress, rhs, settings,
-                               max_memory_gb)
-    so = settings or sc.solver
+        res = simulate_hybrid(network, duration, x0, weights, window, progress, rhs,
+                              so if requested == AUTO else settings, max_memory_gb)
+        if requested == AUTO:
+            res.stats["method_requested"] = AUTO
+        return res
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration must be positive and finite, got {duration}")
     plan = ChunkPlan.of(duration, so)
@@ -221,6 +227,8 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         so = _lowrank_settings(so)
     with StopSignals(defer=False) as stop:
         t_create = time.perf_counter()
+        if so.method == "lowrank" and rhs is None:
+            so = _lowrank_built(network, so, requested)
         # lowrank compiles its own kernels: the VM right-hand side serves the diagnosis only
         backend = rhs_backend(network, dataclasses.replace(so, compile=False)
                               if so.method == "lowrank" else so, rhs)
@@ -245,6 +253,8 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
     totals.update({"create_s": create_s, "wall_s": wall, "n_chunks": run.n_done,
                    "n_states": network.layout.size, "method": so.method, "rtol": so.rtol,
                    "atol": so.atol})
+    if requested == AUTO:
+        totals["method_requested"] = AUTO
     return _result(run, window)
 
 
@@ -264,6 +274,26 @@ def _lowrank_settings(so):
     warnings.warn("solver.method = \"lowrank\" needs a C compiler ($CC or gcc), none found; "
                   "using CVODES Adams on CasADi's virtual machine", RuntimeWarning, stacklevel=3)
     return dataclasses.replace(so, method="adams", compile=False)
+
+
+def _lowrank_built(network: Network, so, requested: str):
+    """``so`` if the low-rank libraries build (or load) for ``network``; else, with one
+    warning, CVODES: ``bdf`` (as ``solver.compile`` says) when the method was ``auto``,
+    Adams on the virtual machine for an explicit ``lowrank`` (as without a compiler)."""
+    from .lowrank.build import build_lowrank
+
+    try:
+        build_lowrank(network)  # kept per network: the integrators reuse it
+        return so
+    except (RuntimeError, OSError) as exc:  # CompileError is a RuntimeError
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+        if requested == AUTO:
+            warnings.warn(f"solver.method = \"auto\": the lowrank libraries did not build "
+                          f"({first}); using CVODES BDF", RuntimeWarning, stacklevel=3)
+            return dataclasses.replace(so, method="bdf")
+        warnings.warn(f"solver.method = \"lowrank\": its libraries did not build ({first}); "
+                      "using CVODES Adams on CasADi's virtual machine", RuntimeWarning, stacklevel=3)
+        return dataclasses.replace(so, method="adams", compile=False)
 
 
 def _compiled_outputs(so) -> bool | None:
