@@ -39,6 +39,8 @@ With a non-ideal ``[comms]`` section (:func:`formlearn_sym.comms.setup.comms_act
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import time
 import weakref
@@ -432,6 +434,8 @@ def simulate_hybrid(network: Network, duration: float, x0: np.ndarray | None = N
 
     sc = network.scenario
     so = settings or sc.solver
+    if so.method == "auto":  # formlearn_sym.solver_choice: a hybrid run is CVODES's
+        so = dataclasses.replace(so, method="bdf")
     if rhs is not None:
         raise ValueError("simulate(rhs=...) cannot replace the hybrid right-hand side of a "
                          "non-ideal [comms]")

@@ -16,8 +16,8 @@ from formlearn_sym.network import build_network
 from formlearn_sym.scenario.load import scenario_to_dict
 from formlearn_sym.simulate import simulate
 
-HASHES = {"scaled": "a58a5bb221b85989", "paper": "6b5abbca389f68e1",
-          "scaled_original": "7310104debe3496c"}
+HASHES = {"scaled": "e1cf6bc283963564", "paper": "6b5abbca389f68e1",
+          "scaled_original": "07f4073134e15da2"}
 
 
 def _vm(sc, **upd):

@@ -18,7 +18,7 @@ import tempfile
 import warnings
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from formlearn_sym.errors import ScenarioError
@@ -191,6 +191,9 @@ py_values = st.one_of(values, st.builds(np.array, st.lists(st.floats(), max_size
 
 @SMALL
 @given(target=st.sampled_from(TARGETS), value=py_values, k=st.integers(0, 4))
+# found by this test: an array-of-tables field given a scalar was a TypeError in the writer
+@example(target=("comms", "overrides"), value=np.float64(2.0), k=0)
+@example(target=("comms", "topology"), value=None, k=0)
 def test_python_scenario_is_accepted_or_scenario_error(target, value, k):
     top, sub = target
     sc = SCALED

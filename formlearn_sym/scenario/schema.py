@@ -590,6 +590,9 @@ def write_fields(obj: Any, path: str = "",
         elif s.kind == "table":
             out[key] = write_fields(need(value, s.section, join_path(path, key)), join_path(path, key))
         elif s.kind == "tables":
+            if not isinstance(value, (list, tuple)):  # a Python object built by hand
+                raise ScenarioError(join_path(path, key), f"must be a list of "
+                                    f"{s.section.__name__}, got {type(value).__name__}")
             out[key] = [write_fields(need(v, s.section, f"{join_path(path, key)}[{k}]"),
                                      f"{join_path(path, key)}[{k}]") for k, v in enumerate(value)]
         elif not (s.optional and value is None):
