@@ -11,8 +11,13 @@
     ``actuators.rate_max`` or ``actuators.anti_windup`` (rule ``sea_options_need_cvodes``
     for an explicit ``lowrank``), a non-ideal ``[comms]`` (the hybrid run of
     :mod:`formlearn_sym.hybrid`, CVODES only), a replacement right-hand side was passed to
-    :func:`~formlearn_sym.simulate.simulate`, or no C compiler exists (BDF then runs on
-    CasADi's virtual machine as ``solver.compile`` and the compiler allow).
+    :func:`~formlearn_sym.simulate.simulate`; or no C compiler exists and one of those
+    options is on (BDF then runs on CasADi's virtual machine);
+``adams``
+    when no C compiler exists and nothing refuses ``lowrank``: on CasADi's virtual machine
+    Adams with functional iteration is about 4× faster than BDF, whose Newton matrix the VM
+    evaluates slowly (300 s of ``scaled``: 9.5 s against 42 s, docs/speed.md), and as close
+    to a tight run (9.9e-3 m against 1.5e-2 m over 0–20 s).
 
 The shipped ``scaled*`` presets use ``auto``: on them ``lowrank`` is faster (300 s of
 learning 7.9×, 1000 s 4.7–6.7× in CPU time, docs/speed.md) and closer to a tight run
@@ -58,15 +63,16 @@ def resolve_method(scenario, settings=None, rhs=None) -> str:
 
     ``bdf``, ``adams`` and ``lowrank`` stand for themselves; ``auto`` is ``lowrank`` when a
     C compiler exists, no replacement right-hand side ``rhs`` is given and
-    :func:`lowrank_refusal` finds nothing, else ``bdf``.
+    :func:`lowrank_refusal` finds nothing; ``adams`` (on the virtual machine) when only the
+    compiler is missing; else ``bdf``.
     """
     so = settings or scenario.solver
     if so.method != AUTO:
         return so.method
     from .compile import compiler_available
 
-    if rhs is None and compiler_available() and lowrank_refusal(scenario) is None:
-        return "lowrank"
+    if rhs is None and lowrank_refusal(scenario) is None:
+        return "lowrank" if compiler_available() else "adams"
     return "bdf"
 
 

@@ -69,9 +69,11 @@ def test_explicit_lowrank_is_still_refused(scaled_auto, updates, words):
         scaled_auto.with_updates({**updates, "solver.method": "lowrank"})
 
 
-def test_auto_without_a_compiler_is_bdf(scaled_auto, monkeypatch):
+@pytest.mark.parametrize("updates, used", [({}, "adams"),  # the VM's faster method
+                                           ({"current.velocity": [0.1, 0.0]}, "bdf")])
+def test_auto_without_a_compiler(scaled_auto, monkeypatch, updates, used):
     monkeypatch.setattr(flc, "compiler_available", lambda cc=None: False)
-    assert resolve_method(scaled_auto) == "bdf"
+    assert resolve_method(scaled_auto.with_updates(updates)) == used
 
 
 def test_auto_with_a_replacement_rhs_is_bdf(scaled_auto):
