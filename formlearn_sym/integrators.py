@@ -72,7 +72,13 @@ def integrator_methods() -> tuple[str, ...]:
 
 
 def make_integrator(network, backend, grid: np.ndarray, settings) -> Integrator:
-    """The integrator of ``settings.method`` (see the module docstring)."""
+    """The integrator of ``settings.method`` (see the module docstring); ``auto`` is resolved
+    for ``network``'s scenario first (:func:`formlearn_sym.solver_choice.resolve_settings`),
+    as :func:`~formlearn_sym.simulate.simulate` does."""
+    if settings.method == "auto":
+        from .solver_choice import resolve_settings
+
+        settings = resolve_settings(network.scenario, settings)
     try:
         factory = _REGISTRY[settings.method]
     except KeyError:

@@ -141,3 +141,21 @@ def test_a_failing_compiler_falls_back_to_cvodes(scaled_auto, monkeypatch, tmp_p
         res = simulate(build_network(sc, "oracle"), 0.2)
     assert res.ok and res.stats["method"] == used
     assert any("compiling the network failed" in str(w.message) for w in rec) == compiled_warning
+
+
+def test_a_hand_made_integrator_resolves_auto(scaled_auto):
+    """The low-level path (a backend's integrator with the scenario's settings) resolves
+    ``auto`` as simulate() does: here bdf in a current, the same steps as an explicit bdf."""
+    from formlearn_sym.backend import rhs_backend
+
+    sc = scaled_auto.with_updates({"current.velocity": [0.1, 0.0], "solver.compile": False})
+    net = build_network(sc)
+    grid = np.array([0.05])
+    x0, p = net.initial_state(), net.params()
+    runs = []
+    for method in ("auto", "bdf"):
+        so = sc.with_updates({"solver.method": method}).solver
+        integ = rhs_backend(net, so).integrator(net, grid, so)
+        runs.append((np.asarray(integ(x0=x0, p=p)["xf"]), integ.stats()["nsteps"]))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])  # the same method: the same bits
+    assert runs[0][1] == runs[1][1] > 0
