@@ -227,7 +227,9 @@ class SilResult:
     ----------
     time : (n,) array
     eta, nu, tau, z1 : (n, N, 3) arrays
-        Measured pose and velocity at t_k, the τ_k applied over [t_k, t_k+h), z1_k.
+        Measured pose and velocity at t_k, the τ_k applied over [t_k, t_k+h), z1_k. With
+        rate-limited thrusters (``actuators.rate_max``) τ_k is the firmware's command; the
+        thrusters deliver their lagged state.
     messages : (n, N, 48) array
         What each agent broadcast at t_k (for t_k+1); the only inter-agent data.
     h : float
