@@ -267,8 +267,9 @@ def main(argv=None) -> dict:
     out["numpy_wall_s"] = st_np["wall_s"]
     out["numpy_cpu_s"] = st_np.get("cpu_s", float("nan"))
     out["numpy_rhs_evals"] = st_np["nfev"]
-    log(f"(a) numpy RK45: {st_np['wall_s']:.2f} s, {st_np['nfev']} evals, "
-        f"{out['numpy_rhs_us']:.0f} µs/eval")
+    run_np = "skipped (--no-numpy)" if a.no_numpy else \
+        f"{st_np['wall_s']:.2f} s, {st_np['nfev']} evals"
+    log(f"(a) numpy RK45: {run_np}, {out['numpy_rhs_us']:.0f} µs/eval")
 
     lay = net.layout
     eta_idx = np.concatenate([np.arange(lay.field(i, "eta").start, lay.field(i, "eta").stop)
