@@ -388,13 +388,34 @@ def run_sil(scenario: Scenario, library: FirmwareLibrary, h: float, duration: fl
     """
     if mode not in ("learning", "experience"):
         raise ValueError(f"mode must be 'learning' or 'experience', got {mode!r}")
+    agents, plants, x, bus = _boot(scenario, library, mode, initial, h, plant_rtol, plant_atol)
+    return _fleet_loop(scenario, library, mode, h, duration, agents, plants, x, bus)
+
+
+def _boot(scenario: Scenario, library: FirmwareLibrary, mode: str, initial, h: float,
+          rtol: float, atol: float):
+    """:func:`_fleet` and the bus after boot (:func:`_boot_bus`): what every SIL starts from."""
+    agents, plants, x = _fleet(scenario, library, mode, initial, h, rtol, atol)
+    leader = leader_message_np(np.asarray(scenario.leader.A0, float),
+                               np.asarray(scenario.leader.chi0, float))
+    return agents, plants, x, _boot_bus(agents, library.function("message"), leader)
+
+
+def _fleet_loop(scenario: Scenario, library: FirmwareLibrary, mode: str, h: float,
+                duration: float, agents: list[FirmwareAgent], plants: list,
+                x: dict[int, np.ndarray], bus: dict[int, np.ndarray], views=None,
+                publish=None, info: dict | None = None) -> SilResult:
+    """The SIL's sample loop: every agent steps on the messages of t_k, the plants advance
+    over [t_k, t_k+h) with τ_k held, the leader by exp(A0 h).
+
+    ``views(k, bus)``, called once per step, returns ``view(agent) -> messages`` (the
+    link model's receivers' buffers, :func:`run_sil_comms`); default: every agent reads
+    the bus. ``publish(k, agent_id, msg)`` sees every message the step returns.
+    """
     N = scenario.n_agents
-    agents, plants, x = _fleet(scenario, library, mode, initial, h, plant_rtol, plant_atol)
     A0 = np.asarray(scenario.leader.A0, float)
     Phi = expm(A0 * h)
     chi0 = np.asarray(scenario.leader.chi0, float)
-    bus = _boot_bus(agents, library.function("message"), leader_message_np(A0, chi0))
-
     steps = int(round(duration / h))
     out = {k: np.zeros((steps + 1, N, 3)) for k in ("eta", "nu", "tau", "z1")}
     msgs = np.zeros((steps + 1, N, MESSAGE_SIZE))
@@ -402,15 +423,19 @@ def run_sil(scenario: Scenario, library: FirmwareLibrary, h: float, duration: fl
     for k in range(steps + 1):
         new_bus = {}
         n_k = noise(k * h) if noise is not None else None
+        view = views(k, bus) if views is not None else None
         for n, ag in enumerate(agents):
             xi = x[ag.agent_id]
             # the firmware reads the navigation output (held noise); the plant stays true
             meas = xi[0:6] if n_k is None else xi[0:6] + n_k[ag.agent_id]
-            tau, msg, z1 = ag(h, bus, meas[0:3], meas[3:6], xi[6:9] if ag.thrust_feedback else None)
+            tau, msg, z1 = ag(h, bus if view is None else view(ag), meas[0:3], meas[3:6],
+                              xi[6:9] if ag.thrust_feedback else None)
             out["eta"][k, n], out["nu"][k, n] = xi[0:3], xi[3:6]
             out["tau"][k, n], out["z1"][k, n] = tau, z1
             msgs[k, n] = msg
             new_bus[ag.agent_id] = msg
+            if publish is not None:
+                publish(k, ag.agent_id, msg)
         if k == steps:
             break
         for n, ag in enumerate(agents):
@@ -421,7 +446,7 @@ def run_sil(scenario: Scenario, library: FirmwareLibrary, h: float, duration: fl
         bus = new_bus
     t = h * np.arange(steps + 1)
     return SilResult(t, out["eta"], out["nu"], out["tau"], out["z1"], msgs, h,
-                     library.precision, mode)
+                     library.precision, mode, {} if info is None else info)
 
 
 def _fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial, h: float,
@@ -593,11 +618,7 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
                                                    "a sampled leader (> 0) is simulated by the "
                                                    "hybrid run, not by run_sil_comms yet")
     N = scenario.n_agents
-    agents, plants, x = _fleet(scenario, library, mode, initial, h, plant_rtol, plant_atol)
-    A0 = np.asarray(scenario.leader.A0, float)
-    Phi = expm(A0 * h)
-    chi0 = np.asarray(scenario.leader.chi0, float)
-    bus = _boot_bus(agents, library.function("message"), leader_message_np(A0, chi0))
+    agents, plants, x, bus = _boot(scenario, library, mode, initial, h, plant_rtol, plant_atol)
     qs = setup.quant
     lm = setup.link_model
     senders = {j for j in lm.senders(N) if j > 0}
@@ -645,11 +666,10 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
                 sends_at.setdefault(ks, []).append((j, float(ts)))
     w_graph = {(j, i): w for j, i, w in setup.graph.edges}
 
-    steps = int(round(duration / h))
-    out = {k: np.zeros((steps + 1, N, 3)) for k in ("eta", "nu", "tau", "z1")}
-    msgs = np.zeros((steps + 1, N, MESSAGE_SIZE))
     kd = 0
-    for k in range(steps + 1):
+
+    def views(k: int, bus: dict[int, np.ndarray]):
+        nonlocal kd
         tk = k * h
         while kd < d_time.size and d_time[kd] <= tk + 1e-9:
             j, i, ts = int(d_sender[kd]), int(d_recv[kd]), float(d_send[kd])
@@ -658,36 +678,27 @@ def run_sil_comms(scenario: Scenario, library: FirmwareLibrary, h: float, durati
                 info["deliveries"] += 1
             kd += 1
         up = {(j, i) for j, i, _ in setup.topology.graph_at(tk + 1e-9).edges}
-        new_bus = {}
-        for n, ag in enumerate(agents):
-            view = dict(bus)
+
+        def view(ag: FirmwareAgent) -> dict[int, np.ndarray]:
+            seen = dict(bus)
             for j in ag.slot_nodes:
                 if j in senders:
-                    view[j] = (buffers.value(ag.agent_id, j, tk, setup.hold) if stepped is None
+                    seen[j] = (buffers.value(ag.agent_id, j, tk, setup.hold) if stepped is None
                                else stepped.value(ag.agent_id, j, tk))
             ag.slot_weights = np.array([w_graph.get((j, ag.agent_id), 0.0)
                                         if (j, ag.agent_id) in up else 0.0 for j in ag.slot_nodes])
-            xi = x[ag.agent_id]
-            tau, msg, z1 = ag(h, view, xi[0:3], xi[3:6])
-            out["eta"][k, n], out["nu"][k, n] = xi[0:3], xi[3:6]
-            out["tau"][k, n], out["z1"][k, n] = tau, z1
-            msgs[k, n] = msg
-            new_bus[ag.agent_id] = msg
-            for j, ts in sends_at.get(k, ()):  # this step's message describes t_k + h
-                if j == ag.agent_id:
-                    sent[(j, ts)] = wire(j, msg, ts)
-        if k == steps:
-            break
-        for n, ag in enumerate(agents):
-            res = plants[n](x0=x[ag.agent_id], p=_plant_params(scenario, out["tau"][k, n], k * h))
-            x[ag.agent_id] = np.asarray(res["xf"]).ravel()
-        chi0 = Phi @ chi0
-        new_bus[0] = leader_message_np(A0, chi0)
-        bus = new_bus
+            return seen
+        return view
+
+    def publish(k: int, agent_id: int, msg: np.ndarray) -> None:
+        for j, ts in sends_at.get(k, ()):  # this step's message describes t_k + h
+            if j == agent_id:
+                sent[(j, ts)] = wire(j, msg, ts)
+
+    res = _fleet_loop(scenario, library, mode, h, duration, agents, plants, x, bus, views,
+                      publish, info)
     info["hold_exponentials"] = None if stepped is None else stepped.exponentials
-    t = h * np.arange(steps + 1)
-    return SilResult(t, out["eta"], out["nu"], out["tau"], out["z1"], msgs, h,
-                     library.precision, mode, info)
+    return res
 
 
 __all__ += ["run_sil_comms"]
