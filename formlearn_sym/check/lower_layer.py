@@ -156,14 +156,19 @@ def reference_orbit(scenario: Scenario, samples: int) -> tuple[np.ndarray, np.nd
     except ScenarioError:
         T = math.nan
     t = np.arange(samples) * (T / samples) if math.isfinite(T) else np.zeros(1)
+    return t, _leader_states(A0, chi0, t), T
+
+
+def _leader_states(A0: np.ndarray, chi0: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """χ0 at the uniform times ``t`` (t[0] = 0): one exp(A0 Δt), applied n times, the exact
+    stepping of eq. (2) with round-off ~n·ε."""
     with np.errstate(all="ignore"):
-        # one exp(A0 T/n), applied n times: exact stepping of eq. (2), round-off ~n·ε
         step = leader_step(A0, t[1] - t[0]) if t.size > 1 else np.eye(6)
         chi = np.empty((t.size, 6))
         chi[0] = chi0
         for k in range(1, t.size):
             chi[k] = step @ chi[k - 1]
-    return t, chi, T
+    return chi
 
 
 def _evaluate(sc: Scenario, kern: dict, t: np.ndarray, chi0: np.ndarray) -> dict:
@@ -362,15 +367,8 @@ def _sea_samples(scenario: Scenario, T: float, samples: int) -> tuple[np.ndarray
         periods += [2 * math.pi / float(x) for x in w if x > 0]
     if periods:
         dt = min(dt, min(periods) / SEA_SAMPLES_PER_PERIOD)
-    n = int(math.ceil(horizon / dt)) + 1
-    t = np.linspace(0.0, horizon, n)
-    step = leader_step(leader_matrix(sc), t[1] - t[0]) if n > 1 else np.eye(6)
-    chi = np.empty((n, 6))
-    chi[0] = leader_state(sc)
-    with np.errstate(all="ignore"):
-        for k in range(1, n):
-            chi[k] = step @ chi[k - 1]
-    return t, chi
+    t = np.linspace(0.0, horizon, int(math.ceil(horizon / dt)) + 1)
+    return t, _leader_states(leader_matrix(sc), leader_state(sc), t)
 
 
 def sea_thrust_function(scenario: Scenario, kernels: dict | None = None) -> ca.Function:
