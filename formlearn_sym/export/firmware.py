@@ -367,11 +367,16 @@ def anti_windup_step(M, K1, K2, psi, xi, delta_tau, h):
         x1, x2 = anti_windup_rates(psi, x[0:3], x[3:6], delta_tau, M, K1, K2)
         return ca.vertcat(x1, x2)
 
-    k1 = rate(xi)
-    k2 = rate(xi + h / 2 * k1)
-    k3 = rate(xi + h / 2 * k2)
-    k4 = rate(xi + h * k3)
-    return xi + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return _rk4(rate, xi, h)
+
+
+def _rk4(rate, x, h):
+    """One classical RK4 step of x' = rate(x) (autonomous over the step) from x with step h."""
+    k1 = rate(x)
+    k2 = rate(x + h / 2 * k1)
+    k3 = rate(x + h / 2 * k2)
+    k4 = rate(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def _observer_rk4(kern: Kernels, chi, A, k1c, k1A, nbr_at, deg, h):
@@ -438,11 +443,7 @@ def leader_step_function(scenario: Scenario, name: str = "fl_leader_step") -> ca
     A0 = ca.DM(np.asarray(scenario.leader.A0, float))
     h = ca.SX.sym("h")
     x = ca.SX.sym("chi0", 6)
-    k1 = ca.mtimes(A0, x)
-    k2 = ca.mtimes(A0, x + h / 2 * k1)
-    k3 = ca.mtimes(A0, x + h / 2 * k2)
-    k4 = ca.mtimes(A0, x + h * k3)
-    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xn = _rk4(lambda v: ca.mtimes(A0, v), x, h)
     return ca.Function(name, [h, x], [xn, leader_message(np.asarray(scenario.leader.A0), xn)],
                        ["h", "chi0"], ["chi0_next", "msg"])
 
