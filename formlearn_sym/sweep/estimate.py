@@ -13,8 +13,8 @@ the ``scaled`` preset with 4×4×4 and 8×8×8 lattices, BDF, compiled right-han
   the cache is only known once its C code exists, so the estimate is a range: every
   library cached (low) to every phase network compiled anew (high). The baseline runs on
   the experience network and needs no setup of its own;
-- sampled acoustic links (a ``[comms]`` section with a broadcast period, TDMA or a sampled
-  leader): the hybrid simulation restarts CVODES at every delivery, :data:`COMMS_FACTOR`
+- acoustic links (a ``[comms]`` section that is not ideal, e.g. a broadcast period, TDMA
+  or a sampled leader): the hybrid simulation restarts CVODES at every delivery, :data:`COMMS_FACTOR`
   times the continuous cost per simulated second (low, high), by hold; measured on
   ``scaled``, 300 s, periods 0.25–8 s (docs/comms.md's study): the propagating hold
   1.0–2.2×, the zero-order hold 4.0–6.8× (its error keeps the steps short).
@@ -50,13 +50,19 @@ CLUSTER_START_S = 3.0
 
 
 def _comms_factor(scenario: Mapping) -> tuple[float, float]:
-    """:data:`COMMS_FACTOR` of the point's hold when its links are sampled, else (1, 1)."""
-    c = scenario.get("comms") or {}
-    periods = c.get("periods", 0.0)
-    periods = periods if isinstance(periods, (list, tuple)) else [periods]
-    sampled = (any(float(p) > 0 for p in periods) or float(c.get("leader_period", 0.0)) > 0
-               or float((c.get("tdma") or {}).get("slot", 0.0)) > 0)
-    return COMMS_FACTOR.get(c.get("hold", "zoh"), COMMS_FACTOR["zoh"]) if sampled else (1.0, 1.0)
+    """:data:`COMMS_FACTOR` of the point's hold when it takes the hybrid path (its
+    ``[comms]`` is not ideal, :func:`~formlearn_sym.comms.setup.comms_active`), else (1, 1)."""
+    if not scenario.get("comms"):  # an ideal section is omitted from the dict
+        return (1.0, 1.0)
+    import warnings
+
+    from ..comms.setup import comms_active, comms_setup
+    from ..scenario.load import scenario_from_dict
+
+    with warnings.catch_warnings():  # the point was validated (and warned about) already
+        warnings.simplefilter("ignore")
+        sc = scenario_from_dict(dict(scenario))
+    return COMMS_FACTOR[comms_setup(sc).hold] if comms_active(sc) else (1.0, 1.0)
 
 
 def point_seconds(scenario: Mapping, run: RunOptions) -> tuple[float, float]:
