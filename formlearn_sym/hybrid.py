@@ -62,6 +62,7 @@ from .network import AGENT_BLOCK, Network, StateLayout, sampled_upper_function, 
 from .newton import NewtonJacobian, _index_sets
 from .recorder import Recorder
 from .resources import ChunkPlan, check_resources, estimate_resources
+from .upper.observer import leader_message_np
 
 __all__ = ["HybridLayout", "HybridNetwork", "HybridNewtonJacobian", "build_hybrid_network",
            "simulate_hybrid", "MAX_SEGMENT_INTEGRATORS"]
@@ -383,12 +384,6 @@ def _merge(times: np.ndarray) -> np.ndarray:
     return t[keep]
 
 
-def _leader_message(A0: np.ndarray, chi0: np.ndarray) -> np.ndarray:
-    """The leader's broadcast m_0 = [χ0, vec A0 (column-major), A0 χ0] (48 numbers)."""
-    chi0 = np.asarray(chi0, float).ravel()
-    return np.concatenate([chi0, A0.ravel(order="F"), A0 @ chi0])
-
-
 def _boot_messages(network: Network, x0: np.ndarray) -> np.ndarray:
     """Every agent's message at t = 0 of the continuous observer (the boot exchange), 48×N."""
     sc = network.scenario
@@ -467,7 +462,7 @@ def simulate_hybrid(network: Network, duration: float, x0: np.ndarray | None = N
 
         boot_q = {j: q(boot[:, j - 1]) for j in range(1, N + 1)}
         A0 = np.asarray(sc.leader.A0, float)
-        boot_q[0] = q(_leader_message(A0, x[network.layout.leader]))  # a sampled leader's boot
+        boot_q[0] = q(leader_message_np(A0, x[network.layout.leader]))  # a sampled leader's boot
         buffers = ReceiverBuffers(boot_q)
         held = np.concatenate([boot_q[hn.links[e][0]] for e in hn.sampled]) if hn.sampled \
             else np.zeros(0)
@@ -507,7 +502,7 @@ def simulate_hybrid(network: Network, duration: float, x0: np.ndarray | None = N
                     if times.size and np.min(np.abs(times - t)) <= _TOL:
                         k = float(times[np.argmin(np.abs(times - t))])
                         if j == 0:
-                            sent[(j, k)] = q(_leader_message(A0, X[network.layout.leader, c]))
+                            sent[(j, k)] = q(leader_message_np(A0, X[network.layout.leader, c]))
                             st.sends += 1
                             continue
                         if msgs is None:

@@ -33,7 +33,7 @@ from ..sea.navigation import noise_table
 from ..sea.waves import wave_train
 from ..scenario import Scenario
 from ..upper.graph import Digraph
-from ..upper.observer import MESSAGE_SIZE
+from ..upper.observer import MESSAGE_SIZE, leader_message_np
 from .firmware import n_slots
 
 __all__ = ["CFunction", "FirmwareLibrary", "FirmwareAgent", "SilResult", "run_sil",
@@ -143,12 +143,6 @@ class FirmwareLibrary:
     def function(self, name: str) -> CFunction:
         """The C function ``<prefix>_<name>`` (e.g. ``step_learning_3``, ``message``)."""
         return CFunction(self._lib, f"{self.prefix}_{name}", self.real)
-
-
-def leader_message_np(A0: np.ndarray, chi0: np.ndarray) -> np.ndarray:
-    """m_0 = [χ0, vec A0 (column-major), A0 χ0] in NumPy."""
-    A0 = np.asarray(A0, float)
-    return np.concatenate([chi0, A0.ravel(order="F"), A0 @ chi0])
 
 
 @dataclass

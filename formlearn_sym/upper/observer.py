@@ -24,6 +24,7 @@ __all__ = [
     "MESSAGE_SIZE",
     "message_layout",
     "leader_message",
+    "leader_message_np",
     "observer_state_rhs",
     "observer_matrix_rhs",
     "observer_state_second_derivative",
@@ -43,6 +44,13 @@ def leader_message(A0: np.ndarray, chi0):
     """The leader's broadcast m_0 = [χ0, vec(A0), A0 χ0] (works on numbers and CasADi symbols)."""
     A0 = ca.DM(np.asarray(A0, float))
     return ca.vertcat(chi0, ca.vec(A0), ca.mtimes(A0, chi0))
+
+
+def leader_message_np(A0: np.ndarray, chi0: np.ndarray) -> np.ndarray:
+    """:func:`leader_message` in NumPy: m_0 = [χ0, vec A0 (column-major), A0 χ0]."""
+    A0 = np.asarray(A0, float)
+    chi0 = np.asarray(chi0, float).ravel()
+    return np.concatenate([chi0, A0.ravel(order="F"), A0 @ chi0])
 
 
 def observer_state_rhs(chi_hat, A_hat, nbr_chi_sum, deg, beta1: float):
