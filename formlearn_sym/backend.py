@@ -71,6 +71,7 @@ class RhsBackend:
     compile_info: CompileInfo | None = None
     _integrators: OrderedDict = field(default_factory=OrderedDict, repr=False)
     _output_maps: dict = field(default_factory=dict, repr=False)
+    _output_blocks: dict = field(default_factory=dict, repr=False)
     _outputs_external: object = field(default=None, repr=False)
 
     def integrator(self, network: Network, grid: np.ndarray, settings):
@@ -115,8 +116,22 @@ class RhsBackend:
         if key not in self._output_maps:
             if len(self._output_maps) >= MAX_INTEGRATORS:
                 self._output_maps.pop(next(iter(self._output_maps)))
-            self._output_maps[key] = OutputMap(f, n, p_per_sample=network.p_per_sample)
+            blocks = self._output_blocks.setdefault(key[1], {})
+            self._output_maps[key] = OutputMap(f, n, p_per_sample=network.p_per_sample,
+                                               blocks=blocks)
         return self._output_maps[key]
+
+
+#: Most samples one mapped call takes. ``Function.map(n)`` builds the dense n-column
+#: sparsity of every input, which costs ~50 ns per entry: 0.1 s for a 200-sample chunk of
+#: the learning network (7,926 states) and 2–4 s for 2,601 samples, so the samples of a
+#: chunk are taken in blocks of this size (the same per-sample calls, so the same bits).
+MAP_BLOCK = 32
+
+
+def _block_sizes(n: int, block: int = MAP_BLOCK) -> list[int]:
+    """Full blocks of ``block`` samples, then the remainder."""
+    return [block] * (n // block) + ([n % block] if n % block else [])
 
 
 class OutputMap:
@@ -126,7 +141,9 @@ class OutputMap:
     and not repeated per sample (CasADi ``map`` with ``p`` as a non-mapped input; for the
     experience network p is W̄, 7,680 values). Every other input is mapped: given as
     (size, n), column-major, one column per sample. Results are (rows, cols·n), the
-    samples' blocks side by side, as ``Function.map`` returns them.
+    samples' blocks side by side, as ``Function.map`` returns them. The samples are
+    evaluated in blocks of at most :data:`MAP_BLOCK` (maps of a block size are built once
+    per function and shared by every ``OutputMap`` of it).
 
     Parameters
     ----------
@@ -138,15 +155,29 @@ class OutputMap:
         ``p`` varies from sample to sample (a time-dependent network: t0 and held
         navigation noise live in p, :meth:`~formlearn_sym.network.Network.params_at`),
         so it is mapped like the other inputs.
+    blocks : dict, optional
+        The per-block-size buffered maps of ``f`` to share (filled as needed).
     """
 
-    def __init__(self, f: ca.Function, n: int, p_per_sample: bool = False):
+    def __init__(self, f: ca.Function, n: int, p_per_sample: bool = False,
+                 blocks: dict[int, BufferedCall] | None = None):
         names = [f.name_in(i) for i in range(f.n_in())]
-        self.function = f.map(n, [name == "p" and not p_per_sample for name in names],
-                              [False] * f.n_out())
+        # an empty p (the learning network) is mapped too: nothing to repeat, and a map with
+        # a non-mapped input is an extra MX wrapper around the Map
+        self._repeated = [name == "p" and not p_per_sample and f.nnz_in(i) > 0
+                          for i, name in enumerate(names)]
+        self._f = f
         self.n = n
         self.p_per_sample = p_per_sample
-        self._call = BufferedCall(self.function)
+        self.sizes = _block_sizes(n)
+        self._blocks = {} if blocks is None else blocks
+        for b in set(self.sizes):
+            self._block(b)
+
+    def _block(self, b: int) -> BufferedCall:
+        if b not in self._blocks:
+            self._blocks[b] = BufferedCall(self._f.map(b, self._repeated, [False] * self._f.n_out()))
+        return self._blocks[b]
 
     def __call__(self, **kwargs: np.ndarray) -> dict[str, np.ndarray]:
         """``x=`` (and any other mapped input) (size, n); ``p=`` one parameter vector.
@@ -163,7 +194,23 @@ class OutputMap:
                 raise ValueError(f"p is the same for every sample: pass one vector of "
                                  f"{p.shape[0]} values, not {p.shape[1]} columns")
             kwargs["p"] = p.ravel()
-        return self._call(**kwargs)
+        if len(self.sizes) == 1:
+            return self._block(self.sizes[0])(**kwargs)
+        f = self._f
+        mapped = {}
+        for k, v in kwargs.items():
+            i = f.index_in(k)
+            if not self._repeated[i]:
+                rows = f.size1_in(i) * f.size2_in(i)
+                mapped[k] = np.asarray(v, float).reshape(rows, self.n, order="F")
+        parts: dict[str, list[np.ndarray]] = {}
+        a = 0
+        for b in self.sizes:
+            args = {k: (mapped[k][:, a: a + b] if k in mapped else v) for k, v in kwargs.items()}
+            for name, out in self._block(b)(**args).items():
+                parts.setdefault(name, []).append(out)
+            a += b
+        return {name: np.concatenate(v, axis=1) for name, v in parts.items()}
 
 
 _OUTPUT_FUNCTIONS: dict[int, ca.Function | None] = {}

@@ -1,4 +1,4 @@
-"""Small dense linear-algebra tests shared by the checks: symmetric positive definiteness."""
+"""Small dense linear algebra shared across the package: SPD tests and the matrix exponential."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SPDTest", "sym_eig", "is_spd"]
+__all__ = ["SPDTest", "sym_eig", "is_spd", "expm", "expm_taylor"]
 
 
 @dataclass(frozen=True)
@@ -64,3 +64,42 @@ def is_spd(K: np.ndarray) -> SPDTest:
         return SPDTest(False, np.full(K.shape[0], np.nan), math.inf, False)
     symmetric = asym <= 1e-12 * max(1.0, float(np.abs(K).max()))
     return SPDTest(bool(symmetric and lam.min() > 0), lam, asym, bool(symmetric))
+
+
+def expm(A: np.ndarray) -> np.ndarray:
+    """The matrix exponential e^A (:func:`scipy.linalg.expm`).
+
+    SciPy's linalg package is imported here, on first use, not when the package is: it costs
+    about half a second, and most commands (a run of the default preset among them) never
+    need it.
+    """
+    from scipy.linalg import expm as _expm
+
+    return _expm(A)
+
+
+def expm_taylor(A: np.ndarray) -> np.ndarray:
+    """e^A of a small matrix by scaling and squaring a degree-18 Taylor polynomial, NumPy only.
+
+    For the scenario rules, which run on every load: they need one exponential of a 6×6
+    matrix, and importing SciPy for it would cost more than the rest of the load. With
+    ‖A/2^s‖₁ ≤ 1/2 the truncation error of the polynomial is below e^½·(½)^19/19! ≈ 3e-23
+    (relative), so the result agrees with :func:`expm` to the round-off that the s squarings
+    amplify (``tests/test_linalg.py``).
+    """
+    A = np.asarray(A, float)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ValueError(f"expm_taylor needs a square matrix, got shape {A.shape}")
+    norm = float(np.abs(A).sum(axis=0).max()) if A.size else 0.0
+    if not math.isfinite(norm):
+        raise ValueError("expm_taylor: the matrix is not finite")
+    s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    X = A / 2.0 ** s
+    term = np.eye(A.shape[0])
+    E = term.copy()
+    for k in range(1, 19):
+        term = term @ X / k
+        E = E + term
+    for _ in range(s):
+        E = E @ E
+    return E

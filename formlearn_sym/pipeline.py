@@ -31,6 +31,7 @@ from .metrics import (approximation_rel_rms, compute_cost, phase_summary, summar
 from .network import Network
 from .outdir import (OutputLock, commit_run_set, new_staging_dir, prepare_output_dir,
                      remove_stale_staging, resume_commit)
+from .recorder import one_blas_thread
 from .scenario import Scenario, scenario_to_dict
 from .interrupts import signal_name, signal_of
 from .simulate import SimulationResult
@@ -240,8 +241,11 @@ def _staged(scenario: Scenario, out: Path, duration, experience_duration, progre
     atomic_write_json(out / "summary.json", summary)
     phases: dict[str, SimulationResult] = {}
     try:
-        return _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, dict(nets),
-                    log, summary, files, phases)
+        # the run's matrix products are small (the metrics' 10,001 × 512 · 512 × 3): woken for
+        # them, OpenBLAS' pool spins beside the single-threaded integrator for seconds of CPU
+        with one_blas_thread():
+            return _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, dict(nets),
+                        log, summary, files, phases)
     except (KeyboardInterrupt, SystemError) as exc:
         if isinstance(exc, SystemError) and not isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
             raise  # a real SystemError; a Ctrl-C inside CasADi's SWIG layer surfaces as this one

@@ -19,7 +19,7 @@ import numpy as np
 
 from .network import AGENT_BLOCK, Network, unpack_weights
 
-__all__ = ["SIGNALS", "Window", "Recorder"]
+__all__ = ["SIGNALS", "Window", "Recorder", "one_blas_thread"]
 
 #: Per-agent 3-vector signals of a result, shape (n_samples, N, 3) each.
 SIGNALS = ("eta", "nu", "tau", "z1", "z2", "WS", "F", "eta_ref")

@@ -149,6 +149,27 @@ def test_output_map_takes_p_once(scaled):
         om(x=X, p=np.tile(p[:, None], (1, 6)))
 
 
+@pytest.mark.parametrize("mode", ["learning", "experience"])
+@pytest.mark.parametrize("m", [1, 31, 32, 33, 70])
+def test_blocked_output_map_equals_one_map(scaled, mode, m):
+    # the samples go through maps of at most MAP_BLOCK columns: the same per-sample calls as
+    # one map over all of them, so the same bits, for any split (block edges at 31/32/33)
+    from formlearn_sym.backend import MAP_BLOCK, OutputMap
+
+    net = build_network(scaled, mode)
+    W = 0.1 * np.random.default_rng(6).normal(size=(5, scaled.lattice.size, 3)) \
+        if mode == "experience" else None
+    r = simulate(net, 0.2, weights=W)
+    p = net.params(W)
+    X = _chunk_states(net, r, m=m)
+    om = OutputMap(net.outputs, m)
+    assert max(om.sizes) <= MAP_BLOCK and sum(om.sizes) == m
+    got = om(x=X, p=p)
+    ref = net.outputs.map(m)(X, np.tile(p[:, None], (1, m)) if p.size else np.zeros((0, m)))
+    for j, k in enumerate(("tau", "z1", "z2", "WS", "F", "eta_ref")):
+        np.testing.assert_array_equal(got[k], np.asarray(ref[j]))
+
+
 @needs_cc
 def test_simulate_records_the_same_outputs_compiled_or_not(scaled, net, monkeypatch):
     import formlearn_sym.simulate as sim

@@ -30,9 +30,9 @@ import math
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import expm
 
 from ..errors import ScenarioError
+from ..linalg import expm
 from ..lower.controller import virtual_control
 from ..network import kernel_functions, lower_graph, observer_graph
 from ..scenario import Scenario

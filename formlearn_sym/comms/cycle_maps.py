@@ -11,9 +11,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from ..errors import ScenarioError
+from ..linalg import expm
 from .error_map import (_HOLDS, ErrorJacobian, SamplingSettings, _age, error_jacobian, period_map,
                         spectral_radius)
 

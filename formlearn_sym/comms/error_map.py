@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import expm
 
 from ..errors import ScenarioError
+from ..linalg import expm
 from ..upper.graph import Digraph
 from ..upper.observer import MESSAGE_SIZE, observer_function
 

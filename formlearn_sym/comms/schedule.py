@@ -27,9 +27,9 @@ from dataclasses import dataclass
 from typing import Iterator
 
 import numpy as np
-from scipy.linalg import expm
 
 from ..errors import ScenarioError
+from ..linalg import expm
 from ..upper.graph import Digraph
 from ..upper.observer import MESSAGE_SIZE, message_layout
 from .link import LinkModel

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import expm
 
+from ..linalg import expm
 from ..lower.plant import plant_function
 from ..network import build_network, current_horizon
 from ..sea.actuators import actuator_function

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from ..expr import evaluate_expression
-from ..linalg import is_spd
+from ..linalg import expm_taylor, is_spd
 from .model import Scenario
 
 __all__ = [
@@ -188,10 +188,8 @@ def deltas_are_finite_at_start(sc: Scenario) -> None:
 
 
 def _leader_velocity_range(A0: np.ndarray, chi0: np.ndarray, T: float):
-    from scipy.linalg import expm
-
     ts = np.linspace(0.0, T, 200)
-    Phi = expm(A0 * (ts[1] - ts[0]))
+    Phi = expm_taylor(A0 * (ts[1] - ts[0]))
     x = chi0.copy()
     vals = []
     for _ in ts:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import expm
+
+from ..linalg import expm
 
 __all__ = ["leader_function", "leader_state"]
 
