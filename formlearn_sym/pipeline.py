@@ -28,7 +28,7 @@ from .io import atomic_savez, atomic_write_json, atomic_write_text
 from .learning import Knowledge, learn, reuse
 from .metrics import (approximation_rel_rms, compute_cost, phase_summary, summary_legend,
                       weight_drift)
-from .network import Network
+from .network import Network, build_network
 from .outdir import (OutputLock, commit_run_set, new_staging_dir, prepare_output_dir,
                      remove_stale_staging, resume_commit)
 from .recorder import one_blas_thread
@@ -283,7 +283,9 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, 
     log(f"[formlearn] {sc.name}: learning phase (16)(17), {t_learn:g} s simulated")
     lim = _limits(sc)
     t0 = time.perf_counter()
-    run = learn(sc, t_learn, progress=progress, network=nets.get("learning"))
+    if "learning" not in nets:  # built here so that the experience network shares its kernels
+        nets["learning"] = build_network(sc, "learning")
+    run = learn(sc, t_learn, progress=progress, network=nets["learning"])
     lres = run.result
     _interrupted("learning", lres, summary, phases, periods, lim)
     summary["learning"] = phase_summary(lres, periods, lim)
@@ -318,9 +320,8 @@ def _run(sc, out, t_learn, t_exp, periods, progress, figures, steps, nets, log, 
     log(f"[formlearn] {sc.name}: experience phase (27) with W_bar, {t_exp:g} s simulated")
     t0 = time.perf_counter()
     if "experience" not in nets:  # one network for (27) and the W_bar = 0 baseline: its
-        from .network import build_network  # integrators and output maps are built once
-
-        nets["experience"] = build_network(sc, "experience")
+        # integrators and output maps are built once; the SX kernels are the learning one's
+        nets["experience"] = build_network(sc, "experience", kernels=nets["learning"].kernels)
     eres = reuse(sc, know, t_exp, progress=progress, network=nets.get("experience"))
     _interrupted("experience", eres, summary, phases, periods, lim)
     summary["experience"] = phase_summary(eres, periods, lim)
