@@ -107,15 +107,6 @@ def _stop_signals() -> Iterator[list[int]]:
 
 # ----------------------------------------------------------------------------- one point
 
-def _networks(sc, steps: tuple[str, ...]) -> dict:
-    """The experience network, built once for (27) and its baseline (they share integrators)."""
-    if "baseline" not in steps:
-        return {}
-    from ..network import build_network
-
-    return {"experience": build_network(sc, "experience")}
-
-
 def _run_steps(payload: Mapping[str, Any], out: Path) -> None:
     """The pipeline on one point; raises what it raises."""
     from ..pipeline import run_pipeline
@@ -127,7 +118,7 @@ def _run_steps(payload: Mapping[str, Any], out: Path) -> None:
         sc = scenario_from_dict(payload["scenario"], source=f"sweep point {payload['key']}")
     run_pipeline(sc, out, duration=run.duration, experience_duration=run.experience_duration,
                  progress=False, figures=run.figures and "reuse" in steps, steps=steps,
-                 networks=_networks(sc, steps), log=lambda *a, **k: None)
+                 log=lambda *a, **k: None)
 
 
 def _read_summary(out: Path, rec: dict) -> None:
