@@ -505,15 +505,20 @@ def dp5_span(net, x0: np.ndarray, span: float, rtol=1e-6, atol=1e-8):
     return X, integ.stats(), time.process_time() - c0
 
 
-def tight_eta(net, horizon: float) -> tuple[np.ndarray, np.ndarray]:
-    """η on the output grid of a tight CVODES Adams run (rtol 1e-10, atol 1e-12), as the
-    speed benchmark's accuracy reference: (times, eta (n, N, 3))."""
+def tight_run(net, horizon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A tight CVODES Adams run (rtol 1e-10, atol 1e-12), the speed benchmark's accuracy
+    reference: (times, eta (n, N, 3) on the output grid, the full state at the end)."""
     from formlearn_sym.simulate import simulate
 
     sc = net.scenario
     tight = dataclasses.replace(sc.solver, method="adams", compile=False, rtol=1e-10, atol=1e-12)
     ref = simulate(net, horizon, settings=tight)
-    return np.asarray(ref.time), np.asarray(ref.eta)
+    return np.asarray(ref.time), np.asarray(ref.eta), np.asarray(ref.final_state)
+
+
+def tight_eta(net, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """(times, eta) of :func:`tight_run`."""
+    return tight_run(net, horizon)[:2]
 
 
 def dp5_grid(net, x0: np.ndarray, grid: np.ndarray, rtol=1e-6, atol=1e-8):
@@ -561,43 +566,6 @@ def eta_rest_index(net) -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 # Unit costs (CPU, this machine) for the cost model
 # ---------------------------------------------------------------------------------------
-def unit_costs(phys: Physics, x: np.ndarray, reps: int = 2000) -> dict[str, float]:
-    """Measured CPU µs of the pieces a C loop would run (kernels through ctypes: the
-    generated C itself plus ~1 µs of ctypes; sparse LU and solve of the 246 block with
-    SuperLU as a stand-in for CSparse)."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
-
-    W, xr = phys.split(x)
-    out = {}
-    c0 = time.process_time()
-    for _ in range(reps):
-        phys._axes()
-    out["axes_us"] = (time.process_time() - c0) / reps * 1e6
-    phys._rest.ins[0][:] = xr
-    c0 = time.process_time()
-    for _ in range(reps):
-        phys._rest()
-    out["rest_us"] = (time.process_time() - c0) / reps * 1e6
-    c0 = time.process_time()
-    for _ in range(3):
-        J = phys.jac(xr, W)
-    out["jac_vm_us"] = (time.process_time() - c0) / 3 * 1e6
-    M = sp.csc_matrix(np.eye(phys.nr) - 0.01 * J)
-    out["jac_nnz"] = int(sp.csc_matrix(J).nnz)
-    c0 = time.process_time()
-    for _ in range(200):
-        lu = spla.splu(M)
-    out["splu_us"] = (time.process_time() - c0) / 200 * 1e6
-    b = np.ones(phys.nr)
-    c0 = time.process_time()
-    for _ in range(reps):
-        lu.solve(b)
-    out["splu_solve_us"] = (time.process_time() - c0) / reps * 1e6
-    out["lu_fill_nnz"] = int(lu.L.nnz + lu.U.nnz)
-    return out
-
-
 def c_unit_costs(phys: Physics, x: np.ndarray, reps: int = 3000) -> dict[str, float]:
     """CPU µs of generated C (CasADi CodeGenerator, the lowrank kernels' flags), called
     through ctypes on fixed buffers (≈ 0.5–1 µs of ctypes included):
@@ -682,14 +650,6 @@ def lu_counts(M: np.ndarray) -> dict:
     lc, ur = np.diff(L.indptr) - 1, np.diff(U.indptr) - 1
     return {"lu_nnz": int(L.nnz + U.nnz), "lu_flops": float(np.sum(lc + 2 * lc * ur)),
             "lu_solve_flops": float(2 * (L.nnz + U.nnz))}
-
-
-def c_loop_dp5_per_attempt(net, x0, span=5.0) -> dict:
-    """CPU µs per step attempt of the DP5 C loop on a short span (measured here)."""
-    X, st, cpu = dp5_span(net, x0, span)
-    att = st["nsteps"] + st["netfails"]
-    return {"span_s": span, "cpu_s": cpu, "attempts": att, "us_per_attempt": cpu / att * 1e6,
-            "nfevals": st["nfevals"]}
 
 
 def cost_model(ark: dict, dp5: dict, per_attempt_us: float, units: dict,

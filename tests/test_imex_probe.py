@@ -49,19 +49,26 @@ def test_split_equals_network_rhs(setup):
 
 def test_prototype_converges_to_tight_cvodes(setup):
     net, phys = setup
-    horizon = 0.5
-    ts, ref = probe.tight_eta(net, horizon)
+    horizon = 0.3  # the stiff start: the hardest part for the error control
+    ts, ref, x_ref = probe.tight_run(net, horizon)
     idx = probe.eta_rest_index(net)
-    errs = {}
+    nw = net.layout.n_weights
+    errs, werrs = {}, {}
     for rtol, atol in ((1e-6, 1e-8), (1e-8, 1e-10)):
         ark = probe.ArkImex(phys, rtol=rtol, atol=atol)
-        _, rec = ark.run(net.initial_state(), horizon, record_until=horizon)
+        x_end, rec = ark.run(net.initial_state(), horizon, record_until=horizon)
         eta = probe.hermite(rec, ts, idx).reshape(ts.size, net.scenario.n_agents, 3)
         errs[rtol] = float(np.max(np.abs(eta - ref)))
+        werrs[rtol] = float(np.max(np.abs(x_end[:nw] - x_ref[:nw])) / np.max(np.abs(x_ref[:nw])))
         assert ark.st.steps > 0 and ark.st.newton_iters >= 5 * ark.st.steps
-    # measured (0–1 s): 3.7e-3 m at rtol 1e-6 (lowrank DP5 1.1e-3 m), 1.3e-5 m at 1e-8;
-    # a wrong tableau entry or a wrong coupling (Ŵ_i, z2, S of the stage) stalls at first
-    # order and fails both; the bounds leave ~3× margin
-    assert errs[1e-6] < 1e-2
-    assert errs[1e-8] < 5e-5
-    assert errs[1e-6] / errs[1e-8] > 30
+    # measured (0–0.3 s): η 2.8e-4 m at rtol 1e-6 (lowrank DP5 7.8e-5 m), 6.3e-6 m at
+    # rtol 1e-8, a ratio of 44 (0–1 s: 2.5e-3 and 6.1e-5 m); the weights at 0.3 s
+    # 9.9e-6 and 4.1e-7 of max |Ŵ| (2.57). This checks the implicit stage solve, the split
+    # and the step control; the tableau itself is the order-condition tests' job (a 1e-2
+    # change of aᴱ_41, aᴱ_42 moves these errors by < 2 %: over 0.3 s the explicit
+    # coefficients act through ŴᵀS only at second order). Bounds: ≈ 3× margin.
+    assert errs[1e-6] < 1e-3
+    assert errs[1e-8] < 2e-5
+    assert errs[1e-6] / errs[1e-8] > 15
+    assert werrs[1e-6] < 3e-5
+    assert werrs[1e-8] < 1.5e-6
