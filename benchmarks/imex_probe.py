@@ -32,9 +32,14 @@ Method (what the prototype does, per step from y_n = (Ŵ_n, x_n), size h, γ = 1
 
 Usage::
 
-    PYTHONPATH=$PWD python benchmarks/imex_probe.py --quick     # 2 s, checks, ~30 s
-    PYTHONPATH=$PWD python benchmarks/imex_probe.py --full      # 0–300 s, 300–1000 s
-    PYTHONPATH=$PWD python benchmarks/imex_probe.py --json out.json ...
+    PYTHONPATH=$PWD python benchmarks/imex_probe.py --quick     # 0–2 s, ≈ 11 s CPU
+    PYTHONPATH=$PWD python benchmarks/imex_probe.py --full      # 0–300, 300–1000 s; ≈ 9 min
+    PYTHONPATH=$PWD python benchmarks/imex_probe.py --full --msbp 1 --msbj 1 --json out.json
+
+Result (session 6, ``scaled``): after 300 s the pair takes 0.25–0.3 s steps (2,786 in
+300–1000 s against DP5's 17,365), but during learning its Newton iteration fails often and
+it needs more evaluations than DP5; in C it would be ≈ 1.6× faster than the DP5 loop over
+300–1000 s and ≈ 1.5× slower over 0–1000 s (docs/speed.md).
 
 All times printed are CPU seconds of this process (``time.process_time``) unless labelled
 wall; counts are counts.
