@@ -47,6 +47,7 @@ def test_split_equals_network_rhs(setup):
     assert probe.check_split(phys, net) < 1e-13
 
 
+@pytest.mark.slow  # 7 s idle, 35 s loaded: a Python stage loop over the stiff start
 def test_prototype_converges_to_tight_cvodes(setup):
     net, phys = setup
     horizon = 0.3  # the stiff start: the hardest part for the error control
