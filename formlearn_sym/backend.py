@@ -12,6 +12,11 @@ one of two forms:
 ``compiled``
     One shared library for the whole composed graph (:func:`formlearn_sym.compile.
     compile_network_rhs`), cached on disk and verified.
+``fused``
+    ``solver.rhs = "fused"``: the hand-written fused weight kernel of
+    :mod:`formlearn_sym.fused` with CasADi-generated kernels for the rest, one shared
+    library with the same Newton matrix, cached like ``compiled`` (bdf/adams with
+    ``compile = true``; where it cannot be built, ``compiled`` with a warning).
 
 A backend owns everything derived for its network: the Newton Jacobian pieces, the
 integrators built on it (a few, by output grid and settings) and the output maps
@@ -53,7 +58,7 @@ class RhsBackend:
     Attributes
     ----------
     kind : str
-        ``vm``, ``compiled``, ``given`` (a right-hand side passed in by the caller) or
+        ``vm``, ``compiled``, ``fused``, ``given`` (a right-hand side passed in by the caller) or
         ``plain`` (``network.rhs`` without the Newton matrix, for ``solver.method =
         "lowrank"``, which needs no Jacobian).
     rhs : casadi.Function
@@ -62,7 +67,7 @@ class RhsBackend:
     jacobian : NewtonJacobian
         The network's Newton-matrix Jacobian.
     compile_info : CompileInfo or None
-        What compiling did (``compiled`` only).
+        What compiling did (``compiled`` and ``fused`` only).
     """
 
     kind: str
@@ -106,7 +111,7 @@ class RhsBackend:
             machine; default: when this backend is compiled. Without a C compiler, or
             if the library cannot be built, the virtual machine is used.
         """
-        use = (self.kind == "compiled") if compiled is None else bool(compiled)
+        use = (self.kind in ("compiled", "fused")) if compiled is None else bool(compiled)
         f = network.outputs
         if use:
             if self._outputs_external is None:
@@ -284,6 +289,21 @@ def _plain(network: Network, kept: dict[str, RhsBackend]) -> RhsBackend:
     return kept["plain"]
 
 
+def _fused(network: Network, kept: dict[str, RhsBackend]) -> RhsBackend | None:
+    """The ``fused`` backend (:mod:`formlearn_sym.fused`), or None (with a warning) when the
+    network's graph is not one it reproduces or its library cannot be built."""
+    from .fused import FusedUnsupported, build_fused_rhs
+
+    nj = next((v.jacobian for v in kept.values()), None) or NewtonJacobian(network)
+    try:
+        f, info = build_fused_rhs(network, jacobian=nj)
+    except (FusedUnsupported, CompileError) as exc:
+        warnings.warn(f'solver.rhs = "fused": {str(exc).splitlines()[0]}; using the '
+                      "compiled graph", RuntimeWarning, stacklevel=4)
+        return None
+    return RhsBackend("fused", f, nj, info)
+
+
 def rhs_backend(network: Network, settings, rhs: ca.Function | None = None) -> RhsBackend:
     """The backend ``settings`` asks for, built once per network and kept.
 
@@ -293,6 +313,8 @@ def rhs_backend(network: Network, settings, rhs: ca.Function | None = None) -> R
     settings : SolverSettings
         ``compile`` selects the compiled backend; without a C compiler, or when the
         library cannot be built or loaded, the VM backend is used with a one-line warning.
+        ``rhs = "fused"`` (with ``compile``, for ``bdf``/``adams``) selects the ``fused``
+        backend; where it cannot apply, the compiled graph with a one-line warning.
         ``method = "lowrank"`` gets the ``plain`` backend (no Jacobian is composed).
     rhs : casadi.Function, optional
         A replacement right-hand side with the signature of ``network.rhs``: a backend of
@@ -316,13 +338,23 @@ def rhs_backend(network: Network, settings, rhs: ca.Function | None = None) -> R
     if not compiler_available():
         _warn_no_compiler(settings.method)
         return _vm(network, kept)
+    if getattr(settings, "rhs", "graph") == "fused" and settings.method in ("bdf", "adams"):
+        if "fused" not in kept:
+            # where it cannot apply: the compiled graph, and no retry (or warning) per call
+            kept["fused"] = _fused(network, kept) or _compiled(network, kept)
+        return kept["fused"]
+    return _compiled(network, kept)
+
+
+def _compiled(network: Network, kept: dict[str, RhsBackend]) -> RhsBackend:
+    """The ``compiled`` backend (the VM one, warned, if the library cannot be built)."""
     if "compiled" not in kept:
         nj = kept["vm"].jacobian if "vm" in kept else NewtonJacobian(network)
         try:
             f, info = compile_network_rhs(network, jacobian=nj)
         except CompileError as exc:
             warnings.warn(f"compiling the network failed, using CasADi's virtual machine: "
-                          f"{str(exc).splitlines()[0]}", RuntimeWarning, stacklevel=3)
+                          f"{str(exc).splitlines()[0]}", RuntimeWarning, stacklevel=4)
             kept["compiled"] = _vm(network, kept)  # do not retry (and warn) on every call
             return kept["compiled"]
         kept["compiled"] = RhsBackend("compiled", f, nj, info)

@@ -23,7 +23,7 @@ from __future__ import annotations
 from .load import (PRESETS, TOML_ONLY_KEYS, _as_toml_dict, _build, _merge, _preset_dict,
                    _require_preset, load_preset, load_scenario, scenario_from_dict, scenario_to_dict,
                    validate)
-from .model import (SOLVER_METHODS, ActuatorSettings, Agent, Envelope, Gains, Hydrodynamics, Lattice, Leader, Phases,
+from .model import (RHS_KINDS, SOLVER_METHODS, ActuatorSettings, Agent, Envelope, Gains, Hydrodynamics, Lattice, Leader, Phases,
                     Scenario, SolverSettings)
 from .rules import MAX_NEURONS, ScenarioWarning, _eigs, _is_spd, _leader_velocity_range, check_rules
 from .schema import plain as _plain
@@ -41,6 +41,7 @@ __all__ = [
     "Scenario",
     "PRESETS",
     "SOLVER_METHODS",
+    "RHS_KINDS",
     "load_preset",
     "load_scenario",
     "scenario_from_dict",

@@ -35,11 +35,14 @@ __all__ = [
     "ActuatorSettings",
     "Scenario",
     "SOLVER_METHODS",
+    "RHS_KINDS",
 ]
 
 #: The methods ``solver.method`` may name: CVODES' linear multistep methods, the low-rank
 #: DP5(4) loop, and ``auto`` (lowrank where it applies, else bdf: formlearn_sym.solver_choice).
 SOLVER_METHODS: tuple[str, ...] = ("bdf", "adams", "lowrank", "auto")
+#: The ``solver.rhs`` values: the compiled CasADi graph or the fused weight kernel.
+RHS_KINDS: tuple[str, ...] = ("graph", "fused")
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 Vec3 = tuple[float, float, float]
@@ -329,6 +332,16 @@ class SolverSettings:
         the hash of the generated C; same trajectory as the virtual machine to
         round-off; falls back to the virtual machine with a warning when no compiler is
         found (docs/speed.md).
+    rhs : {"graph", "fused"}
+        The right-hand side CVODES (``bdf``, ``adams``) evaluates with ``compile = true``:
+        ``graph`` (default) the composed CasADi graph compiled to C; ``fused`` the
+        hand-written fused weight kernel of :mod:`formlearn_sym.fused` (ŴᵀS and Ŵ̇ of law
+        (17) in two passes per agent, the rest from CasADi-generated kernels, the same
+        block Newton Jacobian), equal to the graph to round-off. Needs ``compile = true``
+        and none of the sea options (``[current]``, ``[waves]``, ``[navigation]``,
+        ``actuators.rate_max``, ``actuators.anti_windup``) or a non-ideal ``[comms]``;
+        ``lowrank`` has its own loop (with ``auto`` it applies when ``bdf`` is chosen).
+        Left out of the written scenario while ``graph`` (hashes unchanged).
     """
 
     method: str = string("bdf", choices=SOLVER_METHODS,
@@ -344,6 +357,9 @@ class SolverSettings:
                              doc="Smallest step CVODES may take; below output_dt.")
     compile: bool = boolean(True, doc="Compile the right-hand side to C with gcc (cached; "
                                       "falls back to the virtual machine).")
+    rhs: str = string("graph", choices=RHS_KINDS, omit_default=True,
+                      doc="Right-hand side of bdf/adams with compile = true: the compiled graph, "
+                          "or fused (hand-written weight kernel, same Newton Jacobian).")
 
 
 @dataclass(frozen=True)

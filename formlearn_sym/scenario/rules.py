@@ -44,6 +44,7 @@ __all__ = [
     "navigation_rate_fits_output_step",
     "comms_is_consistent",
     "comms_without_sea_options",
+    "fused_rhs_applies",
 ]
 
 #: Largest number of neurons over all agents (N × lattice size). Every neuron carries 3
@@ -306,6 +307,37 @@ def comms_without_sea_options(sc: Scenario) -> None:
                             "(the hybrid simulation has no time input, held noise or actuator states)")
 
 
+def fused_rhs_applies(sc: Scenario) -> None:
+    """`solver.rhs = "fused"` (the hand-written weight kernel of formlearn_sym.fused) is a
+    right-hand side of CVODES (`bdf`, `adams`, or `auto` where it picks `bdf`) compiled to C
+    (`solver.compile = true`), and reproduces the plain graph only: not the time, held inputs
+    or extra states of `[current]`, `[waves]`, `[navigation]`, `actuators.rate_max`,
+    `actuators.anti_windup`, nor the held messages of a non-ideal `[comms]`."""
+    so = sc.solver
+    if so.rhs != "fused":
+        return
+    if so.method == "lowrank":
+        raise ScenarioError("solver.rhs", '"fused" is a right-hand side for CVODES (solver.method '
+                            '"bdf", "adams" or "auto"); "lowrank" runs its own loop: use '
+                            'rhs = "graph"')
+    if not so.compile:
+        raise ScenarioError("solver.rhs", '"fused" is compiled C: it needs solver.compile = true')
+    on = _sea_sections(sc)
+    if sc.rate_limited:
+        on.append("actuators.rate_max")
+    if sc.actuators.anti_windup:
+        on.append("actuators.anti_windup")
+    if on:
+        raise ScenarioError("solver.rhs", f'"fused" cannot take the time, held inputs or extra '
+                            f'states of {", ".join(s if "." in s else f"[{s}]" for s in on)}; '
+                            'use rhs = "graph"')
+    from ..comms.setup import comms_setup
+
+    if not comms_setup(sc).ideal:
+        raise ScenarioError("solver.rhs", '"fused" cannot take a non-ideal [comms] (held '
+                            'messages are parameters of the hybrid run); use rhs = "graph"')
+
+
 RULES: tuple[Callable[[Scenario], None], ...] = (
     mass_matrices_are_spd,
     gain_matrices_are_spd,
@@ -325,6 +357,7 @@ RULES: tuple[Callable[[Scenario], None], ...] = (
     navigation_rate_fits_output_step,
     comms_is_consistent,
     comms_without_sea_options,
+    fused_rhs_applies,
 )
 
 

@@ -1,0 +1,66 @@
+"""Seconds per call of a compiled right-hand side outside CVODES (benchmarks, docs).
+
+:func:`time_rhs` calls a function of a shared library in CasADi's external C API from a
+small C loop (``timing.c``), so neither Python nor CasADi's call machinery is in the
+figure: the fused right-hand side and the compiled graph
+(:func:`formlearn_sym.compile.compile_network_rhs`) are timed on the same footing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import numpy as np
+
+from ..lowrank.build import _build_source, native_flags
+
+__all__ = ["time_rhs"]
+
+_SOURCE = Path(__file__).with_name("timing.c")
+_LOOP: ctypes.CDLL | None = None
+
+
+def _loop() -> ctypes.CDLL:
+    global _LOOP
+    if _LOOP is None:
+        info = _build_source(_SOURCE, "fused_timing", native_flags(), None)
+        lib = ctypes.CDLL(str(info.library))
+        lib.fu_time.restype = ctypes.c_double
+        lib.fu_time.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_long, ctypes.c_int]
+        _LOOP = lib
+    return _LOOP
+
+
+def time_rhs(library: str | Path, symbol: str, x: np.ndarray, p: np.ndarray, n: int = 2000,
+             cpu: bool = True) -> tuple[float, np.ndarray]:
+    """Seconds per call of ``symbol(x, p) -> x_dot`` of ``library``, and the x_dot computed.
+
+    Parameters
+    ----------
+    library : path
+        A shared library exporting ``symbol`` and ``symbol_work`` (CasADi's C API).
+    symbol : str
+        ``fused_rhs`` or ``network_rhs``.
+    x, p : ndarray
+        State and parameters (p may be empty).
+    n : int
+        Calls (after one untimed call).
+    cpu : bool
+        CPU time of the process (default; insensitive to other processes' load) or wall.
+    """
+    lib = ctypes.CDLL(str(library))
+    f = ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value
+    w = ctypes.cast(getattr(lib, symbol + "_work"), ctypes.c_void_p).value
+    x = np.ascontiguousarray(x, float)
+    p = np.ascontiguousarray(p, float).reshape(-1)
+    pp = p if p.size else np.zeros(1)
+    out = np.empty_like(x)
+    loop = _loop()
+    args = (f, w, x.ctypes.data, pp.ctypes.data, out.ctypes.data)
+    if loop.fu_time(*args, 1, int(cpu)) < 0:
+        raise RuntimeError(f"{symbol} of {library} failed")
+    dt = loop.fu_time(*args, int(n), int(cpu))
+    if dt < 0:
+        raise RuntimeError(f"{symbol} of {library} failed")
+    return dt, out
