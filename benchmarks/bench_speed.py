@@ -12,6 +12,8 @@ One run, same scenario and horizon for every path:
 (c) ``adams``     Adams with functional iteration (no Jacobian), compiled;
     ``bdf_vm``    BDF on CasADi's virtual machine (no C compiler);
     ``adams_vm``  Adams on the virtual machine;
+    ``bdf_fused`` ``bdf`` on the fused right-hand side (``solver.rhs = "fused"``,
+                  formlearn_sym.fused: hand-written weight passes, same Newton Jacobian);
     ``lowrank``   Dormand–Prince 5(4) with the weights in low-rank stage form, the loop in C
                   (formlearn_sym.lowrank); its "loop s" column is the time inside the C loop,
                   the rest of its wall time is simulate()'s own per-sample work.
@@ -71,6 +73,7 @@ PATHS = {
     "bdf_vm": {"method": "bdf", "compile": False},
     "adams_vm": {"method": "adams", "compile": False},
     "lowrank": {"method": "lowrank"},
+    "bdf_fused": {"method": "bdf", "compile": True, "rhs": "fused"},
 }
 
 

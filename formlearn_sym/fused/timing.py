@@ -15,7 +15,7 @@ import numpy as np
 
 from ..lowrank.build import _build_source, native_flags
 
-__all__ = ["time_rhs"]
+__all__ = ["time_rhs", "compare"]
 
 _SOURCE = Path(__file__).with_name("timing.c")
 _LOOP: ctypes.CDLL | None = None
@@ -64,3 +64,47 @@ def time_rhs(library: str | Path, symbol: str, x: np.ndarray, p: np.ndarray, n: 
     if dt < 0:
         raise RuntimeError(f"{symbol} of {library} failed")
     return dt, out
+
+
+def compare(preset: str = "scaled", t_state: float = 5.0, n: int = 5000,
+            repeats: int = 5) -> dict:
+    """CPU µs per call of the fused right-hand side and of the compiled graph, outside CVODES.
+
+    Both at the state the compiled ``bdf`` run reaches at ``t_state`` s (learning
+    network of ``preset``), ``n`` calls per timing, the median of ``repeats``; also the
+    largest difference of the two derivatives relative to the largest entry.
+    """
+    import dataclasses
+    import os
+    import statistics
+
+    from ..compile import compile_network_rhs
+    from ..network import build_network
+    from ..scenario import load_preset
+    from ..simulate import simulate
+    from .build import build_fused_rhs
+
+    sc = load_preset(preset)
+    net = build_network(sc, "learning")
+    _, finfo = build_fused_rhs(net)
+    _, ginfo = compile_network_rhs(net)
+    x = simulate(net, t_state, settings=dataclasses.replace(sc.solver, method="bdf",
+                                                           compile=True)).final_state
+    p = np.zeros(0)
+    tf, tg = [], []
+    for _ in range(repeats):
+        dt, of = time_rhs(finfo.library, "fused_rhs", x, p, n)
+        tf.append(dt)
+        dt, og = time_rhs(ginfo.library, "network_rhs", x, p, n)
+        tg.append(dt)
+    return {"fused_cpu_us": 1e6 * statistics.median(tf), "graph_cpu_us": 1e6 * statistics.median(tg),
+            "fused_all_us": [1e6 * v for v in tf], "graph_all_us": [1e6 * v for v in tg],
+            "max_rel_diff": float(np.max(np.abs(of - og)) / np.max(np.abs(og))),
+            "load": os.getloadavg()}
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    print(json.dumps(compare(*(sys.argv[1:2] or ["scaled"])), indent=1))
