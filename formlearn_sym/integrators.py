@@ -13,7 +13,7 @@ failure diagnosis rely on):
   :class:`~formlearn_sym.backend.RhsBackend` (``backend.rhs`` is ``network_rhs(x, p)``
   with the Newton-matrix Jacobian, ``backend.jacobian`` the
   :class:`~formlearn_sym.newton.NewtonJacobian`, ``backend.kind`` ``"vm"``,
-  ``"compiled"`` or ``"given"``), ``grid`` a 1-D float array of the output times
+  ``"compiled"``, ``"fused"`` or ``"given"``), ``grid`` a 1-D float array of the output times
   **relative to the chunk start** (increasing, last = chunk length), ``settings`` the
   :class:`~formlearn_sym.scenario.SolverSettings`. The object is built once and reused
   for every chunk and later run with the same grid and settings (the network is

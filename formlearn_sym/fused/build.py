@@ -23,7 +23,6 @@ defines, the compiler and flags) without generating C.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import tempfile
 import time
@@ -193,8 +192,3 @@ def _build(funcs, defines, name, flags, directory, t0) -> tuple[ca.Function, Com
     except RuntimeError as exc:
         raise CompileError(f"cannot load {info.library}: "
                            f"{str(exc).strip().splitlines()[-1][:200]}") from None
-
-
-def source_digest() -> str:
-    """SHA-256 of ``fused.c`` (for reports)."""
-    return hashlib.sha256(_SOURCE.read_bytes()).hexdigest()
