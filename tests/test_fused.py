@@ -244,3 +244,26 @@ def test_lowrank_and_vm_ignore_it(scaled, networks):
     assert backend_mod.rhs_backend(net, vm).kind == "vm"
     lr = dataclasses.replace(scaled.solver, method="lowrank", rhs="fused")
     assert backend_mod.rhs_backend(net, lr).kind == "plain"
+
+
+@needs_cc
+def test_cvodes_on_fused_experience_within_the_integrators_error(scaled, networks):
+    """Experience network (W̄ in p) on bdf: the fused run differs from the graph's by less
+    than the graph's own error against a tight run (rtol 1e-10)."""
+    from formlearn_sym.simulate import simulate
+
+    net = networks["experience"]
+    sc = net.scenario
+    W = 0.1 * np.random.default_rng(0).normal(size=(sc.n_agents, sc.lattice.size, 3))
+    runs = {}
+    for rhs in ("graph", "fused"):
+        so = dataclasses.replace(scaled.solver, method="bdf", compile=True, rhs=rhs)
+        runs[rhs] = simulate(net, 2.0, settings=so, weights=W)
+    tight = dataclasses.replace(scaled.solver, method="adams", compile=True, rtol=1e-10, atol=1e-12)
+    ref = simulate(net, 2.0, settings=tight, weights=W)
+    assert runs["graph"].status == runs["fused"].status == "ok"
+    # random weights make the loop rough: the two runs' error tests decide differently in
+    # a few steps, so they differ at the integrator's error level, not at round-off
+    # (measured 9.6e-4 m against the graph's own error of 2.0e-3 m)
+    own = np.max(np.abs(runs["graph"].eta - ref.eta))
+    assert np.max(np.abs(runs["graph"].eta - runs["fused"].eta)) <= own
