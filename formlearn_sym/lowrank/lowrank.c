@@ -90,6 +90,7 @@ typedef struct {
   double beta[NS];
   double *yr, *yr_new, *xr_tmp, *errr;
   double *wbuf[2]; /* W_n and W_{n+1} (learning mode) */
+  double *S;       /* NS x NNEU: one agent's stage regressors (wpass) */
   long long nfevals;
 } lr_ctx;
 
@@ -109,7 +110,7 @@ void lr_free(lr_ctx *c) {
   for (int s = 0; s < NS; ++s) { free(c->E[s]); free(c->kr[s]); free(c->z2[s]); }
   free(c->WS); free(c->WnS); free(c->v);
   free(c->yr); free(c->yr_new); free(c->xr_tmp); free(c->errr);
-  free(c->wbuf[0]); free(c->wbuf[1]);
+  free(c->wbuf[0]); free(c->wbuf[1]); free(c->S);
   free(c);
 }
 
@@ -144,30 +145,40 @@ lr_ctx *lr_create(int N, int n1, int n2, int n3, int nr, int wmode, double Gamma
   c->errr = (double *)calloc(nr, sizeof(double));
   c->wbuf[0] = (double *)calloc(c->nw + 1, sizeof(double));
   c->wbuf[1] = (double *)calloc(c->nw + 1, sizeof(double));
+  c->S = (double *)calloc((size_t)NS * NNEU, sizeof(double));
+  if (!c->S) { lr_free(c); return NULL; }
   return c;
 }
 
 #define V(c, a, j, l) ((c)->v + ((((size_t)(a) * NS + (j)) * NS + (l)) * 3))
 
 /* W^T S for every agent, S from the axis factors E (NA x N); W: NNEU x 3 per agent.
- * Contract the first two axes as a vector over the last: acc = sum_q e12[q] W[q, :]. */
+ * Contract the first two axes as a vector over the last: acc = sum_q e12[q] W[q, :].
+ * The three columns share the pass over q: six independent accumulator chains instead
+ * of two per column (the FMA latency, not the instruction count, bounds this loop). */
 static void wts(const lr_ctx *c, const double *W, const double *E, double *out) {
   for (int a = 0; a < c->N; ++a) {
     const double *e1 = E + (size_t)a * NA, *e2 = e1 + N1, *e3 = e2 + N2;
     double e12[N12];
     for (int i1 = 0; i1 < N1; ++i1)
       for (int i2 = 0; i2 < N2; ++i2) e12[i1 * N2 + i2] = e1[i1] * e2[i2];
-    const double *Wa = W + (size_t)a * NNEU * 3;
-    for (int col = 0; col < 3; ++col) {
-      const double *Wc = Wa + (size_t)col * NNEU;
-      double acc[N3] = {0};
-      for (int q = 0; q < N12; ++q)
-        SIMD
-        for (int i3 = 0; i3 < N3; ++i3) acc[i3] += e12[q] * Wc[q * N3 + i3];
-      double sum = 0.0;
-      for (int i3 = 0; i3 < N3; ++i3) sum += acc[i3] * e3[i3];
-      out[3 * a + col] = sum;
+    const double *restrict W0 = W + (size_t)a * NNEU * 3, *restrict W1 = W0 + NNEU,
+                 *restrict W2 = W1 + NNEU;
+    double acc0[N3] = {0}, acc1[N3] = {0}, acc2[N3] = {0};
+    for (int q = 0; q < N12; ++q) {
+      const double f = e12[q];
+      SIMD
+      for (int i3 = 0; i3 < N3; ++i3) {
+        acc0[i3] += f * W0[q * N3 + i3];
+        acc1[i3] += f * W1[q * N3 + i3];
+        acc2[i3] += f * W2[q * N3 + i3];
+      }
     }
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0;
+    for (int i3 = 0; i3 < N3; ++i3) {
+      s0 += acc0[i3] * e3[i3]; s1 += acc1[i3] * e3[i3]; s2 += acc2[i3] * e3[i3];
+    }
+    out[3 * a] = s0; out[3 * a + 1] = s1; out[3 * a + 2] = s2;
   }
 }
 
@@ -241,74 +252,107 @@ static int stage(lr_ctx *c, int s, const double *xr, const double *Wn, const dou
       double *vv = V(c, a, s, s);
       for (int k = 0; k < 3; ++k) vv[k] = -c->Gamma * c->z2[s][3 * a + k];
     }
-  for (int k = 0; k < c->nr; ++k)
-    if (!isfinite(c->kr[s][k])) return 2;
-  return 0;
+  /* any non-finite derivative? k - k is 0 for finite k and NaN otherwise: one vectorized
+   * pass instead of a branch per state */
+  const double *restrict kr = c->kr[s];
+  double nonfin = 0.0;
+  _Pragma("omp simd reduction(+:nonfin)")
+  for (int k = 0; k < c->nr; ++k) nonfin += kr[k] - kr[k];
+  return nonfin == 0.0 ? 0 : 2;
 }
+
+/* The regressors S_l = kron(e1_l, kron(e2_l, e3_l)) of agent a at the stages l < nl, from
+ * the axis factors (nl x NNEU, row l at S + l NNEU). Formed once per agent and pass, they
+ * serve the three weight columns, so the column loops below are plain axpys over the
+ * neurons with the stage coefficients as scalars (registers). */
+static void stage_basis(const lr_ctx *c, int a, int nl, double *restrict S) {
+  for (int l = 0; l < nl; ++l) {
+    const double *E = c->E[l] + (size_t)a * NA, *e3 = E + N1 + N2;
+    for (int i1 = 0; i1 < N1; ++i1)
+      for (int i2 = 0; i2 < N2; ++i2) {
+        const double f = E[i1] * E[N1 + i2];
+        double *restrict s = S + (size_t)l * NNEU + (i1 * N2 + i2) * N3;
+        SIMD
+        for (int i3 = 0; i3 < N3; ++i3) s[i3] = f * e3[i3];
+      }
+  }
+}
+
+#define INLINE static inline __attribute__((always_inline))
+
+/* one weight column: o = af w + sum_{l<nl} cf_l S_l. Inlined with a constant nl, the
+ * stage sum is unrolled and every coefficient stays in a register. */
+INLINE void wcol(const int nl, const double *restrict w, double *restrict o,
+                 const double *restrict S, double af, const double *cf) {
+  SIMD
+  for (int j = 0; j < NNEU; ++j) {
+    double y = af * w[j];
+    for (int l = 0; l < nl; ++l) y += cf[l] * S[(size_t)l * NNEU + j];
+    o[j] = y;
+  }
+}
+
+/* the error of one weight column, o its new value (wcol): the sum over its neurons of
+ * (e / (atol + rtol max(|w|, |o|)))^2 with e = ae w + sum_{l<nl} ce_l S_l. A loop of its
+ * own rather than fused into wcol: the two sets of coefficients together do not fit the
+ * 16 vector registers (measured: the fused loop spills, 42 instructions per 4 weights). */
+INLINE double wcol_err(const int nl, const double *restrict w, const double *restrict o,
+                       const double *restrict S, double ae, const double *ce, double rtol,
+                       double atol) {
+  double acc = 0.0;
+  _Pragma("omp simd reduction(+:acc)")
+  for (int j = 0; j < NNEU; ++j) {
+    double e = ae * w[j];
+    for (int l = 0; l < nl; ++l) e += ce[l] * S[(size_t)l * NNEU + j];
+    const double r = e / (atol + rtol * MAXF(fabs(w[j]), fabs(o[j])));
+    acc += r * r;
+  }
+  return acc;
+}
+
+/* the loops with the stage count as a constant for the counts that occur (a step: 6
+ * stages for the new value, all NS for the error; a dense output point: NS; the starting
+ * step: 1), any other count through the generic loop */
+#define BY_NL(nl, call)                                                                   \
+  switch (nl) {                                                                           \
+  case 1: { const int nl_ = 1; call; } break;                                             \
+  case NS - 1: { const int nl_ = NS - 1; call; } break;                                   \
+  case NS: { const int nl_ = NS; call; } break;                                           \
+  default: { const int nl_ = nl; call; }                                                  \
+  }
 
 /* One pass over the weights of every agent:
  *   out = alpha_f W + sum_{l<=lastf} S_l uf_l^T
  *   and, if ge, returns the sum of (e / (atol + rtol max(|W|, |out|)))^2 with
  *   e = alpha_e W + sum_{l<=laste} S_l ue_l^T.
  * The coefficient vectors are formed per agent from the tableau weights gf, ge; the
- * innermost loops run over the last lattice axis (fixed length, vectorized). */
+ * stage regressors once per agent (stage_basis), then one vectorized loop per column
+ * over the neurons. A step's pass (all NS stages) and a dense output point take the
+ * unrolled NS-stage loops. */
 static double wpass(lr_ctx *c, const double *W, double *out, const double *gf, int lastf,
                     int onef, const double *ge, int laste, double h, double rtol,
                     double atol) {
   double uf[NS * 3] = {0}, ue[NS * 3] = {0};
   const int nl = (ge && laste > lastf ? laste : lastf) + 1; /* stages that contribute */
+  double *S = c->S;
   double sum = 0.0;
   for (int a = 0; a < c->N; ++a) {
     double af = combo(c, a, gf, lastf, h, onef, uf);
     double ae = ge ? combo(c, a, ge, laste, h, 0, ue) : 0.0;
-    double e12[NS][N12], e3[NS][N3];
-    for (int l = 0; l < nl; ++l) {
-      const double *E = c->E[l] + (size_t)a * NA;
-      for (int i1 = 0; i1 < N1; ++i1)
-        for (int i2 = 0; i2 < N2; ++i2) e12[l][i1 * N2 + i2] = E[i1] * E[N1 + i2];
-      SIMD
-      for (int i3 = 0; i3 < N3; ++i3) e3[l][i3] = E[N1 + N2 + i3];
-    }
+    stage_basis(c, a, nl, S);
     const double *Wa = W + (size_t)a * NNEU * 3;
     double *Oa = out + (size_t)a * NNEU * 3;
-    double acc[N3] = {0};
     for (int col = 0; col < 3; ++col) {
-      double cfl[NS], cel[NS];
+      double cf[NS], ce[NS];
       for (int l = 0; l < NS; ++l) {
-        cfl[l] = l <= lastf ? uf[3 * l + col] : 0.0;
-        cel[l] = (ge && l <= laste) ? ue[3 * l + col] : 0.0;
+        cf[l] = l <= lastf ? uf[3 * l + col] : 0.0;
+        ce[l] = (ge && l <= laste) ? ue[3 * l + col] : 0.0;
       }
-      for (int q = 0; q < N12; ++q) {
-        const double *w = Wa + (size_t)col * NNEU + q * N3;
-        double *o = Oa + (size_t)col * NNEU + q * N3;
-        double y[N3];
-        SIMD
-        for (int i3 = 0; i3 < N3; ++i3) y[i3] = af * w[i3];
-        for (int l = 0; l < nl; ++l) {
-          const double f = e12[l][q] * cfl[l];
-          SIMD
-          for (int i3 = 0; i3 < N3; ++i3) y[i3] += f * e3[l][i3];
-        }
-        SIMD
-        for (int i3 = 0; i3 < N3; ++i3) o[i3] = y[i3];
-        if (ge) {
-          double e[N3];
-          SIMD
-          for (int i3 = 0; i3 < N3; ++i3) e[i3] = ae * w[i3];
-          for (int l = 0; l < nl; ++l) {
-            const double f = e12[l][q] * cel[l];
-            SIMD
-            for (int i3 = 0; i3 < N3; ++i3) e[i3] += f * e3[l][i3];
-          }
-          SIMD
-          for (int i3 = 0; i3 < N3; ++i3) {
-            double r = e[i3] / (atol + rtol * MAXF(fabs(w[i3]), fabs(y[i3])));
-            acc[i3] += r * r;
-          }
-        }
-      }
+      const double *w = Wa + (size_t)col * NNEU;
+      double *o = Oa + (size_t)col * NNEU;
+      BY_NL(lastf + 1, wcol(nl_, w, o, S, af, cf));
+      if (ge) BY_NL(laste + 1, sum += wcol_err(nl_, w, o, S, ae, ce, rtol, atol));
     }
-    for (int i3 = 0; i3 < N3; ++i3) sum += acc[i3];
   }
   return sum;
 }
