@@ -165,6 +165,7 @@ static void wts(const lr_ctx *c, const double *W, const double *E, double *out) 
     const double *restrict W0 = W + (size_t)a * NNEU * 3, *restrict W1 = W0 + NNEU,
                  *restrict W2 = W1 + NNEU;
     double acc0[N3] = {0}, acc1[N3] = {0}, acc2[N3] = {0};
+    _Pragma("GCC unroll 2")
     for (int q = 0; q < N12; ++q) {
       const double f = e12[q];
       SIMD
@@ -186,8 +187,11 @@ static void wts(const lr_ctx *c, const double *W, const double *E, double *out) 
 static double sdot(const lr_ctx *c, int a, int l, int s) {
   const double *x = c->E[l] + (size_t)a * NA, *y = c->E[s] + (size_t)a * NA;
   double d1 = 0, d2 = 0, d3 = 0;
+  _Pragma("omp simd reduction(+:d1)")
   for (int k = 0; k < N1; ++k) d1 += x[k] * y[k];
+  _Pragma("omp simd reduction(+:d2)")
   for (int k = N1; k < N1 + N2; ++k) d2 += x[k] * y[k];
+  _Pragma("omp simd reduction(+:d3)")
   for (int k = N1 + N2; k < NA; ++k) d3 += x[k] * y[k];
   return d1 * d2 * d3;
 }
@@ -267,14 +271,19 @@ static int stage(lr_ctx *c, int s, const double *xr, const double *Wn, const dou
  * neurons with the stage coefficients as scalars (registers). */
 static void stage_basis(const lr_ctx *c, int a, int nl, double *restrict S) {
   for (int l = 0; l < nl; ++l) {
-    const double *E = c->E[l] + (size_t)a * NA, *e3 = E + N1 + N2;
-    for (int i1 = 0; i1 < N1; ++i1)
+    const double *E = c->E[l] + (size_t)a * NA, *e2 = E + N1, *e3 = e2 + N2;
+    for (int i1 = 0; i1 < N1; ++i1) {
+      double t[N3]; /* e1[i1] e3: the product is e2[i2] (e1[i1] e3) */
+      SIMD
+      for (int i3 = 0; i3 < N3; ++i3) t[i3] = E[i1] * e3[i3];
+      double *restrict s = S + (size_t)l * NNEU + (size_t)i1 * N2 * N3;
+      _Pragma("GCC unroll 16")
       for (int i2 = 0; i2 < N2; ++i2) {
-        const double f = E[i1] * E[N1 + i2];
-        double *restrict s = S + (size_t)l * NNEU + (i1 * N2 + i2) * N3;
+        const double f = e2[i2];
         SIMD
-        for (int i3 = 0; i3 < N3; ++i3) s[i3] = f * e3[i3];
+        for (int i3 = 0; i3 < N3; ++i3) s[i2 * N3 + i3] = f * t[i3];
       }
+    }
   }
 }
 
@@ -357,17 +366,44 @@ static double wpass(lr_ctx *c, const double *W, double *out, const double *gf, i
   return sum;
 }
 
+/* x = y + sum_{j<ns} g_j k_j over the rest states in one pass (y NULL: from 0), the
+ * terms added in the order of j like the axpy loops this replaces (the same bits; a zero
+ * g_j adds an exact zero). Inlined with a constant ns: one load and store of x per
+ * element instead of one per term. */
+INLINE void rsum_n(const int ns, double *restrict x, const double *restrict y,
+                   const double *g, double *const *k, int nr) {
+  const double *restrict kj[NS];
+  double gj[NS];
+  for (int j = 0; j < ns; ++j) { kj[j] = k[j]; gj[j] = g[j]; }
+  SIMD
+  for (int i = 0; i < nr; ++i) {
+    double v = y ? y[i] : 0.0;
+    for (int j = 0; j < ns; ++j) v += gj[j] * kj[j][i];
+    x[i] = v;
+  }
+}
+
+static void rsum(int ns, double *restrict x, const double *restrict y, const double *g,
+                 double *const *k, int nr) {
+  switch (ns) {
+  case 1: rsum_n(1, x, y, g, k, nr); break;
+  case 2: rsum_n(2, x, y, g, k, nr); break;
+  case 3: rsum_n(3, x, y, g, k, nr); break;
+  case 4: rsum_n(4, x, y, g, k, nr); break;
+  case 5: rsum_n(5, x, y, g, k, nr); break;
+  case 6: rsum_n(6, x, y, g, k, nr); break;
+  case 7: rsum_n(7, x, y, g, k, nr); break;
+  default: rsum_n(ns, x, y, g, k, nr);
+  }
+}
+
 static double rest_err(const lr_ctx *c, const double *restrict yr,
                        const double *restrict yn, double h, double rtol, double atol) {
   double *restrict e = c->errr;
   const int nr = c->nr;
-  for (int k = 0; k < nr; ++k) e[k] = 0.0;
-  for (int j = 0; j < NS; ++j) {
-    const double g = h * E_[j];
-    const double *restrict kj = c->kr[j];
-    if (g != 0.0)
-      for (int k = 0; k < nr; ++k) e[k] += g * kj[k];
-  }
+  double g[NS];
+  for (int j = 0; j < NS; ++j) g[j] = h * E_[j];
+  rsum(NS, e, NULL, g, c->kr, nr);
   double sum = 0.0;
   for (int k = 0; k < nr; ++k) {
     double r = e[k] / (atol + rtol * MAXF(fabs(yr[k]), fabs(yn[k])));
@@ -383,14 +419,9 @@ static int dp5_step(lr_ctx *c, const double *Wn, const double *yr, double h, con
                     double rtol, double atol, double *Wout, double *err) {
   for (int s = 1; s < NS; ++s) {
     double *restrict xs = s == NS - 1 ? c->yr_new : c->xr_tmp;
-    const int nr = c->nr;
-    for (int k = 0; k < nr; ++k) xs[k] = yr[k];
-    for (int j = 0; j < s; ++j) {
-      const double g = h * A_[s][j];
-      const double *restrict kj = c->kr[j];
-      if (g != 0.0)
-        for (int k = 0; k < nr; ++k) xs[k] += g * kj[k];
-    }
+    double g[NS];
+    for (int j = 0; j < s; ++j) g[j] = h * A_[s][j];
+    rsum(s, xs, yr, g, c->kr, c->nr);
     int rc = stage(c, s, xs, Wn, A_[s], h, p);
     if (rc) return rc;
   }
@@ -409,15 +440,9 @@ static void dense(lr_ctx *c, const double *Wn, const double *yr, double h, doubl
     for (int m = 0; m < 4; ++m) { s += P_[j][m] * t; t *= theta; }
     g[j] = s;
   }
-  double *restrict xr = xout + c->nw;
-  const int nr = c->nr;
-  for (int k = 0; k < nr; ++k) xr[k] = yr[k];
-  for (int j = 0; j < NS; ++j) {
-    const double gj = h * g[j];
-    const double *restrict kj = c->kr[j];
-    if (gj != 0.0)
-      for (int k = 0; k < nr; ++k) xr[k] += gj * kj[k];
-  }
+  double hg[NS];
+  for (int j = 0; j < NS; ++j) hg[j] = h * g[j];
+  rsum(NS, xout + c->nw, yr, hg, c->kr, c->nr);
   if (c->wmode == 1) wpass(c, Wn, xout, g, NS - 1, 1, NULL, 0, h, 0, 0);
 }
 
