@@ -11,10 +11,14 @@ weight matrix of a stage; it needs from the physics only
     (1), leader) given each agent's network output ŴᵀS (3×N), and z2 (10) for the
     adaptation law (17).
 
-``xr`` is the state after the weights (``x[n_weights:]``, 246 values on ``scaled``). Both
-are composed from the same per-agent kernels and graph helpers as the network's
+``xr`` is the state after the weights (``x[n_weights:]``, 246 values on ``scaled``).
+``lr_rest`` is composed from the same per-agent kernels and graph helpers as the network's
 right-hand side (:func:`~formlearn_sym.network.lower_graph` with its ŴᵀS node replaced by
-an input), so they stay the physics of the project, generated to C by CasADi.
+an input), so it stays the physics of the project, generated to C by CasADi. ``lr_axes``
+computes the network's Gaussian factors (:func:`~formlearn_sym.lower.rbf.rbf_axis_factors`)
+with two exponentials per axis instead of one per node, by a recurrence on the uniform
+lattice (:func:`_axis_recurrence`; round-off ≤ ~100 ulp of the largest factor, measured
+≤ 17), and takes the direct formula wherever the recurrence could underflow.
 """
 
 from __future__ import annotations
@@ -104,8 +108,7 @@ def axes_function(network: Network, name: str = "lr_axes",
     f_direct = ca.Function(name + "_direct", [xr], [direct], ["xr"], ["E"])
     use = _uses_recurrence(lat)
     if not recurrence or not any(use):
-        return f_direct.rename(name) if hasattr(f_direct, "rename") else \
-            ca.Function(name, [xr], [direct], ["xr"], ["E"])
+        return ca.Function(name, [xr], [direct], ["xr"], ["E"])
     cols, oks = [], []
     axes = lat.axes()
     for a in range(N):
@@ -159,9 +162,11 @@ def rest_function(network: Network, name: str = "lr_rest") -> ca.Function:
 def lowrank_kernels(network: Network) -> list[ca.Function]:
     """[``lr_axes``, ``lr_rest``] of ``network`` (what the library is generated from).
 
-    Both expanded to SX: the MX graphs call the mapped per-agent kernels with a copy of
-    every argument and result in and out of work memory; the flat SX code of the same
-    operations needs a third of the instructions per evaluation (it is the same
-    arithmetic: equal to the MX graphs to the last bit on CasADi's virtual machine).
+    ``lr_rest`` is expanded to SX: its MX graph calls the mapped per-agent kernels with a
+    copy of every argument and result in and out of work memory; the flat SX code of the
+    same operations needs a third of the instructions per evaluation (the same arithmetic:
+    equal to the MX graph to the last bit on CasADi's virtual machine). ``lr_axes`` stays
+    MX: a ``Switch`` between its two SX branches (recurrence or direct formula), so that
+    only the branch taken is evaluated.
     """
     return [axes_function(network), rest_function(network).expand()]

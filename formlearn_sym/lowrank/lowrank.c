@@ -335,9 +335,8 @@ INLINE double wcol_err(const int nl, const double *restrict w, const double *res
  *   and, if ge, returns the sum of (e / (atol + rtol max(|W|, |out|)))^2 with
  *   e = alpha_e W + sum_{l<=laste} S_l ue_l^T.
  * The coefficient vectors are formed per agent from the tableau weights gf, ge; the
- * stage regressors once per agent (stage_basis), then one vectorized loop per column
- * over the neurons. A step's pass (all NS stages) and a dense output point take the
- * unrolled NS-stage loops. */
+ * stage regressors once per agent (stage_basis), then per column two vectorized loops
+ * over the neurons (new value, error), unrolled over the stages (BY_NL). */
 static double wpass(lr_ctx *c, const double *W, double *out, const double *gf, int lastf,
                     int onef, const double *ge, int laste, double h, double rtol,
                     double atol) {
