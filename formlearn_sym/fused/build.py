@@ -81,8 +81,13 @@ def _jacobian(network: Network, jacobian=None) -> ca.Function:
 
 
 def fused_functions(network: Network, jacobian=None) -> list[ca.Function]:
-    """The CasADi Functions generated into the library: [lr_axes,] lr_rest, jac_fused_rhs."""
-    kern = [] if network.mode == "oracle" else [axes_function(network)]
+    """The CasADi Functions generated into the library: [lr_axes,] lr_rest, jac_fused_rhs.
+
+    ``lr_axes`` with the direct formula, one exponential per node, as the network's graph
+    computes S: CVODES is given the same right-hand side to round-off, not the low-rank
+    loop's two-exponential recurrence.
+    """
+    kern = [] if network.mode == "oracle" else [axes_function(network, recurrence=False)]
     return [*kern, rest_function(network), _jacobian(network, jacobian)]
 
 
