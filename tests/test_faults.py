@@ -364,12 +364,12 @@ def _copy_run(src: Path, dst: Path) -> Path:
 def test_signal_during_rerun_keeps_partial_and_previous(tmp_path, good_run, sig):
     out = _copy_run(good_run, tmp_path / "run")
     good_w = _sha(out / "weights.npz")
-    p = _start("run", "--out", str(out), "--duration", "2000", "--no-figures", "--no-progress")
+    p = _start("run", "--out", str(out), "--duration", "6000", "--no-figures", "--no-progress")
     _wait_for(lambda: any((s / "summary.json").exists() for s in _staging(out)))
     # inside the learning phase's integration: building the networks and finding the cached
-    # libraries (their C is generated again to compute the cache keys) takes 1-4 s on a
-    # loaded machine and a signal then ends the run before any sample exists; the 2000 s
-    # phase itself lasts about a minute
+    # libraries takes 1-4 s on a loaded machine and a signal then ends the run before any
+    # sample exists; the 6000 s phase itself lasts 12-30 s with the preset's lowrank method
+    # (2000 s, the earlier figure, could end within the 6 s)
     time.sleep(6.0)
     p.send_signal(sig)
     _, err = p.communicate(timeout=120)
@@ -401,7 +401,9 @@ def test_kill_9_during_rerun_leaves_previous_run_intact(tmp_path, good_run):
 
 def test_second_run_into_a_busy_folder_is_refused(tmp_path):
     out = tmp_path / "run"
-    p = _start("run", "--out", str(out), *SHORT)
+    # the first run must outlive the second one's start-up (imports, 1-2 s loaded): 2000 s of
+    # learning take about 4 s; SHORT's 130 s could end first
+    p = _start("run", "--out", str(out), "--duration", "2000", *SHORT[2:])
     try:
         _wait_for(lambda: (out / ".formlearn.owner").exists())
         r = _cli("run", "--out", str(out), *SHORT)

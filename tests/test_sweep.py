@@ -113,8 +113,11 @@ def signal_when_running(out, signum, delay=1.0, timeout=120.0):
     return t
 
 
-# learning only, long enough (about 3 s of CPU) for a signal to land inside the simulation
-LONG_LEARN = spec_dict(run={"steps": "learn", "duration": 400.0})
+# learning only, long enough for a signal sent 1 s after the point started to land inside
+# the simulation: 2000 s take about 4 s of CPU with the preset's lowrank method (400 s, the
+# earlier figure, ended within that second once the loop got faster)
+LONG_LEARN_S = 2000.0
+LONG_LEARN = spec_dict(run={"steps": "learn", "duration": LONG_LEARN_S})
 
 
 class TestSpec:
@@ -434,7 +437,7 @@ class TestSignals:
         if signum == signal.SIGINT:  # resuming runs the point again, to its end
             assert sweep_command(sweep_args(spec, "--serial", "--out", out, "--no-plots")) == 0
             (row,) = read_table(out / "sweep.csv")
-            assert row["status"] == "ok" and row["learning.duration_s"] == pytest.approx(400.0)
+            assert row["status"] == "ok" and row["learning.duration_s"] == pytest.approx(LONG_LEARN_S)
 
 
 def synthetic_rows():
