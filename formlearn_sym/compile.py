@@ -52,7 +52,7 @@ import casadi as ca
 __all__ = ["CompileInfo", "CompileError", "CacheWarning", "CacheInfo", "cache_dir",
            "cache_info", "clear_cache", "compile_functions", "compiler_available",
            "compile_network_rhs", "install_library", "verified_library", "package_digest",
-           "fast_key", "index_get", "index_put"]
+           "fast_key", "index_get", "index_put", "indexed_library", "build_c_source"]
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
 #: Longest part of a library file name taken from the (user-chosen) library name.
@@ -326,7 +326,47 @@ def index_put(kind: str, key: str, text: str, directory: Path | None = None) -> 
         pass
 
 
-def _indexed_library(key: str, directory: Path | None) -> tuple[Path, int] | None:
+def build_c_source(src: Path, name: str, flags: Sequence[str],
+                   directory: Path | None = None) -> CompileInfo:
+    """Compile one hand-written C file (``src``) to a cached, checksummed shared object.
+
+    The library is ``<cache>/<name>_<key>.so``, the key the SHA-256 of the source, the
+    compiler and its flags; it is installed atomically with its ``.sha256`` like the
+    generated libraries, and one that fails its checksum is rebuilt (with a warning).
+
+    Raises
+    ------
+    CompileError
+        The compiler failed (its last output lines are in the message).
+    """
+    cc = os.environ.get("CC", "gcc")
+    root = _writable(Path(directory) if directory is not None else cache_dir())
+    code = Path(src).read_bytes()
+    key = hashlib.sha256(code + " ".join([cc, *flags]).encode()).hexdigest()[:20]
+    lib = root / f"{name}_{key}.so"
+    state = verified_library(lib)
+    if state:
+        return CompileInfo(lib, True, 0.0, 0.0, len(code), [])
+    if state is False and _checksum_file(lib).exists():  # (older builds had none)
+        warnings.warn(f"cached library {lib} failed its checksum (truncated or replaced); "
+                      "rebuilding it", CacheWarning, stacklevel=3)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="formlearn_sym-build-") as tmp:
+        tmp_lib = Path(tmp, f"{name}.so")
+        try:
+            proc = subprocess.run([cc, *flags, str(src), "-o", str(tmp_lib), "-lm"],
+                                  capture_output=True, text=True)
+        except OSError as exc:  # the compiler vanished or cannot be executed
+            raise CompileError(f"{cc} could not run on {Path(src).name}: {exc}") from None
+        if proc.returncode != 0:
+            raise CompileError(f"{cc} failed on {Path(src).name}:\n{proc.stderr[-4000:]}")
+        # atomic, with its checksum (concurrent runs never load half a file, a damaged
+        # one is rebuilt instead of loaded)
+        install_library(tmp_lib, lib)
+    return CompileInfo(lib, False, 0.0, time.perf_counter() - t0, len(code), [])
+
+
+def indexed_library(key: str, directory: Path | None) -> tuple[Path, int] | None:
     """The verified library the index names for ``key`` and its C size, or None."""
     text = index_get("lib", key, directory)
     if text is None:
@@ -427,7 +467,7 @@ def _build_library(functions: Sequence[ca.Function], name: str, flags: Sequence[
     if index_key is None:
         index_key = fast_key(functions, "lib", name, cc, *flags)
     if index_key and not force:
-        hit = _indexed_library(index_key, directory)
+        hit = indexed_library(index_key, directory)
         if hit is not None:
             return CompileInfo(hit[0], True, time.perf_counter() - t0, 0.0, hit[1],
                                [f.name() for f in functions])
@@ -543,7 +583,7 @@ def compile_network_rhs(network, flags: Sequence[str] = DEFAULT_FLAGS,
     cc = os.environ.get("CC", "gcc")
     key = fast_key([rhs], "network_rhs+fwd1+jac", f"{type(nj).__module__}.{type(nj).__qualname__}",
                    name, cc, *flags)
-    hit = _indexed_library(key, directory)
+    hit = indexed_library(key, directory)
     if hit is not None:
         try:
             f = ca.external("network_rhs", str(hit[0]))

@@ -282,3 +282,26 @@ def test_a_bad_export_library_is_rebuilt(tmp_path, monkeypatch, damage):
         warnings.simplefilter("error")  # an intact entry is reused without a word
         assert build_shared(gen, ["fl_unit"]) == lib
     assert cache_info().n_libraries == 1
+
+
+@needs_cc
+@pytest.mark.parametrize("source, ok", [("int f(void) { return 7; }\n", True),
+                                        ("int f(void) { return 7 }\n", False)])
+def test_build_c_source_caches_or_names_the_compiler_error(tmp_path, source, ok):
+    # the hand-written C of lowrank/ and fused/ goes through this: a build is cached and
+    # checksummed like the generated libraries; a compiler error is a CompileError with gcc's
+    # message, which the callers turn into their fallback
+    src = tmp_path / "hand.c"
+    src.write_text(source)
+    flags = ("-O2", "-fPIC", "-shared")
+    if not ok:
+        with pytest.raises(flc.CompileError, match=r"failed on hand\.c(.|\n)*error"):
+            flc.build_c_source(src, "hand", flags, tmp_path / "cache")
+        return
+    first = flc.build_c_source(src, "hand", flags, tmp_path / "cache")
+    again = flc.build_c_source(src, "hand", flags, tmp_path / "cache")
+    assert not first.cached and again.cached and again.library == first.library
+    assert flc.verified_library(first.library)
+    import ctypes
+
+    assert ctypes.CDLL(str(first.library)).f() == 7

@@ -31,8 +31,9 @@ from pathlib import Path
 
 import casadi as ca
 
-from ..compile import (CompileError, CompileInfo, _indexed_library, fast_key, index_put)
-from ..lowrank.build import _build_source, native_flags
+from ..compile import (CompileError, CompileInfo, build_c_source, fast_key, index_put,
+                       indexed_library)
+from ..lowrank.build import native_flags
 from ..lowrank.kernels import axes_function, rest_function
 from ..network import Network
 
@@ -151,7 +152,7 @@ def build_fused_rhs(network: Network, jacobian=None,
     funcs = fused_functions(network, jacobian)
     # fused.c is part of package_digest, which fast_key includes
     key = fast_key(funcs, "fused_rhs", defines, name, cc, *flags)
-    hit = _indexed_library(key, directory)
+    hit = indexed_library(key, directory)
     out = None
     if hit is not None:
         try:
@@ -187,7 +188,7 @@ def _build(funcs, defines, name, flags, directory, t0) -> tuple[ca.Function, Com
         src.write_text(code)
         codegen_s = time.perf_counter() - t0
         try:
-            info = _build_source(src, name, flags, directory)
+            info = build_c_source(src, name, flags, directory)
         except (RuntimeError, OSError) as exc:
             raise CompileError(str(exc)) from None
     info = CompileInfo(info.library, info.cached, codegen_s, info.compile_s, len(code),

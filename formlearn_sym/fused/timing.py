@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..lowrank.build import _build_source, native_flags
+from ..compile import build_c_source
+from ..lowrank.build import native_flags
 
 __all__ = ["time_rhs", "compare"]
 
@@ -24,7 +25,7 @@ _LOOP: ctypes.CDLL | None = None
 def _loop() -> ctypes.CDLL:
     global _LOOP
     if _LOOP is None:
-        info = _build_source(_SOURCE, "fused_timing", native_flags(), None)
+        info = build_c_source(_SOURCE, "fused_timing", native_flags(), None)
         lib = ctypes.CDLL(str(info.library))
         lib.fu_time.restype = ctypes.c_double
         lib.fu_time.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_long, ctypes.c_int]

@@ -18,22 +18,14 @@ The loop is 2.6× faster at -O3 -march=native than at -O2 generic (docs/speed.md
 
 from __future__ import annotations
 
-import weakref
-
 import ctypes
 import hashlib
-import os
 import platform
-import subprocess
-import tempfile
-import time
-import warnings
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
-from ..compile import (CacheWarning, CompileInfo, _build_library, cache_dir, install_library,
-                       verified_library)
+from ..compile import CompileInfo, _build_library, build_c_source
 from ..network import Network
 from .kernels import lowrank_kernels
 
@@ -58,33 +50,6 @@ def native_flags() -> tuple[str, ...]:
     """``-O3 -march=native`` with a host-CPU tag (a no-op define) that enters the cache key."""
     return ("-O3", "-march=native", "-fPIC", "-shared", "-fno-math-errno",
             f"-DFL_HOST_{_host_tag()}")
-
-
-def _build_source(src: Path, name: str, flags: Sequence[str], directory: Path | None) -> CompileInfo:
-    """Compile one hand-written C file to a cached shared object (same scheme as compile.py)."""
-    cc = os.environ.get("CC", "gcc")
-    root = Path(directory) if directory is not None else cache_dir()
-    root.mkdir(parents=True, exist_ok=True)
-    code = src.read_bytes()
-    key = hashlib.sha256(code + " ".join([cc, *flags]).encode()).hexdigest()[:20]
-    lib = root / f"{name}_{key}.so"
-    state = verified_library(lib)
-    if state:
-        return CompileInfo(lib, True, 0.0, 0.0, len(code), [])
-    if state is False and lib.with_name(lib.name + ".sha256").exists():  # (older builds had none)
-        warnings.warn(f"cached library {lib} failed its checksum (truncated or replaced); "
-                      "rebuilding it", CacheWarning, stacklevel=3)
-    t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="formlearn_sym-build-") as tmp:
-        tmp_lib = Path(tmp, f"{name}.so")
-        proc = subprocess.run([cc, *flags, str(src), "-o", str(tmp_lib), "-lm"],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"{cc} failed on {src.name}:\n{proc.stderr[-4000:]}")
-        # atomic, with its checksum (concurrent runs never load half a file, a damaged
-        # one is rebuilt instead of loaded)
-        install_library(tmp_lib, lib)
-    return CompileInfo(lib, False, 0.0, time.perf_counter() - t0, len(code), [])
 
 
 @dataclass
@@ -172,7 +137,7 @@ def build_lowrank(network: Network, native: bool = True,
     kinfo = _build_library(lowrank_kernels(network), name, flags, directory)
     n1, n2, n3 = network.scenario.lattice.nodes
     shape = ("-fopenmp-simd", f"-DLR_N1={n1}", f"-DLR_N2={n2}", f"-DLR_N3={n3}")
-    linfo = _build_source(_SOURCE, f"lowrank_loop_{n1}x{n2}x{n3}", (*flags, *shape), directory)
+    linfo = build_c_source(_SOURCE, f"lowrank_loop_{n1}x{n2}x{n3}", (*flags, *shape), directory)
     info = CompileInfo(kinfo.library, kinfo.cached and linfo.cached,
                        kinfo.codegen_s, kinfo.compile_s + linfo.compile_s,
                        kinfo.source_bytes + linfo.source_bytes, ["lr_axes", "lr_rest"])
