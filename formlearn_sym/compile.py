@@ -52,7 +52,8 @@ import casadi as ca
 __all__ = ["CompileInfo", "CompileError", "CacheWarning", "CacheInfo", "cache_dir",
            "cache_info", "clear_cache", "compile_functions", "compiler_available",
            "compile_network_rhs", "install_library", "verified_library", "package_digest",
-           "fast_key", "index_get", "index_put", "indexed_library", "build_c_source"]
+           "fast_key", "index_get", "index_put", "indexed_library", "build_c_source",
+           "generate_c"]
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared", "-fno-math-errno")
 #: Longest part of a library file name taken from the (user-chosen) library name.
@@ -477,20 +478,28 @@ def _build_library(functions: Sequence[ca.Function], name: str, flags: Sequence[
     return info
 
 
+def generate_c(functions: Sequence[ca.Function], folder: Path, filename: str) -> Path:
+    """CasADi's C for ``functions`` (one file, no header) written as ``folder/filename``.
+
+    CasADi's CodeGenerator writes into the working directory, so it runs from ``folder``.
+    """
+    cg = ca.CodeGenerator(filename, {"with_header": False})
+    for f in functions:
+        cg.add(f)
+    old = os.getcwd()
+    os.chdir(folder)
+    try:
+        cg.generate()
+    finally:
+        os.chdir(old)
+    return Path(folder, filename)
+
+
 def _build_by_source(functions, name, flags, directory, force, cc, t0, root) -> CompileInfo:
     """The library of ``functions`` found or built by the SHA-256 of their generated C."""
     with tempfile.TemporaryDirectory(prefix="formlearn_sym-build-") as tmp:
         cfile = "fl_library.c"
-        cg = ca.CodeGenerator(cfile, {"with_header": False})
-        for f in functions:
-            cg.add(f)
-        old = os.getcwd()
-        os.chdir(tmp)
-        try:
-            cg.generate()
-        finally:
-            os.chdir(old)
-        src = Path(tmp, cfile).read_bytes()
+        src = generate_c(functions, Path(tmp), cfile).read_bytes()
         codegen_s = time.perf_counter() - t0
         key = hashlib.sha256(src + " ".join([cc, *flags, ca.__version__]).encode()).hexdigest()[:20]
         lib_name = f"{_file_prefix(name)}_{key}.so"

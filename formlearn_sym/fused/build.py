@@ -31,8 +31,8 @@ from pathlib import Path
 
 import casadi as ca
 
-from ..compile import (CompileError, CompileInfo, build_c_source, fast_key, index_put,
-                       indexed_library)
+from ..compile import (CompileError, CompileInfo, build_c_source, fast_key, generate_c,
+                       index_put, indexed_library)
 from ..lowrank.build import native_flags
 from ..lowrank.kernels import axes_function, rest_function
 from ..network import Network
@@ -172,17 +172,8 @@ def build_fused_rhs(network: Network, jacobian=None,
 def _build(funcs, defines, name, flags, directory, t0) -> tuple[ca.Function, CompileInfo]:
     """Generate the kernels' C, append the defines and ``fused.c``, compile (or reuse), load."""
     with tempfile.TemporaryDirectory(prefix="formlearn_sym-fused-") as tmp:
-        gen = "fl_fused_kernels.c"
-        cg = ca.CodeGenerator(gen, {"with_header": False})
-        for f in funcs:
-            cg.add(f)
-        old = os.getcwd()
-        os.chdir(tmp)
-        try:
-            cg.generate()
-        finally:
-            os.chdir(old)
-        code = (Path(tmp, gen).read_text() + "\n/* ---- formlearn_sym.fused ---- */\n" + defines
+        kernels = generate_c(funcs, Path(tmp), "fl_fused_kernels.c")
+        code = (kernels.read_text() + "\n/* ---- formlearn_sym.fused ---- */\n" + defines
                 + _SOURCE.read_text())
         src = Path(tmp, "fl_fused.c")
         src.write_text(code)
