@@ -1,4 +1,4 @@
-"""Scaling benchmark of issue 5: build, compile and simulate time versus the number of agents.
+"""Scaling benchmark: build, compile and simulate time versus the number of agents.
 
 N agents on a ring digraph (leader → 1 → 2 → … → N) cycle through the preset's agents
 (hydrodynamics, Δ, initial pose); offsets spread them on a 3 m circle. Prints, per N:
@@ -22,10 +22,10 @@ import warnings
 
 warnings.filterwarnings("ignore", category=FutureWarning)
 
-from formlearn_sym.compile import compile_network_rhs  # noqa: E402
-from formlearn_sym.network import build_network  # noqa: E402
+from formlearn_sym.solver.compiled_rhs import compile_network_rhs  # noqa: E402
+from formlearn_sym.network.assembly import build_network  # noqa: E402
 from formlearn_sym.scenario import load_preset  # noqa: E402
-from formlearn_sym.simulate import simulate  # noqa: E402
+from formlearn_sym.solver.engine import simulate  # noqa: E402
 
 
 def ring_scenario(base, n: int):

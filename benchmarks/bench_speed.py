@@ -4,18 +4,18 @@ One run, same scenario and horizon for every path:
 
 (a) ``numpy``     the NumPy right-hand side (benchmarks/numpy_baseline.py) with SciPy
                   ``solve_ivp`` RK45, checked first against ``Network.rhs`` at random states;
-(b) ``bdf``       CVODES BDF with the block Newton Jacobian of formlearn_sym.newton,
+(b) ``bdf``       CVODES BDF with the block Newton Jacobian of formlearn_sym.solver.newton,
                   right-hand side and Jacobian compiled to C, cached: the reference of the
                   ratio columns (the shipped presets' method before ``auto``);
-    ``default``   :func:`formlearn_sym.simulate.simulate` with the scenario's own solver
+    ``default``   :func:`formlearn_sym.solver.engine.simulate` with the scenario's own solver
                   settings (``scaled*`` presets: ``auto``, i.e. lowrank with a compiler);
 (c) ``adams``     Adams with functional iteration (no Jacobian), compiled;
     ``bdf_vm``    BDF on CasADi's virtual machine (no C compiler);
     ``adams_vm``  Adams on the virtual machine;
     ``bdf_fused`` ``bdf`` on the fused right-hand side (``solver.rhs = "fused"``,
-                  formlearn_sym.fused: hand-written weight passes, same Newton Jacobian);
+                  formlearn_sym.solver.fused: hand-written weight passes, same Newton Jacobian);
     ``lowrank``   Dormand–Prince 5(4) with the weights in low-rank stage form, the loop in C
-                  (formlearn_sym.lowrank); its "loop s" column is the time inside the C loop,
+                  (formlearn_sym.solver.lowrank); its "loop s" column is the time inside the C loop,
                   the rest of its wall time is simulate()'s own per-sample work.
 
 Accuracy: every path is also run over the first ``--acc-s`` seconds (≤ 20 s, where
@@ -37,6 +37,7 @@ Usage::
     python benchmarks/bench_speed.py --quick    # 20 s, 1 repeat, CI (< 2 min)
     python benchmarks/bench_speed.py --json     # one JSON object on stdout
     python benchmarks/bench_speed.py --paths default,lowrank --full-run   # + formlearn run
+    python benchmarks/bench_speed.py --engine   # + the one engine's targets (engine_cases.py)
 """
 
 from __future__ import annotations
@@ -62,9 +63,9 @@ sys.path.insert(1, str(Path(__file__).resolve().parents[1]))
 
 from numpy_baseline import NumpyNetwork, solve_ivp_baseline  # noqa: E402
 
-from formlearn_sym.network import build_network  # noqa: E402
+from formlearn_sym.network.assembly import build_network  # noqa: E402
 from formlearn_sym.scenario import load_preset  # noqa: E402
-from formlearn_sym.simulate import simulate  # noqa: E402
+from formlearn_sym.solver.engine import simulate  # noqa: E402
 
 PATHS = {
     "bdf": {"method": "bdf", "compile": True},
@@ -79,7 +80,7 @@ PATHS = {
 
 def _loop_seconds(net=None) -> float:
     """Seconds spent inside the low-rank C loop so far (0 for CVODES paths)."""
-    from formlearn_sym.lowrank.integrator import loop_seconds
+    from formlearn_sym.solver.lowrank.integrator import loop_seconds
 
     return loop_seconds()
 
@@ -94,7 +95,7 @@ def rhs_agreement(scenario, net, n_states: int = 5, seed: int = 0) -> float:
     worst = 0.0
     for _ in range(n_states):
         x = x0 + rng.normal(size=x0.size) * 0.3
-        a = np.asarray(net.rhs(x, [])).ravel()
+        a = np.asarray(net.rhs(x, net.params())).ravel()
         b = nb.rhs(0.0, x)
         for s in blocks:
             worst = max(worst, float(np.max(np.abs(a[s] - b[s])) / np.max(np.abs(a[s]))))
@@ -229,6 +230,9 @@ def main(argv=None) -> dict:
                     help="time every path in its own fresh child process")
     ap.add_argument("--quick", action="store_true", help="CI mode: 20 s, 1 repeat, 5 s accuracy")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--engine", action="store_true",
+                    help="also every option at once vs still water, numbers-only changes and a "
+                         "new structure's first run (benchmarks/engine_cases.py)")
     a = ap.parse_args(argv)
     horizon = a.horizon or (20.0 if a.quick else 300.0)
     repeats = a.repeats or (1 if a.quick else 3)
@@ -341,6 +345,11 @@ def main(argv=None) -> dict:
             out["full_run"][name] = fr = full_run(a.preset, name, repeats)
             log(f"(f) formlearn run --no-figures, {name}: {fr['wall_s']:.2f} s wall, "
                 f"{fr['cpu_s']:.2f} s CPU (child process, imports included; medians, warm)")
+
+    if a.engine:
+        from engine_cases import run_all
+
+        out["engine"] = run_all(repeats, 1000.0 if not a.quick else 100.0, log)
 
     if a.json:
         print(json.dumps(out, indent=1, default=float))

@@ -1,13 +1,15 @@
-"""Probe (issue 17): would an IMEX Runge–Kutta pair beat the explicit ``lowrank`` DP5(4)?
+"""Would an IMEX Runge–Kutta pair beat the explicit ``lowrank`` DP5(4)? A measuring prototype.
 
 A Python/NumPy prototype of Kennedy & Carpenter's ARK4(3)6L[2]SA additive Runge–Kutta
 pair on the learning network: the 7,680 adaptive weights (law (17), linear in Ŵ, non-stiff)
 with the explicit tableau, the 246 other states (observers, controllers, plants, leader)
 with the ESDIRK tableau. It counts what a C implementation would pay for (evaluations with
 a fresh ŴᵀS(ν), i.e. one pass over the weights; Newton iterations; Jacobian and LU
-refreshes; accepted and rejected steps) and compares them with the ``lowrank`` DP5 loop
-run over the same spans, then turns both into a cost estimate with per-operation costs
-measured here.
+refreshes; accepted and rejected steps), compares them with the ``lowrank`` DP5 loop run
+over the same spans, and turns both into a C cost estimate (:func:`cost_model`) from the
+DP5 loop's measured cost per step attempt and unit costs measured on the machine that
+runs it (:func:`c_unit_costs`). The counts do not depend on the machine or its load; the
+costs do.
 
 Method (what the prototype does, per step from y_n = (Ŵ_n, x_n), size h, γ = 1/4):
 
@@ -32,14 +34,16 @@ Method (what the prototype does, per step from y_n = (Ŵ_n, x_n), size h, γ = 1
 
 Usage::
 
-    PYTHONPATH=$PWD python benchmarks/imex_probe.py --quick     # 0–2 s, ≈ 11 s CPU
-    PYTHONPATH=$PWD python benchmarks/imex_probe.py --full      # 0–300, 300–1000 s; ≈ 9 min
+    PYTHONPATH=$PWD python benchmarks/imex_probe.py --quick     # 0–2 s from x(0)
+    PYTHONPATH=$PWD python benchmarks/imex_probe.py --full      # 0–300 s and 300–1000 s
     PYTHONPATH=$PWD python benchmarks/imex_probe.py --full --msbp 1 --msbj 1 --json out.json
 
-Result (session 6, ``scaled``): after 300 s the pair takes 0.25–0.3 s steps (2,786 in
-300–1000 s against DP5's 17,365), but during learning its Newton iteration fails often and
-it needs more evaluations than DP5; in C it would be ≈ 1.6× faster than the DP5 loop over
-300–1000 s and ≈ 1.5× slower over 0–1000 s (docs/speed.md).
+What it shows on ``scaled`` (docs/speed.md, "An implicit part"): after 300 s the pair
+takes 0.25–0.3 s steps (2,786 in 300–1000 s against DP5's 17,365), but during learning its
+Newton iteration fails often and it needs more evaluations than DP5; in C it would be
+about 1.6× faster than the DP5 loop over 300–1000 s and about 1.5× slower over 0–1000 s.
+``tests/test_imex_probe.py`` checks the tableau's order conditions, the split right-hand
+side and the prototype's convergence against a tight CVODES run.
 
 All times printed are CPU seconds of this process (``time.process_time``) unless labelled
 wall; counts are counts.
@@ -189,8 +193,8 @@ class Physics:
     """
 
     def __init__(self, network):
-        from formlearn_sym.lowrank.build import build_lowrank
-        from formlearn_sym.lowrank.kernels import axes_function, rest_function
+        from formlearn_sym.solver.lowrank.build import build_lowrank
+        from formlearn_sym.solver.lowrank.kernels import axes_function, rest_function
 
         sc, lay = network.scenario, network.layout
         self.net = network
@@ -202,20 +206,24 @@ class Physics:
         self.Gamma, self.sigma = float(sc.gains.Gamma), float(sc.gains.sigma)
         na = self.n1 + self.n2 + self.n3
         self.lib = build_lowrank(network)
-        self._axes = _CKernel(self.lib, "lr_axes", [self.nr], [na * self.N])
-        self._rest = _CKernel(self.lib, "lr_rest", [self.nr, 3 * self.N], [self.nr, 3 * self.N])
+        pn = network.params()[network.param_layout.n_weights:]  # the scenario's numbers
+        self._axes = _CKernel(self.lib, "lr_axes", [self.nr, pn.size], [na * self.N])
+        self._rest = _CKernel(self.lib, "lr_rest", [self.nr, 3 * self.N, 1, pn.size],
+                              [self.nr, 3 * self.N])
+        self._axes.ins[1][:] = pn
+        self._rest.ins[3][:] = pn
         self.na = na
         # Newton block: ∂ẋr/∂xr through lr_rest and through Ŵᵀ S(ν) (CasADi AD, VM)
         ax, rs = axes_function(network), rest_function(network)
         xr = ca.MX.sym("xr", self.nr)
         W = ca.MX.sym("W", self.nw)
-        E = ax(xr)
+        E = ax(xr, pn)
         cols = []
         for a in range(self.N):
             e = E[:, a]
             S = ca.kron(e[0:self.n1], ca.kron(e[self.n1:self.n1 + self.n2], e[self.n1 + self.n2:]))
             cols.append(ca.mtimes(ca.reshape(W[a * self.nn * 3:(a + 1) * self.nn * 3], self.nn, 3).T, S))
-        xd, _ = rs(xr, ca.horzcat(*cols))
+        xd, _ = rs(xr, ca.horzcat(*cols), 0.0, pn)
         self._jac = ca.Function("imex_jac", [xr, W], [ca.jacobian(xd, xr)])
         self.n_eval = 0      # evaluations with a weight pass (ŴᵀS) + kernels
         self.n_kernels = 0   # kernel-only evaluations (S, z2 at a converged stage)
@@ -502,7 +510,7 @@ def hermite(rec, times: np.ndarray, idx: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 def dp5_span(net, x0: np.ndarray, span: float, rtol=1e-6, atol=1e-8):
     """The lowrank DP5 loop over [0, span] in one call from x0: (x_end, stats, CPU s)."""
-    from formlearn_sym.lowrank.integrator import LowRankSettings, lowrank_integrator
+    from formlearn_sym.solver.lowrank.integrator import LowRankSettings, lowrank_integrator
 
     integ = lowrank_integrator(net, np.array([span]), LowRankSettings(rtol=rtol, atol=atol))
     c0 = time.process_time()
@@ -513,7 +521,7 @@ def dp5_span(net, x0: np.ndarray, span: float, rtol=1e-6, atol=1e-8):
 def tight_run(net, horizon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A tight CVODES Adams run (rtol 1e-10, atol 1e-12), the speed benchmark's accuracy
     reference: (times, eta (n, N, 3) on the output grid, the full state at the end)."""
-    from formlearn_sym.simulate import simulate
+    from formlearn_sym.solver.engine import simulate
 
     sc = net.scenario
     tight = dataclasses.replace(sc.solver, method="adams", compile=False, rtol=1e-10, atol=1e-12)
@@ -528,7 +536,7 @@ def tight_eta(net, horizon: float) -> tuple[np.ndarray, np.ndarray]:
 
 def dp5_grid(net, x0: np.ndarray, grid: np.ndarray, rtol=1e-6, atol=1e-8):
     """The DP5 loop from x0 with dense output on ``grid`` (> 0): (X (n, len), stats)."""
-    from formlearn_sym.lowrank.integrator import LowRankSettings, lowrank_integrator
+    from formlearn_sym.solver.lowrank.integrator import LowRankSettings, lowrank_integrator
 
     integ = lowrank_integrator(net, grid, LowRankSettings(rtol=rtol, atol=atol))
     return integ(x0=x0)["xf"].copy(), integ.stats()
@@ -585,9 +593,9 @@ def c_unit_costs(phys: Physics, x: np.ndarray, reps: int = 3000) -> dict[str, fl
       the generated QR reached (``flop_per_us``). casadi_qr itself orders for QR, fills
       to 30 k nonzeros and is no model of a good C factorization.
     """
-    from formlearn_sym.compile import _build_library
-    from formlearn_sym.lowrank.build import native_flags
-    from formlearn_sym.lowrank.kernels import rest_function
+    from formlearn_sym.solver.compile import _build_library
+    from formlearn_sym.solver.lowrank.build import native_flags
+    from formlearn_sym.solver.lowrank.kernels import rest_function
 
     W, xr = phys.split(x)
     Jd = phys.jac(xr, W)
@@ -672,7 +680,7 @@ def cost_model(ark: dict, dp5: dict, per_attempt_us: float, units: dict,
     * e per evaluation with a fresh ŴᵀS(ν) (stage 1 and every Newton iteration; the
       explicit weight stages in low-rank form as in DP5, whose combination cost is in e);
     * ``kernel_share`` e per converged stage (S(ν_i) and z2 for Ŵ̇_i: the kernels, no
-      weight pass; session 3 measured kernels ≈ 15 % and ŴᵀS passes ≈ 9 % of an attempt);
+      weight pass; the kernels are ≈ 15 % and the ŴᵀS passes ≈ 9 % of a DP5 attempt);
     * w + o per attempt that reaches the error test (accepted + rejected), o per
       Newton-failed attempt;
     * 2a per implicit stage (r_i, k_i and the Newton update are ~2× DP5's stage sum);
@@ -707,7 +715,7 @@ def cost_model(ark: dict, dp5: dict, per_attempt_us: float, units: dict,
 
 # ---------------------------------------------------------------------------------------
 def _build(preset: str = "scaled"):
-    from formlearn_sym.network import build_network
+    from formlearn_sym.network.assembly import build_network
     from formlearn_sym.scenario import load_preset
 
     sc = load_preset(preset)
@@ -718,7 +726,7 @@ def check_split(phys: Physics, net, seed: int = 0) -> float:
     """max |split RHS − Network.rhs| / max |Network.rhs| at a random state."""
     rng = np.random.default_rng(seed)
     x = net.initial_state() + 0.05 * rng.standard_normal(net.layout.size)
-    full = np.asarray(net.rhs(x, np.zeros(net.n_params)).full()).ravel()
+    full = np.asarray(net.rhs(x, net.params()).full()).ravel()
     W, xr = phys.split(x)
     fI, z2, S = phys.f(xr, W, count=False)
     fE = phys.wdot(W, z2, S)

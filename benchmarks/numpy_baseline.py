@@ -1,8 +1,8 @@
-"""NumPy/SciPy baseline of the closed-loop network (the speed anchor of issue 5).
+"""NumPy/SciPy baseline of the closed-loop network (the speed anchor of bench_speed.py).
 
 An independent implementation of eqs. (1), (3), (4), (9), (10), (13), (14)-(17) in
 plain NumPy, vectorized over the agents, in the state layout of
-:class:`formlearn_sym.network.StateLayout` (learning mode: weights first). It shares
+:class:`formlearn_sym.network.assembly.StateLayout` (learning mode: weights first). It shares
 no code with the CasADi graph except the scenario data, so agreement with
 ``Network.rhs`` at random states is a real check of both.
 """

@@ -11,7 +11,8 @@
  * PLANT_SUBSTEPS substeps per period (hardware-in-the-loop style).
  *
  * All memory is static; the work arrays are sized by the generated *_SZ_* macros.
- * Exit status 0 if the run stayed finite and the final |z1_xy| < 1 m.
+ * Exit status 0 if the run stayed finite and the final |z1_xy| < EXAMPLE_PASS_M (1 m); the
+ * last line says PASS or FAIL and states that criterion.
  */
 #include <math.h>
 #include <stdio.h>
@@ -25,6 +26,9 @@
 #endif
 #ifndef EXAMPLE_T_END
 #define EXAMPLE_T_END 60.0
+#endif
+#ifndef EXAMPLE_PASS_M
+#define EXAMPLE_PASS_M 1.0 /* pass: final |z1_xy| below this [m] */
 #endif
 #define PLANT_SUBSTEPS 10
 
@@ -129,13 +133,20 @@ int main(void) {
     for (s = 0; s < 6; ++s) {
       if (!(fabs(x[s]) < 1e6)) {
         fprintf(stderr, "diverged at t = %.2f s\n", (k + 1) * h);
+        printf("FAIL: pass criterion: the state stays finite (|x| < 1e6) and the final "
+               "|z1_xy| < %g m\n", EXAMPLE_PASS_M);
         return 1;
       }
     }
   }
   {
+    /* the pass criterion, printed with the verdict: the run stayed finite (checked every
+     * period above) and agent 1 ends within EXAMPLE_PASS_M of its reference */
     const double e = sqrt(z1[0] * z1[0] + z1[1] * z1[1]);
+    const int ok = e < EXAMPLE_PASS_M;
     printf("final |z1_xy| = %.5f m after %.1f s at h = %.3f s\n", e, steps * h, h);
-    return e < 1.0 ? 0 : 1;
+    printf("%s: pass criterion: the state stays finite (|x| < 1e6) and the final |z1_xy| < "
+           "%g m\n", ok ? "PASS" : "FAIL", EXAMPLE_PASS_M);
+    return ok ? 0 : 1;
   }
 }

@@ -11,8 +11,8 @@ import sys
 from pathlib import Path
 
 from formlearn_sym import load_scenario
-from formlearn_sym.learning import learn, reuse
-from formlearn_sym.metrics import tracking_rms
+from formlearn_sym.learning.phases import learn, reuse
+from formlearn_sym.results.metrics import tracking_rms
 
 path = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).with_name("custom_scenario.toml")
 sc = load_scenario(path)
@@ -33,9 +33,10 @@ lrms, erms = tracking_rms(run.result, periods), tracking_rms(exp, periods)
 print("learning tracking RMS (m):  ", lrms.round(4))
 print("experience tracking RMS (m):", erms.round(4))
 print("ratio (27)/(16) per AUV:    ", (erms / lrms).round(2))
-# This scenario learns for 400 s (about 6 leader periods) with Gamma = 15: the weights
-# have not converged the way the `scaled` preset's do after 1000 s with Gamma = 30, so
-# the constant-weight controller (27) tracks a few times worse than the adaptive one
-# (16). Lengthen phases.learning_s or raise gains.Gamma to close the gap; the ratio is
-# what to watch.
-print("note: short learning (phases.learning_s) leaves (27) behind (16); see the comment above")
+# what the ratio says, printed (a reader of the output has no source to look at)
+learned_s = 80.0 if quick else sc.phases.learning_s
+print(f"note: this scenario learns for {learned_s:g} s ({learned_s / sc.leader.period:.1f} leader "
+      f"periods) with Gamma = {sc.gains.Gamma:g}; the `scaled` preset learns for 1000 s with "
+      "Gamma = 30. Weights that have not converged leave the constant-weight controller (27) "
+      "behind the adaptive one (16): lengthen phases.learning_s or raise gains.Gamma to "
+      "close the gap, and watch the ratio above.")

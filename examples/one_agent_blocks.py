@@ -67,7 +67,7 @@ ed, nd = plant(e_, n_, c["tau"])
 Wd = adapt(S=c["S"], z2=c["z2"], W=Wx, Gamma=sc.gains.Gamma, sigma=sc.gains.sigma)["W_dot"]
 ode = ca.vertcat(ed, nd, c0dot, ca.vec(Wd))
 T = 30.0
-# Adams with functional iteration, as formlearn_sym.simulate does: no Jacobian needed
+# Adams with functional iteration, as formlearn_sym.solver.engine does: no Jacobian needed
 sim = ca.integrator("auv3", "cvodes", {"x": x, "ode": ode}, 0.0, [T],
                     {"reltol": 1e-8, "abstol": 1e-10, "linear_multistep_method": "adams",
                      "nonlinear_solver_iteration": "functional", "max_num_steps": 200000})

@@ -9,7 +9,7 @@ import os
 import sys
 
 from formlearn_sym import load_preset
-from formlearn_sym.pipeline import format_summary, run_pipeline
+from formlearn_sym.run.pipeline import format_summary, run_pipeline
 
 quick = os.environ.get("FORMLEARN_QUICK") == "1"
 out = sys.argv[1] if len(sys.argv) > 1 else "runs/example_default"

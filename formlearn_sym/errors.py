@@ -13,6 +13,7 @@ __all__ = [
     "ExitCode",
     "FormlearnError",
     "ScenarioError",
+    "SettingError",
     "KnowledgeError",
     "DivergenceError",
     "ResultsFileError",
@@ -58,6 +59,13 @@ class ScenarioError(FormlearnError, ValueError):
         self.path = path
         self.rule = rule
         super().__init__(f"{path}: {rule}" if path else rule)
+
+
+class SettingError(ScenarioError):
+    """An environment variable or argument of a run breaks a rule (exit code 2 like bad input).
+
+    ``path`` is its name (``"$FORMLEARN_MAX_MEMORY_GB"``, ``"max_memory_gb"``).
+    """
 
 
 class KnowledgeError(FormlearnError, ValueError):

@@ -25,9 +25,10 @@ from pathlib import Path
 from typing import Iterable
 
 from .errors import OutputError
+from .interrupts import signals_held
 
 __all__ = ["prepare_output_dir", "member", "new_staging_dir", "remove_stale_staging",
-           "OutputLock", "STAGING_PREFIX", "commit_run_set", "resume_commit"]
+           "OutputLock", "STAGING_PREFIX", "commit_run_set", "resume_commit", "PREVIOUS_MODES"]
 
 #: Name prefix of staging folders; a folder with this prefix found while holding the lock
 #: is left over from a killed process and is removed.
@@ -105,7 +106,10 @@ class OutputLock:
 
     An advisory ``flock`` on ``<out>/.formlearn.lock`` (released by the kernel when the
     process dies, so ``kill -9`` leaves no stale lock) plus the owner's pid and command
-    in the file, for the message the second process prints.
+    in ``.formlearn.owner``, for the message the second process prints. On POSIX the lock
+    file is removed when the block ends (while still locked; a process that opened the
+    file just before finds it unlinked after its own flock and takes the new one), so a
+    finished command leaves no empty file behind; elsewhere it stays.
 
     Parameters
     ----------
@@ -118,12 +122,46 @@ class OutputLock:
     NAME = ".formlearn.lock"
 
     def __init__(self, out: Path, command: str = "formlearn"):
-        from filelock import FileLock
-
         self.out = Path(out)
         self.path = self.out / self.NAME
         self.command = command
-        self._lock = FileLock(str(self.path), timeout=0)
+        self._fd: int | None = None
+        self._lock = None
+        try:
+            import fcntl  # noqa: F401
+        except ImportError:  # not POSIX: filelock's own lock (the file stays)
+            from filelock import FileLock
+
+            self._lock = FileLock(str(self.path), timeout=0)
+
+    def _flock(self) -> None:
+        """Lock ``self.path`` (POSIX), taking a fresh file if the previous owner removed it."""
+        import fcntl
+
+        for _ in range(5):
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as exc:
+                raise OutputError(f"cannot lock {self.out}: {_why(exc)}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise OutputError(f"{self.out} is in use by {self.owner()}; wait for it to "
+                                  f"finish or choose another --out") from None
+            except OSError as exc:
+                os.close(fd)
+                raise OutputError(f"cannot lock {self.out}: {_why(exc)}") from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except OSError:
+                same = False
+            if same:
+                self._fd = fd
+                return
+            os.close(fd)  # the file was removed between our open and our lock: again
+        raise OutputError(f"{self.out} is in use by {self.owner()}; wait for it to finish or "
+                          f"choose another --out")
 
     def owner(self) -> str:
         """The holder as text (``"pid 1234 (formlearn run)"``), or ``"another process"``."""
@@ -134,15 +172,18 @@ class OutputLock:
             return "another process"
 
     def __enter__(self) -> "OutputLock":
-        from filelock import Timeout
+        if self._lock is None:
+            self._flock()
+        else:
+            from filelock import Timeout
 
-        try:
-            self._lock.acquire()
-        except Timeout:
-            raise OutputError(f"{self.out} is in use by {self.owner()}; wait for it to finish "
-                              f"or choose another --out") from None
-        except OSError as exc:
-            raise OutputError(f"cannot lock {self.out}: {_why(exc)}") from None
+            try:
+                self._lock.acquire()
+            except Timeout:
+                raise OutputError(f"{self.out} is in use by {self.owner()}; wait for it to "
+                                  f"finish or choose another --out") from None
+            except OSError as exc:
+                raise OutputError(f"cannot lock {self.out}: {_why(exc)}") from None
         try:
             (self.out / ".formlearn.owner").write_text(
                 json.dumps({"pid": os.getpid(), "command": self.command}) + "\n")
@@ -155,28 +196,51 @@ class OutputLock:
             (self.out / ".formlearn.owner").unlink(missing_ok=True)
         except OSError:
             pass
-        self._lock.release()
+        if self._lock is not None:
+            self._lock.release()
+            return
+        try:
+            self.path.unlink(missing_ok=True)  # still ours: the flock is held until the close
+        except OSError:
+            pass
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
 
 
 _JOURNAL = ".formlearn-commit.json"
 
 
-def commit_run_set(out: Path, stage: Path, names: Iterable[str], keep_previous: bool) -> None:
+#: What :func:`commit_run_set` does with ``out/previous/``: ``"move"`` the set now in
+#: ``out`` there (it replaces an older one), ``"keep"`` it as it is, ``"drop"`` it.
+PREVIOUS_MODES = ("move", "keep", "drop")
+
+
+def commit_run_set(out: Path, stage: Path, names: Iterable[str], keep_previous: bool = False,
+                   previous: str | None = None) -> None:
     """Move the files ``names`` of ``stage`` over those of ``out``; idempotent, journalled.
 
-    With ``keep_previous`` the set now in ``out`` is first moved into ``out/previous/``
-    (replacing an older one), so a failed or interrupted re-run does not destroy the last
-    good results; without it the old set (and ``previous/``) is removed. Names of the set
-    that the new run did not produce (figures after ``--no-figures``) do not survive as
-    stale files. A process killed half-way leaves the journal ``.formlearn-commit.json``;
+    ``previous`` (one of :data:`PREVIOUS_MODES`) says what happens to ``out/previous/``:
+    ``"move"`` first moves the set now in ``out`` there (replacing an older one), so a
+    failed or interrupted re-run does not destroy the last good results; ``"keep"`` leaves
+    it as it is (a second failed re-run after a good one: the good run stays in
+    ``previous/``); ``"drop"`` removes it with the old set. Without ``previous``,
+    ``keep_previous`` chooses ``"move"`` (true) or ``"drop"``. Names of the set that the
+    new run did not produce (figures after ``--no-figures``) do not survive as stale
+    files. A process killed half-way leaves the journal ``.formlearn-commit.json``;
     :func:`resume_commit` (called by the next owner) finishes the same commit.
     """
+    mode = previous if previous is not None else ("move" if keep_previous else "drop")
+    if mode not in PREVIOUS_MODES:
+        raise ValueError(f"previous must be one of {PREVIOUS_MODES}, got {mode!r}")
     names = [n for n in names if member(out, n) is not None]
-    journal = {"stage": stage.name, "names": names, "keep_previous": bool(keep_previous),
-               "produced": [n for n in names if (stage / n).exists()],
-               "phase": "previous" if keep_previous else "replace"}
-    _write_journal(out, journal)
-    _run_commit(out, journal)
+    journal = {"stage": stage.name, "names": names, "keep_previous": mode != "drop",
+               "previous": mode, "produced": [n for n in names if (stage / n).exists()],
+               "phase": "previous" if mode == "move" else "replace"}
+    # a stop signal meanwhile waits for the end of the commit: the folder is never half-moved
+    with signals_held():
+        _write_journal(out, journal)
+        _run_commit(out, journal)
 
 
 def resume_commit(out: Path) -> None:
@@ -192,7 +256,8 @@ def resume_commit(out: Path) -> None:
     if stage is None or not stage.is_dir():
         (out / _JOURNAL).unlink(missing_ok=True)  # nothing left to move: the commit was done
         return
-    _run_commit(out, journal)
+    with signals_held():
+        _run_commit(out, journal)
 
 
 def _write_journal(out: Path, journal: dict) -> None:
@@ -223,7 +288,7 @@ def _run_commit(out: Path, journal: dict) -> None:
         os.replace(pnew, out / "previous")
         journal = dict(journal, phase="replace")
         _write_journal(out, journal)
-    elif not journal["keep_previous"]:
+    elif journal.get("previous", "move" if journal.get("keep_previous") else "drop") == "drop":
         _remove(out / "previous")
     produced = set(journal.get("produced", ()))
     for n in names:

@@ -34,7 +34,7 @@ int fl32_step_learning_1_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define fl32_step_learning_1_SZ_ARG 18
 #define fl32_step_learning_1_SZ_RES 11
 #define fl32_step_learning_1_SZ_IW 0
-#define fl32_step_learning_1_SZ_W 3496
+#define fl32_step_learning_1_SZ_W 1818
 int fl32_step_learning_2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_step_learning_2_checkout(void);
 void fl32_step_learning_2_release(int mem);
@@ -52,7 +52,7 @@ int fl32_step_learning_2_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define fl32_step_learning_2_SZ_ARG 18
 #define fl32_step_learning_2_SZ_RES 11
 #define fl32_step_learning_2_SZ_IW 0
-#define fl32_step_learning_2_SZ_W 3496
+#define fl32_step_learning_2_SZ_W 1818
 int fl32_step_learning_3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_step_learning_3_checkout(void);
 void fl32_step_learning_3_release(int mem);
@@ -70,7 +70,7 @@ int fl32_step_learning_3_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define fl32_step_learning_3_SZ_ARG 18
 #define fl32_step_learning_3_SZ_RES 11
 #define fl32_step_learning_3_SZ_IW 0
-#define fl32_step_learning_3_SZ_W 3496
+#define fl32_step_learning_3_SZ_W 1818
 int fl32_step_learning_4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_step_learning_4_checkout(void);
 void fl32_step_learning_4_release(int mem);
@@ -88,7 +88,7 @@ int fl32_step_learning_4_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define fl32_step_learning_4_SZ_ARG 18
 #define fl32_step_learning_4_SZ_RES 11
 #define fl32_step_learning_4_SZ_IW 0
-#define fl32_step_learning_4_SZ_W 3496
+#define fl32_step_learning_4_SZ_W 1818
 int fl32_step_learning_5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_step_learning_5_checkout(void);
 void fl32_step_learning_5_release(int mem);
@@ -106,7 +106,7 @@ int fl32_step_learning_5_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casa
 #define fl32_step_learning_5_SZ_ARG 18
 #define fl32_step_learning_5_SZ_RES 11
 #define fl32_step_learning_5_SZ_IW 0
-#define fl32_step_learning_5_SZ_W 3496
+#define fl32_step_learning_5_SZ_W 1818
 int fl32_step_experience_1(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_step_experience_1_checkout(void);
 void fl32_step_experience_1_release(int mem);
@@ -124,7 +124,7 @@ int fl32_step_experience_1_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, ca
 #define fl32_step_experience_1_SZ_ARG 17
 #define fl32_step_experience_1_SZ_RES 10
 #define fl32_step_experience_1_SZ_IW 0
-#define fl32_step_experience_1_SZ_W 1020
+#define fl32_step_experience_1_SZ_W 279
 int fl32_step_experience_2(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_step_experience_2_checkout(void);
 void fl32_step_experience_2_release(int mem);
@@ -142,7 +142,7 @@ int fl32_step_experience_2_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, ca
 #define fl32_step_experience_2_SZ_ARG 17
 #define fl32_step_experience_2_SZ_RES 10
 #define fl32_step_experience_2_SZ_IW 0
-#define fl32_step_experience_2_SZ_W 1020
+#define fl32_step_experience_2_SZ_W 279
 int fl32_step_experience_3(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_step_experience_3_checkout(void);
 void fl32_step_experience_3_release(int mem);
@@ -160,7 +160,7 @@ int fl32_step_experience_3_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, ca
 #define fl32_step_experience_3_SZ_ARG 17
 #define fl32_step_experience_3_SZ_RES 10
 #define fl32_step_experience_3_SZ_IW 0
-#define fl32_step_experience_3_SZ_W 1020
+#define fl32_step_experience_3_SZ_W 279
 int fl32_step_experience_4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_step_experience_4_checkout(void);
 void fl32_step_experience_4_release(int mem);
@@ -178,7 +178,7 @@ int fl32_step_experience_4_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, ca
 #define fl32_step_experience_4_SZ_ARG 17
 #define fl32_step_experience_4_SZ_RES 10
 #define fl32_step_experience_4_SZ_IW 0
-#define fl32_step_experience_4_SZ_W 1020
+#define fl32_step_experience_4_SZ_W 279
 int fl32_step_experience_5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_step_experience_5_checkout(void);
 void fl32_step_experience_5_release(int mem);
@@ -196,7 +196,7 @@ int fl32_step_experience_5_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, ca
 #define fl32_step_experience_5_SZ_ARG 17
 #define fl32_step_experience_5_SZ_RES 10
 #define fl32_step_experience_5_SZ_IW 0
-#define fl32_step_experience_5_SZ_W 1020
+#define fl32_step_experience_5_SZ_W 279
 int fl32_message(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int fl32_message_checkout(void);
 void fl32_message_release(int mem);

@@ -20,9 +20,12 @@
  *     tau_k is held over [t_k, t_k+h) (zero-order hold).
  *   observer (3)(4): classical RK4 over [t_k, t_k+h] on (chi_hat, A_hat); neighbour
  *     chi_hat_j extrapolated with the broadcast derivative (first-order hold),
- *     neighbour A_hat_j held (zero-order hold).
+ *     neighbour A_hat_j held (zero-order hold); (4) is then linear in A_hat, whose
+ *     stages are evaluated in closed form.
  *   adaptation (17): exact for the held regressor S(nu_k) and z2_k:
  *     W(t_k+h) = phi W - ((1 - phi)/sigma) S z2^T,  phi = exp(-Gamma sigma h).
+ *   network: W^T S(nu) and W(t_k+h) in one pass over W, from the lattice's Gaussian
+ *     factors (S(nu) is never formed; hand-written C, see the manifest's "kernels").
  *   message: the step returns this agent's message for t_{k+1} (chi_hat, vec A_hat
  *     column-major, chi_hat_dot at t_{k+1}); at t_k every agent uses messages that
  *     describe t_k. The first message comes from the *_message function.
@@ -72,6 +75,6 @@
 #define FL32_MAX_SZ_ARG 18
 #define FL32_MAX_SZ_RES 11
 #define FL32_MAX_SZ_IW 0
-#define FL32_MAX_SZ_W 3496
+#define FL32_MAX_SZ_W 1818
 
 #endif /* FL32_FW_API_H */

@@ -16,6 +16,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "errors.md"
 sys.path.insert(0, str(ROOT))  # this checkout's formlearn_sym, not another installed one
+sys.path.insert(0, str(ROOT / "tests"))  # the cases import the tests' helpers (timing)
 
 
 def _cases():
@@ -56,7 +57,7 @@ Every scenario is validated once, when it is loaded (`load_scenario`, `load_pres
 validate). A broken rule raises `formlearn_sym.ScenarioError` (a `ValueError`) with
 `.path` (the TOML path, e.g. `agents[1].offset`) and `.rule`; its message is
 `"<path>: <rule>"`. On the command line the same message is printed on one line as
-`formlearn: invalid scenario: <message>` and the exit code is 2. A weights file that does
+`formlearn <subcommand>: error: invalid scenario: <message>` and the exit code is 2. A weights file that does
 not fit the scenario raises `formlearn_sym.KnowledgeError` (exit code 2 as well).
 
 Each row below is a test (`tests/test_validation.py`, the id in the first column); the
@@ -114,6 +115,26 @@ def render() -> str:
                 msg = f"(BUG: {type(exc).__name__}: {exc})"
         out.append(f"| {c.id} | {c.what} | {_code(msg)} |")
 
+    out.append("\n## Runs refused before they start (work and memory)\n")
+    out.append("`formlearn run` counts the events of every phase (`formlearn_sym.solver.event_estimate`: hold "
+               "edges, broadcasts, packets, topology switches, outage transitions, segment "
+               "integrators) and estimates its memory (`formlearn_sym.solver.resources`) before it stages "
+               "anything; `simulate` checks the phase it runs. A refusal is exit 2, the output "
+               "folder unchanged. The scenario is the `scaled` preset with the edits; the "
+               "message names the field that sets the largest part.\n")
+    out.append("| id | run | TOML edit | command line | message |")
+    out.append("|---|---|---|---|---|")
+    for c in mod.LIMIT_CASES:
+        msg = str(mod.run_limit_case(c))
+        out.append(f"| {c.id} | {c.what} | {_edits(mod, c)} | {_code(c.show) if c.show else ''} "
+                   f"| {_code(msg)} |")
+    out.append("\nThe memory limit itself, `$FORMLEARN_MAX_MEMORY_GB` (or `--max-memory-gb`), "
+               "must be a finite number of GB > 0:\n")
+    out.append("| value | message |")
+    out.append("|---|---|")
+    for v in mod.MEMORY_LIMIT_VALUES:
+        out.append(f"| {_code(v)} | {_code('formlearn: ' + str(mod.run_memory_limit_value(v)))} |")
+    out.append(_limits())
     out.append(FAULTS)
     out.append("\n## Warnings (`ScenarioWarning`; the scenario is accepted)\n")
     out.append("| id | input | TOML edit | message |")
@@ -124,6 +145,50 @@ def render() -> str:
     return "\n".join(out) + "\n"
 
 
+def _limits() -> str:
+    """The table of limits, read from the constants that enforce them."""
+    from formlearn_sym.check.comms import MAX_CHECK_MODES, MAX_CYCLE_PERIODS, MAX_MAP_LAGS
+    from formlearn_sym.check.lower_layer import MAX_SEA_SAMPLES
+    from formlearn_sym.solver.event_estimate import MAX_EVENTS_PER_PHASE, MAX_INTEGRATOR_BUILD_S
+    from formlearn_sym.solver.resources import DEFAULT_MAX_MEMORY_GB
+    from formlearn_sym.scenario.comms_model import MIN_PERIOD_S, MIN_TICK_S
+    from formlearn_sym.scenario.rules import MAX_CURRENT_SAMPLES, MAX_NEURONS
+    from formlearn_sym.scenario.sea import MAX_COMPONENTS, MAX_NAVIGATION_RATE_HZ
+
+    rows = [
+        ("memory of one phase", f"{DEFAULT_MAX_MEMORY_GB:g} GB", "`$FORMLEARN_MAX_MEMORY_GB`, "
+         "`--max-memory-gb`", "at run time, with the estimate and the field of its largest part"),
+        ("events of one phase", f"{MAX_EVENTS_PER_PHASE:,}", "`max_events` of "
+         "`formlearn_sym.solver.event_estimate.check_events`", "at run time; each event restarts the integrator "
+         "(1.5-3 ms on `scaled`) or costs a few hundred bytes of schedule"),
+        ("CPU building segment integrators", f"{MAX_INTEGRATOR_BUILD_S:g} s", "",
+         "at run time; random `comms.jitter` without `comms.tick` builds one per segment "
+         "(1.25 s and 95 MB each in learning mode on `scaled`)"),
+        ("neurons, all agents", f"{MAX_NEURONS:,}", "", "at load (`rbf.nodes`)"),
+        ("wave or current sinusoids", f"{MAX_COMPONENTS:,}", "",
+         "at load (`waves.n_components`, `waves.amplitude`, `current.sin_amplitude`): 0.1 µs "
+         "each in every right-hand side"),
+        ("current samples", f"{MAX_CURRENT_SAMPLES:,}", "", "at load (`current.gm_sample_s` over "
+         "twice the longer phase): the spline is fitted when the network is built"),
+        ("navigation rate", f"{MAX_NAVIGATION_RATE_HZ:g} Hz", "", "at load (`navigation.rate_hz`)"),
+        ("broadcast period, TDMA slot, topology cycle, mean outage time",
+         f"{MIN_PERIOD_S:g} s (or 0: off)", "", "at load"),
+        ("delivery tick", f"{MIN_TICK_S:g} s (or 0: exact)", "", "at load (`comms.tick`)"),
+        ("delay of the check's error map", f"{MAX_MAP_LAGS} broadcast periods", "",
+         "`formlearn check` (exit 2): a dense eigenproblem of 6N(L + 1) states"),
+        ("periods in a topology cycle (check)", f"{MAX_CYCLE_PERIODS:,}", "",
+         "`formlearn check` (exit 2)"),
+        ("modes of the joint-connectivity check", f"{MAX_CHECK_MODES:,}", "",
+         "`formlearn check` covers the first part of the horizon with that many and says so"),
+        ("samples of the thrust check at sea", f"{MAX_SEA_SAMPLES:,}", "",
+         "`formlearn check` samples the first part of the learning phase (16 per period of the "
+         "fastest sea component) and gives its span"),
+    ]
+    out = ["\n## Limits\n", "| limit | value | override | where and why |", "|---|---|---|---|"]
+    out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    return "\n".join(out)
+
+
 FAULTS = """
 ## Exit codes and signals (every subcommand)
 
@@ -131,7 +196,7 @@ FAULTS = """
 |---|---|---|
 | 0 | success | the complete outputs |
 | 1 | a checked condition fails (`formlearn check`) | — |
-| 2 | bad input or an unusable environment: a scenario, weights, results or sweep spec that breaks a rule; an output folder that is a file, read-only, full or in use by another run; a run whose memory estimate exceeds the limit | nothing changed in the output folder |
+| 2 | bad input or an unusable environment: a scenario, weights, results or sweep spec that breaks a rule; an output folder that is a file, read-only, full or in use by another run; a run whose memory or event estimate exceeds its limit; a malformed `$FORMLEARN_MAX_MEMORY_GB` | nothing changed in the output folder (a file error after results exist keeps them, marked `"failed"`, and says so) |
 | 3 | the simulation diverged or the integrator failed | the partial results; `summary.json` has the diagnosis (time, agent, state) |
 | 4 | an internal error (a bug in formlearn_sym): one line and the path of a log file with the traceback | whatever the run had committed |
 | 130 / 143 / 129 | SIGINT / SIGTERM / SIGHUP (128 + signal) ended a run or a sweep | the samples up to the last complete chunk, `"status": "interrupted"`, `diagnosis.signal`; a sweep point cut short is recorded `interrupted` and redone on resume |
@@ -141,6 +206,8 @@ FAULTS = """
 | fault | answer |
 |---|---|
 | re-run into a folder that holds a complete run, which then diverges or is interrupted | the partial run replaces it; the complete one is kept in `previous/` |
+| any number of failed re-runs after it (diverged, an internal error, a signal) | `previous/` keeps the last complete run through all of them; the next complete run replaces both |
+| a refusal (exit 2) or an out-of-memory error before anything is computed | the folder as it was: limits are checked before staging, the staging folder is removed |
 | a run killed with `kill -9` (or power loss) | the folder is the previous run, untouched; the next run removes the dead run's staging folder and finishes a half-done commit |
 | a second `formlearn run` or `codegen` into a folder in use | exit 2, `<folder> is in use by pid N (formlearn run)` |
 | a re-run with `--no-figures` | the old figures are removed with the old run |
@@ -149,15 +216,25 @@ FAULTS = """
 | a scenario name or path containing `*/`, line breaks or non-ASCII, written into the C header | reduced to printable ASCII, comment delimiters broken up |
 | a full disk while writing a run or a generation | exit 2, the folder as it was |
 | a truncated, empty, garbage or swapped library in the compile cache | rebuilt after a one-line warning (each library has a SHA-256 beside it) |
+| a compile-cache index entry, its checksum valid, naming another cached library | the library's functions are compared with the expected ones (signature and values at a seeded point) before it is used; otherwise rebuilt after a one-line warning |
+| `formlearn cache clear` while a run compiles or loads its libraries | a library removed before it was loaded is built again (warning); removed twice, a clear error naming the cache clear, never a silent fallback |
+| `cache clear` with `export/` or `index/` a symbolic link out of the cache | the link is not entered (folders are opened without following links); only regular files the cache wrote are removed: a library whose checksum file names it, its checksum, an index entry, a temporary file; nothing is ever written through such a link |
+| a knowledge file of an unknown format (`format = 99`), or of format 2 without a valid `plant_hash` | exit 2 naming the format and the plant hash |
+| a signal while CasADi's Python wrappers run (they clear exceptions raised inside them) | the signal is delivered again a moment later and ends the command as any other |
 | a read-only compile cache | a temporary cache, with a one-line warning |
 | weights learned on other plants (hydrodynamics, Δ or lattice) | exit 2 naming both plant hashes; `--accept-foreign-weights` uses them with a warning |
 | a weights file that decompresses to gigabytes | refused from the member's declared size, before reading |
 | a scenario that is `/dev/zero`, a FIFO, a folder or over 1 MiB | exit 2 at once (a FIFO is never opened) |
 | `output_dt = 1e-6`, `--duration 1e9`, a lattice of 10^5 neurons per agent | exit 2 before allocating, with the estimate (`--max-memory-gb` raises the 8 GB limit) |
+| a run with more events than the limit (`navigation.rate_hz`, `comms.periods`, `comms.tdma.slot`, outages, switches) | exit 2 before anything is written, naming the field and the count (see the limits above) |
+| `formlearn check` of a schedule with millions of outages or switches | the joint connectivity of the first 20,000 modes, with a caveat saying so, in seconds |
+| `waves.Hs = 1e308`, `comms.periods = 1e308` | exit 2 naming `waves.Hs`; `check` reports a spectral radius of inf (exit 1) |
 | a sweep spec with more points than the limit (`linspace` n = 1e8) | exit 2 with the count before any point is built (`--max-points`) |
 
 Each row has a regression test (`tests/test_faults.py`, `tests/test_compile_cache.py`,
-`tests/test_solver_layer.py`, `tests/test_sweep.py`, `tests/test_validation.py`).
+`tests/test_solver_layer.py`, `tests/test_sweep.py`, `tests/test_validation.py`,
+`tests/test_rerun_history.py`, `tests/test_cache_hostile.py`, `tests/test_knowledge_format.py`,
+`tests/test_event_limits.py`).
 """
 
 

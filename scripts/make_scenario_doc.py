@@ -1,7 +1,8 @@
 """Write docs/scenario.md: every scenario field with its type, unit, default and rule.
 
-The table is rendered from the field declarations of ``formlearn_sym/scenario/model.py``
-(and the cross-field rules of ``formlearn_sym/scenario/rules.py``), so it cannot drift
+The table is rendered from the field declarations of ``formlearn_sym/scenario/`` (the
+tables in ``sections.py``, ``sea.py`` and ``comms_model.py``, the top level in ``model.py``)
+and the cross-field rules of ``formlearn_sym/scenario/rules.py``, so it cannot drift
 from the code: ``tests/test_scenario_schema.py::test_scenario_doc_is_current`` compares
 this output with the file. Usage: ``python scripts/make_scenario_doc.py [--check]``.
 """
@@ -16,9 +17,10 @@ OUT = ROOT / "docs" / "scenario.md"
 sys.path.insert(0, str(ROOT))  # this checkout's formlearn_sym, not another installed one
 
 from formlearn_sym.scenario import model, rules  # noqa: E402
-from formlearn_sym.scenario.load import TOML_ONLY_KEYS, _root_order  # noqa: E402
+from formlearn_sym.scenario.load import TOML_ONLY_KEYS  # noqa: E402
+from formlearn_sym.scenario.model import _root_order  # noqa: E402
 from formlearn_sym.scenario.schema import field_rows, specs  # noqa: E402
-from formlearn_sym.tomlio import MAX_TOML_BYTES  # noqa: E402
+from formlearn_sym.scenario.tomlio import MAX_TOML_BYTES  # noqa: E402
 
 HEADER = f"""# Scenario fields
 
@@ -26,15 +28,15 @@ HEADER = f"""# Scenario fields
 
 A scenario is a TOML file (`formlearn run --scenario FILE`) or one of the presets
 (`--preset scaled`, `paper`, `scaled_original`, `scaled_reuse`; see [presets.md](presets.md)). Every field
-below is declared once in `formlearn_sym/scenario/model.py`; the loader, the writer
-(`scenario_to_dict`, `scenario.json` of a run) and this table are derived from that
-declaration. An unknown key is refused with a "did you mean" suggestion; a broken rule
+below is declared once in `formlearn_sym/scenario/` (the tables in `sections.py`, `sea.py` and
+`comms_model.py`, the top level in `model.py`); the loader, the writer (`scenario_to_dict`,
+`scenario.json` of a run) and this table are derived from that declaration. An unknown key is refused with a "did you mean" suggestion; a broken rule
 is refused with the TOML path and the rule ([errors.md](errors.md) lists every message).
 
 Numbers are finite real numbers (integers or floats; booleans and complex numbers are
 refused); an integer field refuses floats (`8.9` and `8.0` alike) instead of truncating.
 A scenario file must be a regular UTF-8 file of at most {MAX_TOML_BYTES // 2**20} MiB
-(`formlearn_sym.tomlio.MAX_TOML_BYTES`).
+(`formlearn_sym.scenario.tomlio.MAX_TOML_BYTES`).
 
 Columns: **type** (a vector "3 floats" is an array `[a, b, c]`), **unit** (SI; empty when
 dimensionless), **default** (what an absent key means; "required" must be given),

@@ -1,10 +1,11 @@
-"""Issue 16 study: how much of the scheme survives acoustic links, and how many bits per second it needs.
+"""Study: how much of the scheme survives acoustic links, and how many bits per second it needs.
 
 Regenerates the tables and figure of ``docs/comms.md`` ("The study")::
 
-    python studies/comms.py              # 19 learning runs of 300 s (~22 min CPU), then plot
-    python studies/comms.py --resume     # only the runs missing from docs/figures/comms_study.json
-    python studies/comms.py --plot-only  # plot docs/figures/comms_study.json again
+    python studies/comms.py                       # 19 learning runs of 300 s, into runs/studies/comms/
+    python studies/comms.py --out docs/figures    # the committed figure and data
+    python studies/comms.py --resume --out DIR    # only the runs missing from DIR/comms_study.json
+    python studies/comms.py --plot-only --out DIR # plot DIR/comms_study.json again
 
 A cheap version: learning runs of 300 s (not the preset's 1000 s), oracle-free (the full
 learning network (3)(4)(16)(17)), the ``scaled`` preset with a ``[comms]`` section, every run
@@ -20,7 +21,8 @@ Axes: the broadcast period (zero-order and propagating hold, no delay), the dela
 independent loss rate (period 1 s with the propagating hold, 0.5 s with the zero-order hold). The
 check's spectral radius (``formlearn check``'s sampled-observer map, hybrid and, for
 contrast, fully discrete) is drawn over the same period axis. Records go to
-``docs/figures/comms_study.json``, the figure to ``docs/figures/comms_study.png``.
+``OUT/comms_study.json``, the figure to ``OUT/comms_study.png`` (``--out``, default
+``runs/studies/comms``). Every run takes the default path (``solver.method = "auto"``).
 """
 
 from __future__ import annotations
@@ -38,12 +40,11 @@ sys.path.insert(0, str(ROOT))  # this checkout's formlearn_sym
 
 from formlearn_sym.check.comms import check_comms  # noqa: E402
 from formlearn_sym.comms.quantize import FORMATS, message_bytes  # noqa: E402
-from formlearn_sym.network import build_network  # noqa: E402
+from formlearn_sym.network.assembly import build_network  # noqa: E402
 from formlearn_sym.scenario import load_preset  # noqa: E402
-from formlearn_sym.simulate import simulate  # noqa: E402
+from formlearn_sym.solver.engine import simulate  # noqa: E402
 
-JSON_PATH = ROOT / "docs" / "figures" / "comms_study.json"
-PNG_PATH = ROOT / "docs" / "figures" / "comms_study.png"
+DEFAULT_OUT = ROOT / "runs" / "studies" / "comms"
 DURATION = 300.0
 #: tracking RMS within this factor of the continuous run counts as acceptable
 ACCEPTABLE = 1.25
@@ -75,7 +76,8 @@ def run_one(label: str, axis: str, value: float, upd: dict) -> dict:
     c = time.process_time()
     r = simulate(net, DURATION)
     rec = {"label": label, "axis": axis, "value": value, "status": r.status,
-           "cpu_s": time.process_time() - c, "comms": r.stats.get("comms")}
+           "cpu_s": time.process_time() - c, "method": r.stats["method"],
+           "comms": r.stats.get("comms")}
     if r.ok:
         m = r.last_periods(1)
         e = r.tracking_error()[m][..., 0:2]
@@ -122,7 +124,7 @@ def bitrate_rows(records: list[dict]) -> list[dict]:
     return rows
 
 
-def plot(data: dict) -> None:
+def plot(data: dict, png_path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -213,8 +215,8 @@ def plot(data: dict) -> None:
     a.legend(fontsize=7)
     fig.suptitle(f"scaled preset, learning runs of {DURATION:g} s from converged estimates")
     fig.tight_layout()
-    fig.savefig(PNG_PATH, dpi=110)
-    print(f"wrote {PNG_PATH}")
+    fig.savefig(png_path, dpi=110)
+    print(f"wrote {png_path}")
 
 
 def table(data: dict) -> str:
@@ -240,25 +242,29 @@ def table(data: dict) -> str:
 
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                   help="folder of comms_study.json and comms_study.png (default runs/studies/comms)")
     p.add_argument("--plot-only", action="store_true")
     p.add_argument("--resume", action="store_true")
     a = p.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    json_path = a.out / "comms_study.json"
     if not a.plot_only:
         done, old = {}, {}
-        if a.resume and JSON_PATH.is_file():
-            old = json.loads(JSON_PATH.read_text(encoding="utf-8"))
+        if a.resume and json_path.is_file():
+            old = json.loads(json_path.read_text(encoding="utf-8"))
             done = {r["label"]: r for r in old["runs"]}
         data = {"duration_s": DURATION, "runs": [], "radii": old.get("radii")}
         for r in RUNS:  # saved after every run: an interrupted study resumes where it stopped
             data["runs"].append(done[r[0]] if r[0] in done else run_one(*r))
             if data["radii"] is not None:
                 data["bitrates"] = bitrate_rows(data["runs"])
-                JSON_PATH.write_text(json.dumps(data, indent=1), encoding="utf-8")
+                json_path.write_text(json.dumps(data, indent=1), encoding="utf-8")
         data["radii"] = data["radii"] or radii()
         data["bitrates"] = bitrate_rows(data["runs"])
-        JSON_PATH.write_text(json.dumps(data, indent=1), encoding="utf-8")
-    data = json.loads(JSON_PATH.read_text(encoding="utf-8"))
-    plot(data)
+        json_path.write_text(json.dumps(data, indent=1), encoding="utf-8")
+    data = json.loads(json_path.read_text(encoding="utf-8"))
+    plot(data, a.out / "comms_study.png")
     print(table(data))
     return 0
 

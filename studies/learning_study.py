@@ -1,4 +1,4 @@
-"""Issue 7 study: what limits deterministic learning on `scaled`, and which parameters fix it.
+"""Study: what limits deterministic learning on `scaled`, and which parameters fix it.
 
 Regenerates the numbers and figures of ``docs/learning_study.md``::
 
@@ -7,8 +7,9 @@ Regenerates the numbers and figures of ``docs/learning_study.md``::
     python studies/learning_study.py --full                # also run the two full pipelines (~3 min)
     python studies/learning_study.py --default-run runs/scaled --proposal-run runs/proposal
 
-Sections (each prints a table; figures go to ``docs/figures/learning_*.png``, numbers to
-``docs/figures/learning_study.json``):
+Sections (each prints a table; figures go to ``OUT/learning_*.png``, numbers to
+``OUT/learning_study.json``, ``--out`` default ``runs/studies/learning_study``;
+``--out docs/figures`` regenerates the committed figures):
 
 A. Is Z = nu enough?  F_i is evaluated at random eta for the same nu.
 B. Partial persistent excitation along the orbit: spectrum of R = (1/T) int_0^T S Sᵀ dt on the
@@ -32,11 +33,12 @@ from pathlib import Path
 
 import numpy as np
 
-from formlearn_sym.metrics import rbf_basis_numpy
-from formlearn_sym.network import kernel_functions
+from formlearn_sym.results.metrics import rbf_basis_numpy
+from formlearn_sym.lower.plant import unknown_dynamics_function
 from formlearn_sym.scenario import Lattice, Scenario, load_preset
 
 ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = ROOT / "runs" / "studies" / "learning_study"
 #: the proposal (exact values; width = 1.0 lattice spacing per axis)
 PROPOSAL = {"rbf.widths": [6.0 / 7.0, 6.0 / 7.0, 0.2 / 7.0], "gains.Gamma": 30.0,
             "gains.sigma": 1e-5}
@@ -65,10 +67,10 @@ def orbit_nu(sc: Scenario, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def true_F(sc: Scenario, nu: np.ndarray, eta: np.ndarray | None = None) -> np.ndarray:
     """F_i(eta, nu) of every agent at the points nu (m, 3) -> (N, m, 3)."""
-    kern = kernel_functions(sc)
     m = nu.shape[0]
     eta = np.zeros((m, 3)) if eta is None else eta
-    return np.stack([np.asarray(kern[f"F_{a.id}"].map(m)(eta.T, nu.T)).T for a in sc.agents])
+    return np.stack([np.asarray(unknown_dynamics_function(a).map(m)(eta.T, nu.T)).T
+                     for a in sc.agents])
 
 
 def lattice_with_ratio(base: Lattice, nodes, ratio: float) -> Lattice:
@@ -343,7 +345,7 @@ def _plot_convergence(curves, path: Path) -> None:
 
 # ----------------------------------------------------------------------------- E
 def run_full(sc: Scenario, out_dir: Path) -> None:
-    from formlearn_sym.pipeline import run_pipeline
+    from formlearn_sym.run.pipeline import run_pipeline
 
     run_pipeline(sc, out_dir, progress=False, figures=True, log=lambda *a: print(*a, flush=True))
 
@@ -493,7 +495,8 @@ def section_e(default_dir: Path, proposal_dir: Path, full: bool, figdir: Path) -
 # ----------------------------------------------------------------------------- main
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--figdir", type=Path, default=ROOT / "docs" / "figures")
+    ap.add_argument("--out", "--figdir", dest="figdir", type=Path, default=DEFAULT_OUT,
+                    help="folder of the figures and learning_study.json (default runs/studies/learning_study)")
     ap.add_argument("--quick", action="store_true", help="skip the surrogate sweeps (section D)")
     ap.add_argument("--full", action="store_true", help="run the default and proposal pipelines")
     ap.add_argument("--default-run", type=Path, default=ROOT / "runs" / "scaled")

@@ -1,16 +1,17 @@
-"""Issue 18 study: what it takes for the experience controller (27) to track within 1.25x of (16).
+"""Study: what it takes for the experience controller (27) to track within 1.25x of (16).
 
 Regenerates the table and figure of ``docs/learning_study.md`` section G::
 
-    python studies/learning_target.py             # run the grid (31 lowrank + 3 BDF runs, ~6 min), then plot
-    python studies/learning_target.py --plot-only # plot docs/figures/learning_target.json again
+    python studies/learning_target.py                       # the grid, into runs/studies/learning_target/
+    python studies/learning_target.py --out docs/figures    # the committed figure and data
+    python studies/learning_target.py --plot-only --out DIR # plot DIR/learning_target.json again
 
 Each grid point is one ``formlearn run --no-figures --method lowrank`` of the ``scaled``
 preset with ``[gains]`` Gamma/sigma and ``[phases]`` learning_s/window_periods overridden,
 run one at a time (a point costs 5-15 s). The figure of merit is the summary's
 ``experience.ratio_to_learning``: (27)/(16) tracking RMS over the last two periods, per agent.
-Records go to ``docs/figures/learning_target.json``, the figure to
-``docs/figures/learning_target.png``.
+Records go to ``OUT/learning_target.json``, the figure to ``OUT/learning_target.png``
+(``--out``, default ``runs/studies/learning_target``).
 """
 
 from __future__ import annotations
@@ -24,8 +25,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-JSON_PATH = ROOT / "docs" / "figures" / "learning_target.json"
-PNG_PATH = ROOT / "docs" / "figures" / "learning_target.png"
+DEFAULT_OUT = ROOT / "runs" / "studies" / "learning_target"
 TARGET = 1.25
 
 #: (Gamma, sigma, learning_s, window_periods); everything else is the `scaled` preset
@@ -69,7 +69,7 @@ def run_point(point: tuple[float, float, float, float], work: Path, method: str)
     scn.write_text(scenario_text(*point))
     out = work / tag
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", "run", "--scenario", str(scn),
+    proc = subprocess.run([sys.executable, "-m", "formlearn_sym.cli.main", "run", "--scenario", str(scn),
                            "--method", method, "--no-figures", "--out", str(out)],
                           capture_output=True, text=True, cwd=ROOT)
     rec = {"Gamma": gamma, "sigma": sigma, "learning_s": learning_s, "window_periods": window,
@@ -131,12 +131,16 @@ def plot(records: list[dict], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                    help="folder of learning_target.json and .png (default runs/studies/learning_target)")
     ap.add_argument("--plot-only", action="store_true", help="plot the stored JSON again")
     ap.add_argument("--method", default="lowrank",
                     help="integrator for GRID (default lowrank; CONFIRM always uses bdf)")
     args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    json_path, png_path = args.out / "learning_target.json", args.out / "learning_target.png"
     if args.plot_only:
-        records = json.loads(JSON_PATH.read_text())
+        records = json.loads(json_path.read_text())
     else:
         records = []
         with tempfile.TemporaryDirectory(prefix="learning_target_") as tmp:
@@ -146,9 +150,9 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps({k: rec.get(k) for k in ("Gamma", "sigma", "learning_s",
                                                           "window_periods", "ratio")}),
                       flush=True)
-        JSON_PATH.write_text(json.dumps(records, indent=1))
-    plot(records, PNG_PATH)
-    print(f"wrote {PNG_PATH.relative_to(ROOT)}")
+        json_path.write_text(json.dumps(records, indent=1))
+    plot(records, png_path)
+    print(f"wrote {png_path}")
     return 0
 
 

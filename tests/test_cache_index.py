@@ -1,4 +1,4 @@
-"""The compile cache's index (formlearn_sym.compile: fast keys without generating C) and the
+"""The compile cache's index (formlearn_sym.solver.compile: fast keys without generating C) and the
 cached operation counts of compute_cost.
 
 A warm run finds its libraries by the fast key (serialized Functions + package source +
@@ -13,8 +13,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from formlearn_sym import compile as flc
-from formlearn_sym.compile import (compile_functions, compiler_available, fast_key, index_get,
+from formlearn_sym.solver import compile as flc
+from formlearn_sym.solver.compile import (compile_functions, compiler_available, fast_key, index_get,
                                    index_put)
 
 needs_cc = pytest.mark.skipif(not compiler_available(), reason="no C compiler")
@@ -136,7 +136,7 @@ def test_index_round_trip_and_checksum(cache, text):
 
 
 def test_fast_key_is_the_same_in_a_fresh_process():
-    code = ("import casadi as ca; from formlearn_sym.compile import fast_key;"
+    code = ("import casadi as ca; from formlearn_sym.solver.compile import fast_key;"
             "x = ca.SX.sym('x'); f = ca.Function('sq', [x], [2.0 * x * x], ['x'], ['y']);"
             "print(fast_key([f], 'lib', 'sq'))")
     out = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -153,11 +153,11 @@ def scaled():
 
 @pytest.mark.parametrize("change", ["W_bar_ulp", "scenario", "package"])
 def test_compute_cost_cached_exactly_and_keyed_completely(cache, scaled, monkeypatch, change):
-    from formlearn_sym import metrics
+    from formlearn_sym.export import cost as metrics
 
     rng = np.random.default_rng(3)
     W = rng.normal(size=(scaled.n_agents, scaled.lattice.size, 3))
-    W[:, ::2] = 0.0  # zero entries fold away in the experience step: counts depend on W̄
+    W[:, ::2] = 0.0
     fresh = metrics.compute_cost(scaled, W, cache=False)
     first = metrics.compute_cost(scaled, W)  # computes and stores
     assert first == fresh
@@ -173,15 +173,15 @@ def test_compute_cost_cached_exactly_and_keyed_completely(cache, scaled, monkeyp
     assert not calls
     sc, W2 = scaled, W.copy()
     if change == "W_bar_ulp":
-        W2[0, 0, 0] = np.nextafter(0.0, 1.0)  # a zero that no longer folds away
+        W2[0, 0, 0] = np.nextafter(0.0, 1.0)  # one bit of W̄: a new key
     elif change == "scenario":
         sc = scaled.with_updates({"gains.sigma": scaled.gains.sigma * 2})
     else:
         monkeypatch.setattr(flc, "_package_digest", "1" * 64)
     again = metrics.compute_cost(sc, W2)
     assert calls == [1]
-    if change == "W_bar_ulp":  # one more nonzero weight: more experience-step operations
-        assert again["experience_step"]["flops"][0] > fresh["experience_step"]["flops"][0]
+    if change == "W_bar_ulp":  # the kernels' C multiplies by every weight, zero or not
+        assert again["experience_step"]["flops"] == fresh["experience_step"]["flops"]
 
 
 @pytest.mark.slow  # one cold gcc build of the oracle network's right-hand side: ~60 s loaded
@@ -189,9 +189,9 @@ def test_compute_cost_cached_exactly_and_keyed_completely(cache, scaled, monkeyp
 def test_network_rhs_found_without_deriving_the_newton_matrix(cache, scaled, monkeypatch):
     """compile_network_rhs's own key: a warm call generates no C and builds no Jacobian;
     another graph of the same scenario (alpha_dot by AD) is another key."""
-    from formlearn_sym.compile import compile_network_rhs
-    from formlearn_sym.network import build_network
-    from formlearn_sym.newton import NewtonJacobian
+    from formlearn_sym.solver.compiled_rhs import compile_network_rhs
+    from formlearn_sym.network.assembly import build_network
+    from formlearn_sym.solver.newton import NewtonJacobian
 
     sc = scaled.with_updates({"rbf.nodes": [2, 2, 2]})  # a small library: gcc in seconds
     net = build_network(sc, "oracle")
@@ -203,6 +203,7 @@ def test_network_rhs_found_without_deriving_the_newton_matrix(cache, scaled, mon
     f1, warm = compile_network_rhs(build_network(sc, "oracle"))
     assert warm.cached and warm.library == cold.library
     x = net.initial_state() + 0.01 * np.random.default_rng(0).normal(size=net.layout.size)
-    np.testing.assert_array_equal(np.asarray(f1(x, [])), np.asarray(f0(x, [])))  # one library
+    p = net.params()
+    np.testing.assert_array_equal(np.asarray(f1(x, p)), np.asarray(f0(x, p)))  # one library
     with pytest.raises(pytest.fail.Exception, match="Newton matrix was derived"):  # a miss
         compile_network_rhs(build_network(sc, "oracle", alpha_dot="ad"))

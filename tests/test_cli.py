@@ -4,12 +4,15 @@ import json
 import os
 import subprocess
 import sys
+from html import escape
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from formlearn_sym.cli import main
+from timing import HANG_S
+
+from formlearn_sym.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -19,10 +22,21 @@ def test_run_end_to_end(tmp_path, capsys):
     rc = main(["run", "--duration", "130", "--experience-duration", "70", "--out", str(out),
                "--no-progress"])
     assert rc == 0
-    for name in ("summary.json", "results.npz", "weights.npz", "scenario.json"):
+    for name in ("summary.json", "results.npz", "weights.npz", "scenario.json", "check.json",
+                 "report.html"):
         assert (out / name).is_file(), name
     figs = sorted(p.name for p in (out / "figures").glob("*.png"))
     assert len(figs) == 7, figs
+    # every report has the check of the scenario, each condition with its rule
+    check = json.loads((out / "check.json").read_text())
+    assert check["ok"] and len(check["verdicts"]) == 6
+    html = (out / "report.html").read_text()
+    assert 'id="verdicts"' in html
+    assert all(escape(v["rule"], quote=False) in html for v in check["verdicts"])
+    # the count printed is the files written (6 + the figures), and no lock file is left
+    text = capsys.readouterr().out
+    assert "tracking RMS" in text and f"wrote {6 + len(figs)} files" in text
+    assert not (out / ".formlearn.lock").exists()
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "ok"
     L, E, Z = s["learning"], s["experience"], s["experience_zero"]
@@ -37,7 +51,7 @@ def test_run_end_to_end(tmp_path, capsys):
     with np.load(out / "results.npz") as z:
         assert z["learning/eta"].shape[1:] == (5, 3)
         assert z["experience/time"][-1] == pytest.approx(70.0)
-    assert "tracking RMS" in capsys.readouterr().out
+
 
 
 def test_run_rejects_short_duration(tmp_path, capsys):
@@ -60,9 +74,11 @@ def test_presets_command(capsys):
 def test_examples_run(tmp_path, script, args):
     env = dict(os.environ, FORMLEARN_QUICK="1", MPLBACKEND="Agg")
     cmd = [sys.executable, str(ROOT / "examples" / script), *[a.format(tmp=tmp_path) for a in args]]
-    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=HANG_S)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip()
+    # the output stands on its own: no pointer into the source it was printed from
+    assert "see the comment" not in proc.stdout
 
 
 # ----------------------------------------------------------------------------- what a newcomer sees
@@ -110,7 +126,7 @@ def test_cache_info_and_clear_use_the_cache_folder(tmp_path, monkeypatch, capsys
 @pytest.mark.slow  # three phases of a full run (~40 s); CI runs -m slow
 def test_progress_labels_the_baseline(tmp_path, monkeypatch):
     """The W_bar = 0 phase's bar says so (it was labelled like the experience phase)."""
-    import formlearn_sym.simulate as sim
+    import formlearn_sym.solver.engine as sim
 
     labels = []
     real = sim._integrate
@@ -120,7 +136,7 @@ def test_progress_labels_the_baseline(tmp_path, monkeypatch):
         return real(run, stop, False)
 
     monkeypatch.setattr(sim, "_integrate", spy)
-    from formlearn_sym.pipeline import run_pipeline
+    from formlearn_sym.run.pipeline import run_pipeline
     from formlearn_sym.scenario import load_preset
 
     run_pipeline(load_preset("scaled"), tmp_path / "r", duration=130, experience_duration=2,

@@ -470,3 +470,25 @@ def test_stepped_hold_matches_direct_exponential(seed):
     buf.offer(2, 1, 4.0, m)
     sh.value(2, 1, 5.0)
     assert sh.exponentials == 3
+
+
+def test_stepped_hold_follows_a_packet_that_replaces_the_boot_message_at_the_same_stamp():
+    # a packet sent at t = 0 carries the boot message's stamp 0 but other content (formed
+    # from quantised neighbours): once delivered, the stepped hold propagates the packet,
+    # not the boot message it held before (the two differ by 0.05 here, far above rounding)
+    from formlearn_sym.comms.schedule import ReceiverBuffers, SteppedHold
+
+    rng = np.random.default_rng(3)
+    boot = rng.normal(size=48)
+    boot[6:42] *= 0.3 / 6
+    packet = boot.copy()
+    packet[42:48] += 0.05
+    buf = ReceiverBuffers({1: boot})
+    sh = SteppedHold(buf, 0.01)
+    for k in range(60):
+        t = k * 0.01
+        if k == 25:
+            assert buf.offer(2, 1, 0.0, packet)
+        direct = buf.value(2, 1, t, "propagate")
+        np.testing.assert_allclose(sh.value(2, 1, t), direct, rtol=0,
+                                   atol=1e-12 * np.abs(direct).max())

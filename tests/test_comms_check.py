@@ -6,8 +6,8 @@ import pytest
 
 from formlearn_sym.check.comms import check_comms
 from formlearn_sym.check.run import run_check
-from formlearn_sym.network import build_network
-from formlearn_sym.simulate import simulate
+from formlearn_sym.network.assembly import build_network
+from formlearn_sym.solver.engine import simulate
 
 RING = [[0, 1], [1, 2], [2, 3], [3, 4], [4, 5], [5, 1]]
 
@@ -112,7 +112,8 @@ def test_sampled_leader_zoh_lag_matches_hybrid_run(scaled, delay, hand):
     assert e.max() == pytest.approx(hand, rel=0.01)
 
 
-@pytest.mark.parametrize("hold", ["propagate", "zoh"])
+# the propagating hold's simulation is ~7 s: slow (CI runs -m slow); zoh in the default run
+@pytest.mark.parametrize("hold", [pytest.param("propagate", marks=pytest.mark.slow), "zoh"])
 def test_sampled_leader_keeps_the_spectral_radius_and_the_decay(scaled, hold):
     # the leader's message is exact: its sampling (0.7 s, not a multiple of the agents' 1 s)
     # adds no error state, so ρ is that of a continuous leader, and the simulated decay

@@ -1,4 +1,5 @@
-"""The [comms] scenario section and the hybrid simulation (issue 16).
+"""The [comms] scenario section and the sampled-link simulation (issue 16): the engine with held
+messages.
 
 Runs use the oracle network (no weight states) on CasADi's virtual machine and a few
 seconds of simulated time, starting from converged estimates (χ̂_i = χ0(0), Â_i = A0: the
@@ -11,10 +12,10 @@ import numpy as np
 import pytest
 
 from formlearn_sym.errors import ScenarioError
-from formlearn_sym.hybrid import HybridNewtonJacobian, build_hybrid_network, simulate_hybrid
-from formlearn_sym.network import build_network
-from formlearn_sym.scenario.load import scenario_to_dict
-from formlearn_sym.simulate import simulate
+from formlearn_sym.network.assembly import build_network
+from formlearn_sym.solver.newton import NewtonJacobian
+from formlearn_sym.scenario import scenario_to_dict
+from formlearn_sym.solver.engine import simulate
 
 HASHES = {"scaled": "e1cf6bc283963564", "paper": "6b5abbca389f68e1",
           "scaled_original": "07f4073134e15da2"}
@@ -72,19 +73,25 @@ def test_comms_section_round_trips(scaled):
     ({"comms.periods": 1.0, "comms.topology": [{"start": 1.0, "edges": [[0, 1]]}]},
      "comms.topology", "begin at 0"),
     ({"comms.periods": 1.0, "comms.outages": {"mean_up": 10.0}}, "comms.outages.mean_down", "> 0"),
-    ({"comms.periods": 1.0, "solver.method": "lowrank"}, "solver.method", "lowrank"),
     ({"comms.peroids": 1.0}, "comms.peroids", "unknown key"),
-    # the hybrid run does not carry the sea's time input, held noise or actuator states yet
-    ({"comms.periods": 1.0, "current.velocity": [0.1, 0.0]}, "comms", "[current]"),
-    ({"comms.periods": 1.0, "navigation.sigma_eta": [0.01, 0.01, 0.0]}, "comms", "[navigation]"),
-    ({"comms.periods": 1.0, "actuators.tau_max": [50.0, 50.0, 50.0],
-      "actuators.anti_windup": True}, "comms", "actuators.anti_windup"),
 ])
 def test_bad_comms_names_the_field(scaled, upd, path, words):
     with pytest.raises(ScenarioError) as exc:
         scaled.with_updates(upd)
     assert exc.value.path == path
     assert words in str(exc.value)
+
+
+@pytest.mark.parametrize("upd", [
+    {"solver.method": "lowrank"},
+    {"current.velocity": [0.1, 0.0]},
+    {"navigation.sigma_eta": [0.01, 0.01, 0.0]},
+    {"actuators.tau_max": [50.0, 50.0, 50.0], "actuators.anti_windup": True},
+])
+def test_a_link_composes_with_every_option(scaled, upd):
+    # one engine: a non-ideal [comms] takes the sea's options and the low-rank integrator
+    sc = scaled.with_updates({"comms.periods": 1.0, **upd})
+    assert not sc.comms.periods == 0
 
 
 # ----------------------------------------------------------------------------- hybrid runs
@@ -109,13 +116,19 @@ def test_ideal_comms_takes_todays_path_bit_for_bit(scaled):
         np.testing.assert_array_equal(getattr(ra, k), getattr(rb, k))
 
 
-def test_hybrid_machinery_without_sampling_matches_continuous(oracle):
-    # the hybrid graph with every link continuous is the same ODE: one CVODES call over the
-    # whole run vs the chunked run agree to the solver tolerance (rtol 1e-6; 1e-4 relative
-    # on the poses leaves a margin for the different step sequences)
+def test_link_machinery_without_sampling_matches_continuous(scaled, oracle):
+    # a topology schedule of two modes that both are [graph] takes the link graph (a_ij as
+    # parameters, a restart at the switch) with nothing sampled: the same ODE as the
+    # continuous graph, so the two agree to the solver tolerance (rtol 1e-6; 1e-4 relative on
+    # the poses leaves a margin for the different step sequences)
     net, x0 = oracle
+    edges = [list(e[:2]) for e in scaled.edges]
+    sc = _vm(scaled, **CONVERGED, **{"comms.topology": [{"start": 0.0, "edges": edges},
+                                                        {"start": 1.5, "edges": edges}]})
+    linked = build_network(sc, "oracle")
+    assert linked.links is not None and not linked.links.sampled
     rc = simulate(net, 3.0, x0=x0)
-    rh = simulate_hybrid(net, 3.0, x0=x0)
+    rh = simulate(linked, 3.0, x0=x0)
     np.testing.assert_array_equal(rc.time, rh.time)
     np.testing.assert_allclose(rh.eta, rc.eta, rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(rh.chi_hat, rc.chi_hat, rtol=1e-5, atol=1e-5)
@@ -173,16 +186,18 @@ def test_loss_and_delay_are_seeded_and_reproducible(scaled, oracle):
 
 
 @pytest.mark.parametrize("hold", ["zoh", "propagate"])
-def test_hybrid_newton_jacobian_is_exact_in_oracle_mode(scaled, hold):
+def test_link_newton_jacobian_is_exact_in_oracle_mode(scaled, hold):
     # oracle mode has no weights, so nothing is dropped: the Newton matrix must be the AD
-    # Jacobian of the hybrid right-hand side (1e-9 relative: both are exact, the difference
-    # is round-off of different evaluation orders)
+    # Jacobian of the sampled-link right-hand side (1e-9 relative: both are exact, the
+    # difference is round-off of different evaluation orders)
     sc = _vm(scaled, **{"comms.periods": 1.0, "comms.hold": hold})
-    hn = build_hybrid_network(build_network(sc, "oracle"))
-    nj = HybridNewtonJacobian(hn)
+    hn = build_network(sc, "oracle")
+    nj = NewtonJacobian(hn)
     rng = np.random.default_rng(0)
     x = rng.normal(size=hn.layout.size) * 0.3
-    p = np.concatenate([hn.weights_at(0.0), rng.normal(size=hn.n_params - len(hn.links)) * 0.3])
+    p = hn.params()
+    held = hn.p_slice("held")
+    p[held] = rng.normal(size=held.stop - held.start) * 0.3
     xs, ps = ca.MX.sym("x", hn.layout.size), ca.MX.sym("p", hn.n_params)
     J_ad = np.asarray(ca.Function("j", [xs, ps], [ca.jacobian(hn.rhs(xs, ps), xs)])(x, p))
     J_nj = np.asarray(ca.Function("n", [xs, ps], [ca.densify(nj(xs, ps))])(x, p))

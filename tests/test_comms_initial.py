@@ -8,8 +8,8 @@ import pytest
 
 from formlearn_sym.check.comms import check_comms
 from formlearn_sym.errors import ScenarioError
-from formlearn_sym.network import build_network, converge_estimates
-from formlearn_sym.simulate import simulate
+from formlearn_sym.network.assembly import build_network, converge_estimates
+from formlearn_sym.solver.engine import simulate
 
 CONVERGED = {"leader.estimates0": "converged"}
 
@@ -84,9 +84,9 @@ def test_check_warns_of_the_zero_start_jump(scaled, periods, agent, jump):
 
 
 def test_sil_boots_the_firmware_with_the_scenario_estimates(scaled):
-    # _fleet (run_sil, run_sil_comms): the firmware agents' internal χ̂, Â follow
+    # build_fleet (run_sil, run_sil_comms): the firmware agents' internal χ̂, Â follow
     # leader.estimates0 when no per-agent initial state is given
-    from formlearn_sym.export.sil import _fleet
+    from formlearn_sym.export.sil import build_fleet
 
     class _Lib:  # the firmware functions are not called while the fleet is assembled
         precision, real = "double", np.float64
@@ -97,8 +97,8 @@ def test_sil_boots_the_firmware_with_the_scenario_estimates(scaled):
     for est, chi, A in (("zero", np.zeros(6), np.zeros((6, 6))),
                         ("converged", np.asarray(scaled.leader.chi0, float),
                          np.asarray(scaled.leader.A0, float))):
-        agents, _, _ = _fleet(scaled.with_updates({"leader.estimates0": est}), _Lib(), "learning",
-                              None, 0.01, 1e-8, 1e-10)
-        for ag in agents:
+        fleet = build_fleet(scaled.with_updates({"leader.estimates0": est}), _Lib(), "learning",
+                            None, 0.01, 1e-8, 1e-10)
+        for ag in fleet.agents:
             np.testing.assert_array_equal(ag.chi_hat, chi)
             np.testing.assert_array_equal(ag.A_hat, A)

@@ -1,11 +1,12 @@
-"""Fleet SIL with the messages routed through the [comms] link model (issue 16): the
-compiled firmware steps against the hybrid CVODES run of the same events.
+"""Fleet SIL with the messages routed through the [comms] link model: the compiled firmware
+steps against the engine's run of the same events.
 
 From a state on the converged formation (as tests/test_export_sil.py), 0.5 s messages,
 0.25 s delay, 5 s. The SIL sees a delivery at the first step after it (at most h late), so
 the difference is O(h): measured max |Δη| (zero-order hold, float64) 0.147 m at h = 10 ms
 and 0.074 m at 5 ms (every delivery makes the zero-order-held reference jump; with the
-propagating hold 0.97 and 0.47 mm).
+propagating hold 0.97 and 0.47 mm). A sampled leader, alone: 26.7 and 13.4 mm over 3 s.
+Every option at once: tests/test_sil_every_option.py.
 """
 
 from __future__ import annotations
@@ -21,11 +22,12 @@ import pytest
 from formlearn_sym.comms.quantize import message_bytes
 from formlearn_sym.export.build import build_shared
 from formlearn_sym.export.codegen import generate
-from formlearn_sym.export.knowledge import load_knowledge
-from formlearn_sym.export.sil import (FirmwareLibrary, network_initial_state, on_orbit_initial,
+from formlearn_sym.learning.knowledge import load_knowledge
+from formlearn_sym.export.sil import (FirmwareLibrary, continuous_reference,
+                                      network_initial_state, on_orbit_initial, run_sil,
                                       run_sil_comms)
-from formlearn_sym.network import build_network
-from formlearn_sym.simulate import simulate
+from formlearn_sym.network.assembly import build_network
+from formlearn_sym.solver.engine import simulate
 
 REPO = Path(__file__).resolve().parents[1]
 WEIGHTS = REPO / "generated" / "weights.npz"
@@ -116,14 +118,15 @@ def test_int16_message_function_matches_quantize_and_compiles(tmp_path):
     assert r.returncode == 0, r.stderr
 
 
-def test_sil_with_the_generated_wire_c_is_the_python_codec(scaled, lib, tmp_path):
+@pytest.mark.parametrize("leader", [False, True], ids=["agents", "agents+leader"])
+def test_sil_with_the_generated_wire_c_is_the_python_codec(scaled, lib, tmp_path, leader):
     # the C packer/unpacker (fl_wire.c) in the loop instead of encode/decode: the same bytes
-    # (tests/test_comms_wire.py), hence the same run to the last bit
+    # (tests/test_comms_wire.py), hence the same run to the last bit; the leader's packets too
     from formlearn_sym.comms.setup import comms_setup
     from formlearn_sym.export.wire import build_wire_library
 
     W_bar = load_knowledge(WEIGHTS, scaled)
-    sc = _comms(scaled, "int16")
+    sc = _comms(scaled, "int16").with_updates(LEADER if leader else {})
     q = comms_setup(sc).quant
     wl = build_wire_library(tmp_path, q.format, q.ranges)
     init = on_orbit_initial(sc, W_bar)
@@ -135,13 +138,33 @@ def test_sil_with_the_generated_wire_c_is_the_python_codec(scaled, lib, tmp_path
     np.testing.assert_array_equal(b.messages, a.messages)
 
 
-def test_sil_refuses_a_sampled_leader(scaled, lib):
-    from formlearn_sym.errors import ScenarioError
+#: The leader alone sampled: 0.4 s broadcasts, no delay, zero-order hold (the agents' links
+#: stay continuous), from converged estimates as the engine's combination tests.
+LEADER = {"leader.estimates0": "converged", "comms.leader_period": 0.4}
 
-    sc = scaled.with_updates({"comms.periods": 0.5, "comms.leader_period": 1.0})
-    with pytest.raises(ScenarioError) as exc:
-        run_sil_comms(sc, lib, 0.01, 0.1)
-    assert exc.value.path == "comms.leader_period"
+
+def test_sil_with_a_sampled_leader_agrees_with_the_engine(scaled, lib):
+    # the leader's message goes through the link model like the agents' (sent every 0.4 s,
+    # held by agent 1 between deliveries). Measured over 3 s: max |Δη| 26.7 mm at 10 ms and
+    # 13.4 mm at 5 ms (ratio 0.50: first order, each delivery seen at a step and the held
+    # leader extrapolated over it by the firmware); the synchronous bus, which ignores the
+    # sampling (the leader exact at every step), ends 0.46 m away
+    W_bar = load_knowledge(WEIGHTS, scaled)
+    sc = scaled.with_updates(LEADER)
+    init = on_orbit_initial(sc, W_bar)
+    ref = continuous_reference(sc, np.arange(0.0, 3.0 + 1e-9, 0.1), "learning", initial=init)
+    r10 = run_sil_comms(sc, lib, 0.01, 3.0, "learning", initial=init)
+    r5 = run_sil_comms(sc, lib, 0.005, 3.0, "learning", initial=init)
+    d10, d5 = _diff(r10, ref["result"]), _diff(r5, ref["result"])
+    assert d5 < 0.65 * d10, (d10, d5)
+    assert d10 < 0.05, d10
+    # the same events as the engine's: the leader's 8 broadcasts (0, 0.4, ..., 2.8 s) are the
+    # only packets, every one delivered (the boot exchange is counted apart)
+    eng = ref["result"].stats["comms"]
+    assert r10.info["packets_sent"] == eng["sends"] == 8 and r10.info["boot_packets"] == 1
+    assert r10.info["deliveries"] == eng["deliveries"] == 8
+    ideal = run_sil(sc, lib, 0.01, 3.0, "learning", initial=init)
+    assert _diff(ideal, ref["result"]) > 5 * d10
 
 
 def test_stepped_propagating_hold_is_the_direct_one(scaled, lib):
@@ -149,7 +172,8 @@ def test_stepped_propagating_hold_is_the_direct_one(scaled, lib):
     # slot and step. Exponentials, hand-counted for 1 s (0.5 s messages, 0.25 s delay): the
     # 4 boot messages of the senders that have receivers (agent 5 has none) at t = 0, one
     # exp(A0 h) (every Â is A0 on the orbit), the 4 messages stamped 0.5 s at their
-    # delivery (0.75 s); the message stamped 0 s is the boot message. Direct: one per
+    # delivery (0.75 s); the message stamped 0 s, formed from the held boot messages, has
+    # the boot message's bytes (float64) and continues its propagation. Direct: one per
     # sampled slot (5) and step (101). Measured differences 1.4e-13 (messages) and 3.8e-11 m
     # (η) over 5 s: rounding only
     W_bar = load_knowledge(WEIGHTS, scaled)

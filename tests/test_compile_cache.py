@@ -1,4 +1,4 @@
-"""The compile cache (formlearn_sym.compile): location, verification, repair, cleaning.
+"""The compile cache (formlearn_sym.solver.compile): location, verification, repair, cleaning.
 
 A corrupted library must never be loaded (a truncated one kills the process with
 SIGBUS), so the corruption cases run in a child process: a crash there fails the test
@@ -17,8 +17,10 @@ from pathlib import Path
 import casadi as ca
 import pytest
 
-from formlearn_sym import compile as flc
-from formlearn_sym.compile import (CacheWarning, cache_dir, cache_info, clear_cache,
+from timing import HANG_S
+
+from formlearn_sym.solver import compile as flc
+from formlearn_sym.solver.compile import (CacheWarning, cache_dir, cache_info, clear_cache,
                                    compile_functions, compiler_available)
 
 needs_cc = pytest.mark.skipif(not compiler_available(), reason="no C compiler")
@@ -33,13 +35,13 @@ def _square(name="sq", k=2.0):
 def _child(code: str, cache: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, FORMLEARN_CACHE=str(cache), PYTHONPATH=str(ROOT))
     return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
-                          text=True, env=env, timeout=120, cwd=str(ROOT))
+                          text=True, env=env, timeout=HANG_S, cwd=str(ROOT))
 
 
 _LOAD = """
     import json, warnings
     import casadi as ca
-    from formlearn_sym.compile import compile_functions
+    from formlearn_sym.solver.compile import compile_functions
     x = ca.SX.sym("x")
     f = ca.Function("sq", [x], [2.0 * x * x], ["x"], ["y"])
     with warnings.catch_warnings(record=True) as w:
@@ -160,10 +162,16 @@ def test_cache_info_and_clear_touch_only_our_files(tmp_path, monkeypatch):
     (root / "export").mkdir()
     exported = root / "export" / "libfl_blocks_0123456789abcdef.so"
     exported.write_bytes(b"x" * 10)
+    from formlearn_sym.solver.compile import install_library
+
+    install_library(exported, exported)  # as the export build installs it: with its checksum
     outside = tmp_path / "precious_0123456789abcdef0123.so"
     outside.write_bytes(b"keep")
+    # named like a library of the cache, but without the checksum the cache writes beside
+    # each: not the cache's, left alone
     foreign = {"notes.txt": b"mine", "helper.so": b"mine",
-               "sq_0123456789abcdef0123.so.bak": b"mine", "export/README": b"mine"}
+               "sq_0123456789abcdef0123.so.bak": b"mine", "export/README": b"mine",
+               "mine_0123456789abcdef0123.so": b"mine"}
     for name, data in foreign.items():
         (root / name).write_bytes(data)
     (root / "link_0123456789abcdef0123.so").symlink_to(outside)
@@ -173,7 +181,7 @@ def test_cache_info_and_clear_touch_only_our_files(tmp_path, monkeypatch):
     assert len(index) == 2
     (root / "index" / "notes.txt").write_bytes(b"mine")
     expected_bytes = sum(p.stat().st_size for p in ours) + sum(
-        Path(str(p) + ".sha256").stat().st_size for p in ours[:2]) + sum(
+        Path(str(p) + ".sha256").stat().st_size for p in ours) + sum(
         p.stat().st_size for p in index)
 
     ci = cache_info()
@@ -197,9 +205,9 @@ def test_no_compiler_warns_once_and_suggests_adams_only_when_not_set(scaled, mon
 
     import numpy as np
 
-    from formlearn_sym import backend
-    from formlearn_sym.network import build_network
-    from formlearn_sym.simulate import simulate
+    from formlearn_sym.solver import backend
+    from formlearn_sym.network.assembly import build_network
+    from formlearn_sym.solver.engine import simulate
 
     monkeypatch.setenv("CC", "/nonexistent/cc")
     W = np.zeros((scaled.n_agents, scaled.lattice.size, 3))
@@ -220,8 +228,8 @@ def test_no_compiler_warns_once_and_suggests_adams_only_when_not_set(scaled, mon
 def test_a_failing_compiler_falls_back_to_the_vm(scaled, monkeypatch, tmp_path):
     import dataclasses
 
-    from formlearn_sym.network import build_network
-    from formlearn_sym.simulate import simulate
+    from formlearn_sym.network.assembly import build_network
+    from formlearn_sym.solver.engine import simulate
 
     monkeypatch.setenv("FORMLEARN_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # found on the PATH, fails on every input
@@ -235,19 +243,24 @@ def test_a_failing_compiler_falls_back_to_the_vm(scaled, monkeypatch, tmp_path):
 
 
 @needs_cc
+@pytest.mark.slow  # a cold build of every library (~10 s); CI runs -m slow
 def test_a_240_character_scenario_name_compiles(scaled, monkeypatch, tmp_path):
     import dataclasses
 
-    from formlearn_sym.network import build_network
-    from formlearn_sym.simulate import simulate
+    from formlearn_sym.network.assembly import build_network
+    from formlearn_sym.solver.engine import simulate
 
     monkeypatch.setenv("FORMLEARN_CACHE", str(tmp_path))
-    sc = dataclasses.replace(scaled, name="n" * 240)
+    # two agents: the names are what is tested, and their C compiles in a fraction of the
+    # time of five
+    sc = dataclasses.replace(scaled, name="n" * 240, agents=scaled.agents[:2],
+                             edges=((0, 1, 1.0), (1, 2, 1.0)))
     r = simulate(build_network(sc, "oracle"), 0.2,
                  settings=dataclasses.replace(sc.solver, compile=True, method="bdf"))
     assert r.ok and r.stats["compile_cached"] is False
     # the right-hand side's library and the output map's: both names bounded
-    assert {len(p.name) for p in tmp_path.glob("*.so")} == {flc.NAME_PREFIX_CHARS + 24}
+    # (named by the structure they hold, not the scenario: at most the prefix and the hash)
+    assert max(len(p.name) for p in tmp_path.glob("*.so")) <= flc.NAME_PREFIX_CHARS + 24
 
 
 _EXPORT_UNIT = "int fl_answer(void) { return 42; }\n"

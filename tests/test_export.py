@@ -39,11 +39,11 @@ from formlearn_sym.export.firmware import (
     n_slots,
 )
 from formlearn_sym.export.freshness import stale_files
-from formlearn_sym.export.knowledge import load_knowledge, save_knowledge
+from formlearn_sym.learning.knowledge import load_knowledge, save_knowledge
 from formlearn_sym.export.sil import leader_message_np
 from formlearn_sym.export.verify import compare
 from formlearn_sym.lower.controller import controller_function
-from formlearn_sym.network import build_network
+from formlearn_sym.network.assembly import build_network
 from formlearn_sym.upper.graph import Digraph
 
 REPO = Path(__file__).resolve().parents[1]

@@ -85,9 +85,12 @@ def test_c_driver_catches_a_wrong_result(host_build, vectors, tmp_path):
 
 def test_example_main_loop(host_build):
     out = _run(host_build / "host" / "example_agent")
-    last = out.strip().splitlines()[-1]
-    assert last.startswith("final |z1_xy|")
-    assert float(last.split("=")[1].split()[0]) < 1.0
+    *_, final, verdict = out.strip().splitlines()
+    assert final.startswith("final |z1_xy|")
+    assert float(final.split("=")[1].split()[0]) < 1.0
+    # the example says what it judged by (issue 27): the criterion beside the verdict
+    assert verdict == ("PASS: pass criterion: the state stays finite (|x| < 1e6) and the "
+                       "final |z1_xy| < 1 m")
 
 
 def test_static_libraries(host_build):
@@ -95,6 +98,7 @@ def test_static_libraries(host_build):
         assert (host_build / lib).stat().st_size > 0
 
 
+@pytest.mark.slow  # a second build of everything, instrumented (~16 s CPU); CI runs -m slow
 def test_sanitizers(tmp_path, vectors, gen_dir):
     """C tests and the example under AddressSanitizer + UBSan (-fno-sanitize-recover)."""
     build = tmp_path / "asan"

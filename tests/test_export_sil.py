@@ -22,7 +22,7 @@ import pytest
 
 from formlearn_sym.export.build import build_shared
 from formlearn_sym.export.codegen import generate
-from formlearn_sym.export.knowledge import load_knowledge
+from formlearn_sym.learning.knowledge import load_knowledge
 from formlearn_sym.export.sil import (
     FirmwareLibrary,
     continuous_reference,
@@ -65,7 +65,8 @@ def _max_diff(sil, ref, dt=0.1):
     return float(np.abs(sil.eta[::stride] - ref["eta"]).max())
 
 
-@pytest.mark.parametrize("mode", ["learning", "experience"])
+# the experience case (~11 s) is slow: CI runs -m slow
+@pytest.mark.parametrize("mode", ["learning", pytest.param("experience", marks=pytest.mark.slow)])
 def test_sil_tracks_continuous_and_converges_in_h(scaled, W_bar, lib, mode):
     init = on_orbit_initial(scaled, W_bar if mode == "learning" else None)
     ref = continuous_reference(scaled, np.arange(0.0, T + 1e-9, 0.1), mode, W_bar=W_bar,

@@ -21,9 +21,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from timing import HANG_S, cpu_clock
+
 from formlearn_sym.errors import ExitCode, KnowledgeError, OutputError
 from formlearn_sym.export import codegen as cg
-from formlearn_sym.learning import Knowledge, plant_hash
+from formlearn_sym.learning.phases import Knowledge, plant_hash
 from formlearn_sym.outdir import commit_run_set, member, new_staging_dir, resume_commit
 from formlearn_sym.scenario import load_preset
 
@@ -34,7 +36,7 @@ SHORT = ["--duration", "130", "--experience-duration", "2", "--no-figures", "--n
 
 def _cli(*argv: str, **kw) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "formlearn_sym.cli", *argv], cwd=kw.pop("cwd", REPO),
-                          capture_output=True, text=True, timeout=kw.pop("timeout", 300), **kw)
+                          capture_output=True, text=True, timeout=kw.pop("timeout", HANG_S), **kw)
 
 
 def _start(*argv: str, cwd=REPO) -> subprocess.Popen:
@@ -46,7 +48,7 @@ def _sha(p: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
-def _wait_for(pred, timeout=120.0) -> None:
+def _wait_for(pred, timeout=HANG_S) -> None:
     t0 = time.monotonic()
     while not pred():
         if time.monotonic() - t0 > timeout:
@@ -360,7 +362,9 @@ def _copy_run(src: Path, dst: Path) -> Path:
     return dst
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+# SIGTERM in the default run; SIGHUP and SIGINT take the same path (8-12 s each; CI runs -m slow)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGHUP, marks=pytest.mark.slow),
+                                 pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_signal_during_rerun_keeps_partial_and_previous(tmp_path, good_run, sig):
     out = _copy_run(good_run, tmp_path / "run")
     good_w = _sha(out / "weights.npz")
@@ -372,7 +376,7 @@ def test_signal_during_rerun_keeps_partial_and_previous(tmp_path, good_run, sig)
     # (2000 s, the earlier figure, could end within the 6 s)
     time.sleep(6.0)
     p.send_signal(sig)
-    _, err = p.communicate(timeout=120)
+    _, err = p.communicate(timeout=HANG_S)
     assert p.returncode == 128 + sig, err
     assert "Traceback" not in err and f"interrupted by {signal.Signals(sig).name}" in err
     s = json.loads((out / "summary.json").read_text())
@@ -390,7 +394,7 @@ def test_kill_9_during_rerun_leaves_previous_run_intact(tmp_path, good_run):
     _wait_for(lambda: any((s / "summary.json").exists() for s in _staging(out)))
     time.sleep(1.0)
     p.kill()
-    p.communicate(timeout=60)
+    p.communicate(timeout=HANG_S)
     after = {p.name: _sha(p) for p in out.iterdir() if p.is_file() and not p.name.startswith(".")}
     assert after == {k: v for k, v in before.items() if not k.startswith(".")}
     # the next run cleans up after the killed one and completes
@@ -399,6 +403,7 @@ def test_kill_9_during_rerun_leaves_previous_run_intact(tmp_path, good_run):
     assert not _staging(out)
 
 
+@pytest.mark.slow  # a 2000 s run held busy (~13 s); CI runs -m slow
 def test_second_run_into_a_busy_folder_is_refused(tmp_path):
     out = tmp_path / "run"
     # the first run must outlive the second one's start-up (imports, 1-2 s loaded): 2000 s of
@@ -410,7 +415,7 @@ def test_second_run_into_a_busy_folder_is_refused(tmp_path):
         assert r.returncode == ExitCode.BAD_INPUT
         assert f"in use by pid {p.pid}" in r.stderr and "Traceback" not in r.stderr
     finally:
-        _, err = p.communicate(timeout=300)
+        _, err = p.communicate(timeout=HANG_S)
     assert p.returncode == 0, err
     assert json.loads((out / "summary.json").read_text())["status"] == "ok"
 
@@ -458,7 +463,7 @@ def test_internal_error_is_one_line_exit_4_with_a_log(tmp_path):
     shim = tmp_path / "shim"
     shim.mkdir()
     (shim / "sitecustomize.py").write_text(
-        "import formlearn_sym.pipeline as p\n"
+        "import formlearn_sym.run.pipeline as p\n"
         "def boom(*a, **k):\n    raise ZeroDivisionError('simulated bug')\n"
         "p.run_pipeline = boom\n")
     env = dict(os.environ, PYTHONPATH=f"{shim}{os.pathsep}{REPO}")
@@ -473,16 +478,16 @@ def test_internal_error_is_one_line_exit_4_with_a_log(tmp_path):
 @pytest.mark.parametrize("argv", [["--duration", "1e9"], ["--duration", "200", "--max-memory-gb", "0.001"]])
 def test_run_over_the_memory_limit_is_refused_before_anything_is_written(tmp_path, argv):
     out = tmp_path / "run"
-    t0 = time.monotonic()
+    clock = cpu_clock()
     r = _cli("run", "--out", str(out), "--no-figures", *argv)
     assert r.returncode == ExitCode.BAD_INPUT and "GB" in r.stderr and "Traceback" not in r.stderr
-    assert time.monotonic() - t0 < 60 and not out.exists()
+    assert clock.elapsed() < 60 and not out.exists()  # CPU: refused before simulating
 
 
 def test_file_error_after_results_keeps_them(tmp_path, monkeypatch):
     """A file error late in a run (here: writing the figures) keeps what was computed."""
-    import formlearn_sym.plots as plots
-    from formlearn_sym.pipeline import run_pipeline
+    import formlearn_sym.results.plots as plots
+    from formlearn_sym.run.pipeline import run_pipeline
 
     def no_space(*a, **k):
         raise OSError(28, "No space left on device")

@@ -1,4 +1,4 @@
-"""The fused right-hand side (formlearn_sym.fused, ``solver.rhs = "fused"``).
+"""The fused right-hand side (formlearn_sym.solver.fused, ``solver.rhs = "fused"``).
 
 * equality with ``network.rhs`` at random states, in every network mode;
 * CVODES (bdf, adams) on it against the compiled graph over 2 s of learning;
@@ -15,10 +15,11 @@ import warnings
 import numpy as np
 import pytest
 
-from formlearn_sym import backend as backend_mod
-from formlearn_sym.compile import CompileError, compiler_available
+from formlearn_sym.solver import backend as backend_mod
+from formlearn_sym.solver.compile import CompileError, compiler_available
 from formlearn_sym.errors import ScenarioError
-from formlearn_sym.network import build_network, pack_weights
+from formlearn_sym.network.assembly import build_network
+from formlearn_sym.network.layout import pack_weights
 from formlearn_sym.scenario import (ScenarioWarning, _preset_dict, load_preset, scenario_from_dict,
                                     scenario_to_dict)
 
@@ -45,17 +46,20 @@ def _random_state(net, rng):
 
 
 def _params(net, rng):
+    """p: the scenario's numbers, with random W̄ in experience mode."""
     if net.mode != "experience":
-        return np.zeros(0)
+        return net.params()
     sc = net.scenario
-    return pack_weights(rng.normal(size=(sc.n_agents, sc.lattice.size, 3)))
+    return net.params(rng.normal(size=(sc.n_agents, sc.lattice.size, 3)))
 
 
 @needs_cc
-@pytest.mark.parametrize("mode", ["learning", "experience", "oracle"])
+# the experience and oracle kernels are a cold build each (~12 s): slow (CI runs -m slow)
+@pytest.mark.parametrize("mode", ["learning", pytest.param("experience", marks=pytest.mark.slow),
+                                  pytest.param("oracle", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_rhs_equals_network_rhs(networks, mode, seed):
-    from formlearn_sym.fused import build_fused_rhs
+    from formlearn_sym.solver.fused import build_fused_rhs
 
     net = networks[mode]
     f, _ = build_fused_rhs(net)
@@ -84,7 +88,7 @@ def test_rhs_equals_network_rhs(networks, mode, seed):
 def test_weights_do_matter(networks):
     """The comparison above can fail: the fused ŴᵀS reads the weights (a wrong weight
     changes the derivative far beyond the tolerance)."""
-    from formlearn_sym.fused import build_fused_rhs
+    from formlearn_sym.solver.fused import build_fused_rhs
 
     net = networks["learning"]
     f, _ = build_fused_rhs(net)
@@ -93,22 +97,24 @@ def test_weights_do_matter(networks):
     y = x.copy()
     y[: net.layout.n_weights] *= 1.001
     nw = net.layout.n_weights
-    d = np.asarray(f(x, [])).ravel()[nw:] - np.asarray(f(y, [])).ravel()[nw:]
-    assert np.max(np.abs(d)) > 1e6 * EPS * np.max(np.abs(np.asarray(f(x, [])).ravel()[nw:]))
+    p = net.params()
+    d = np.asarray(f(x, p)).ravel()[nw:] - np.asarray(f(y, p)).ravel()[nw:]
+    assert np.max(np.abs(d)) > 1e6 * EPS * np.max(np.abs(np.asarray(f(x, p)).ravel()[nw:]))
 
 
 @needs_cc
 def test_jacobian_is_the_newton_matrix(networks):
     """casadi.external picks up jac_fused_rhs: the block Newton matrix of the compiled graph."""
-    from formlearn_sym.fused import build_fused_rhs
-    from formlearn_sym.newton import NewtonJacobian
+    from formlearn_sym.solver.fused import build_fused_rhs
+    from formlearn_sym.solver.newton import NewtonJacobian
 
     net = networks["learning"]
     f, _ = build_fused_rhs(net)
     x = _random_state(net, np.random.default_rng(3))
     nj = NewtonJacobian(net)
-    J = f.jacobian()(x, [], f(x, []))[0]
-    ref = nj.function()(x, [])
+    p = net.params()
+    J = f.jacobian()(x, p, f(x, p))[0]
+    ref = nj.function()(x, p)
     assert J.sparsity() == nj.sparsity
     # the same graph compiled in another file: the same bits
     np.testing.assert_array_equal(np.array(J.nonzeros()), np.array(ca_project(ref, J).nonzeros()))
@@ -123,7 +129,7 @@ def ca_project(M, like):
 @needs_cc
 @pytest.mark.parametrize("method", ["bdf", "adams"])
 def test_cvodes_on_fused_matches_graph(scaled, networks, method):
-    from formlearn_sym.simulate import simulate
+    from formlearn_sym.solver.engine import simulate
 
     net = networks["learning"]
     res, kinds = {}, {}
@@ -172,10 +178,6 @@ def _scenario(edits: dict):
     ({"solver.rhs": "fused", "solver.method": "lowrank"}, '"lowrank" runs its own loop'),
     ({"solver.rhs": "fused", "solver.method": "bdf", "solver.compile": False},
      "needs solver.compile = true"),
-    ({"solver.rhs": "fused", "solver.method": "bdf", "current": {"velocity": [0.1, 0.0]}},
-     "[current]"),
-    ({"solver.rhs": "fused", "solver.method": "adams", "comms": {"periods": 0.1}},
-     "non-ideal [comms]"),
 ])
 def test_field_validation(edits, fragment):
     with pytest.raises(ScenarioError) as ei:
@@ -205,23 +207,38 @@ def test_default_leaves_presets_unchanged(preset, digest):
 # ----------------------------------------------------------------------------- fallbacks
 
 
-@pytest.mark.parametrize("edits, phrase", [
-    ({"current": {"velocity": [0.1, 0.0]}}, "time-dependent"),
-    ({"actuators": {"rate_max": [50.0, 50.0, 10.0]}}, "extra per-agent states"),
+@needs_cc
+# one structure in the default run; each other is a cold build and a run (~15 s; CI runs -m slow)
+@pytest.mark.parametrize("edits", [
+    pytest.param({"current": {"velocity": [0.1, 0.0]}}, marks=pytest.mark.slow, id="time-dependent"),
+    pytest.param({"actuators": {"rate_max": [50.0, 50.0, 10.0]}}, id="extra per-agent states"),
+    pytest.param({"solver": {"method": "adams"}, "comms": {"periods": 0.5, "hold": "propagate"},
+                  "navigation": {"sigma_nu": [0.01, 0.01, 0.001]}}, marks=pytest.mark.slow,
+                 id="held inputs and messages"),
 ])
-def test_refuses_other_graphs(edits, phrase):
-    from formlearn_sym.fused import FusedUnsupported, build_fused_rhs, fused_refusal
+def test_carries_every_option(edits):
+    """One engine: the fused kernel takes the time, the held inputs, the extra states and
+    the held messages from the same kernels as the low-rank loop; the same derivative as
+    the graph (the tolerance of test_rhs_equals_network_rhs)."""
+    from formlearn_sym.solver.fused import build_fused_rhs, fused_refusal
 
+    edits = {**edits, "solver": {**edits.get("solver", {}), "rhs": "fused", "compile": True}}
     net = build_network(_scenario(edits), "learning")
-    assert phrase in fused_refusal(net)
-    with pytest.raises(FusedUnsupported, match=phrase):
-        build_fused_rhs(net)
+    assert fused_refusal(net) is None
+    f, _ = build_fused_rhs(net)
+    rng = np.random.default_rng(4)
+    x, p = _random_state(net, rng), net.params_at(net.params(), 2.5)
+    t = [0.3] if net.time_input else []
+    a, b = np.asarray(net.rhs(x, p, *t)).ravel(), np.asarray(f(x, p, *t)).ravel()
+    nw = net.layout.n_weights
+    for s in (slice(0, nw), slice(nw, net.layout.size)):
+        np.testing.assert_allclose(b[s], a[s], rtol=0, atol=16 * EPS * np.max(np.abs(a[s])))
 
 
 @needs_cc
 def test_build_failure_falls_back_to_graph(scaled, monkeypatch):
     """A library that does not build: one warning, then the compiled graph."""
-    import formlearn_sym.fused as fused_pkg
+    import formlearn_sym.solver.fused as fused_pkg
 
     def broken(*a, **k):
         raise CompileError("gcc failed on fl_fused.c")
@@ -247,10 +264,11 @@ def test_lowrank_and_vm_ignore_it(scaled, networks):
 
 
 @needs_cc
+@pytest.mark.slow  # a cold build of the experience kernel and a CVODES run (~12 s); CI runs -m slow
 def test_cvodes_on_fused_experience_within_the_integrators_error(scaled, networks):
     """Experience network (W̄ in p) on bdf: the fused run differs from the graph's by less
     than the graph's own error against a tight run (rtol 1e-10)."""
-    from formlearn_sym.simulate import simulate
+    from formlearn_sym.solver.engine import simulate
 
     net = networks["experience"]
     sc = net.scenario

@@ -10,10 +10,10 @@ import pytest
 from numpy.testing import assert_allclose
 
 from formlearn_sym.errors import KnowledgeError
-from formlearn_sym.learning import Knowledge, averaging_window, learn, reuse
-from formlearn_sym.metrics import weight_drift
+from formlearn_sym.learning.phases import Knowledge, averaging_window, learn, reuse
+from formlearn_sym.results.metrics import weight_drift
 from formlearn_sym.scenario import Lattice
-from formlearn_sym.simulate import _Window
+from formlearn_sym.solver.recorder import Window as _Window
 
 DATA = Path(__file__).parent / "data"
 sys.path.insert(0, str(DATA))

@@ -50,7 +50,7 @@ def test_package_import_leaves_scipy_out():
     import subprocess
     import sys
 
-    code = ("import sys, formlearn_sym, formlearn_sym.cli, formlearn_sym.export, formlearn_sym.check;"
+    code = ("import sys, formlearn_sym, formlearn_sym.cli.main, formlearn_sym.export, formlearn_sym.check;"
             "from formlearn_sym.scenario import load_preset; load_preset('scaled');"
             "print(sorted(m for m in sys.modules if m.startswith('scipy')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 from scipy.integrate._ivp.rk import RK45
 
-from formlearn_sym.compile import compiler_available
-from formlearn_sym.lowrank import (LowRankIntegrator, LowRankSettings, build_lowrank,
+from formlearn_sym.solver.compile import compiler_available
+from formlearn_sym.solver.lowrank import (LowRankIntegrator, LowRankSettings, build_lowrank,
                                    lowrank_integrator)
-from formlearn_sym.lowrank.build import built_libraries
-from formlearn_sym.network import build_network
+from formlearn_sym.solver.lowrank.build import built_libraries
+from formlearn_sym.network.assembly import build_network
 from formlearn_sym.scenario import scenario_from_dict
-from formlearn_sym.simulate import simulate
+from formlearn_sym.solver.engine import simulate
 
 pytestmark = pytest.mark.skipif(not compiler_available(), reason="no C compiler")
 
@@ -131,7 +131,7 @@ def test_step_controller_equals_full_vector_reference(scaled, nets):
     integ = LowRankIntegrator(net, build_lowrank(net), np.array([t_end]), s)
     X = integ(x0=x0)["xf"]
     st = integ.stats()
-    x_ref, nsteps, netfails, errs = _reference_dp5(_full_rhs(net, []), x0, t_end, s.rtol, s.atol)
+    x_ref, nsteps, netfails, errs = _reference_dp5(_full_rhs(net, net.params()), x0, t_end, s.rtol, s.atol)
     assert netfails > 0  # the test must exercise rejections
     assert (st["nsteps"], st["netfails"]) == (nsteps, netfails)
     assert st["err_last"] == pytest.approx(errs[-1], rel=1e-6)
@@ -232,7 +232,7 @@ def test_generic_flags_agree_with_native(scaled, nets):
 def test_integrator_reused_and_stats(scaled, nets):
     import dataclasses
 
-    from formlearn_sym.backend import rhs_backend
+    from formlearn_sym.solver.backend import rhs_backend
 
     net = nets["learning"]
     so = dataclasses.replace(scaled.solver, method="lowrank", compile=False)
@@ -267,7 +267,7 @@ def test_scenario_accepts_method(scaled):
 
 
 def test_without_compiler_falls_back_to_cvodes_vm(scaled, nets, monkeypatch):
-    import formlearn_sym.compile as compile_mod
+    import formlearn_sym.solver.compile as compile_mod
 
     monkeypatch.setattr(compile_mod, "compiler_available", lambda cc=None: False)
     so = dataclasses.replace(scaled.solver, method="lowrank")

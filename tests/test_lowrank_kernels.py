@@ -1,4 +1,4 @@
-"""The CasADi kernels of the low-rank integrator (formlearn_sym.lowrank.kernels).
+"""The CasADi kernels of the low-rank integrator (formlearn_sym.solver.lowrank.kernels).
 
 ``lr_axes`` computes the Gaussian axis factors by a two-exponential recurrence on the
 uniform lattice and falls back to the direct formula (the network's own
@@ -11,9 +11,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from formlearn_sym.lowrank.kernels import (RECURRENCE_MAX_D, _uses_recurrence, axes_function,
+from formlearn_sym.solver.lowrank.kernels import (RECURRENCE_MAX_D, _uses_recurrence, axes_function,
                                            lowrank_kernels, rest_function)
-from formlearn_sym.network import AGENT_BLOCK, build_network
+from formlearn_sym.network.layout import AGENT_BLOCK
+from formlearn_sym.network.assembly import build_network
 from formlearn_sym.scenario import load_preset
 
 EPS = np.finfo(float).eps
@@ -32,6 +33,11 @@ def _rest_state(net, nu):
     return xr
 
 
+def _pn(net):
+    """The kernels' parameters (the scenario's numbers; the network has no W̄ block here)."""
+    return net.params()[net.param_layout.n_weights:]
+
+
 def _box_samples(lat, n_agents, spread, rng):
     """ν of every agent uniform in the lattice box widened by ``spread`` about its centre."""
     lo, hi = np.asarray(lat.lower), np.asarray(lat.upper)
@@ -47,7 +53,7 @@ def test_axes_recurrence_matches_direct_formula(net):
     for spread in (0.5, 1.0, 1.5):
         for _ in range(40):
             xr = _rest_state(net, _box_samples(lat, net.scenario.n_agents, spread, rng))
-            a, b = np.asarray(f_rec(xr)), np.asarray(f_dir(xr))
+            a, b = np.asarray(f_rec(xr, _pn(net))), np.asarray(f_dir(xr, _pn(net)))
             worst_abs = max(worst_abs, float(np.max(np.abs(a - b))))
             big = b > 1e-3
             worst_rel = max(worst_rel, float(np.max(np.abs(a - b)[big] / b[big])))
@@ -74,11 +80,11 @@ def test_axes_far_from_lattice_take_the_direct_formula(net):
     far[N - 1] = np.asarray(lat.upper) + (RECURRENCE_MAX_D + 2) * width
     for case in (far, np.where(np.arange(N)[:, None] == 0, np.nan, nu)):
         xr = _rest_state(net, case)
-        np.testing.assert_array_equal(np.asarray(f_rec(xr)), np.asarray(f_dir(xr)))
+        np.testing.assert_array_equal(np.asarray(f_rec(xr, _pn(net))), np.asarray(f_dir(xr, _pn(net))))
     # the far agent's factors are tiny but not all zero: the recurrence from the middle
     # node would have underflowed to 0 before reaching the nearest nodes
     xr = _rest_state(net, far)
-    assert np.max(np.asarray(f_dir(xr))[:, N - 1]) > 0
+    assert np.max(np.asarray(f_dir(xr, _pn(net)))[:, N - 1]) > 0
 
 
 def test_wide_spacing_axis_uses_the_direct_formula():
@@ -88,7 +94,8 @@ def test_wide_spacing_axis_uses_the_direct_formula():
     assert _uses_recurrence(lat) == [True, False, True]  # spacing 0.857 = 8.6 widths
     net = build_network(dataclasses.replace(sc, lattice=lat), "learning")
     xr = _rest_state(net, _box_samples(lat, sc.n_agents, 1.0, np.random.default_rng(2)))
-    a, b = np.asarray(axes_function(net)(xr)), np.asarray(axes_function(net, recurrence=False)(xr))
+    pn = _pn(net)
+    a, b = np.asarray(axes_function(net)(xr, pn)), np.asarray(axes_function(net, recurrence=False)(xr, pn))
     n1 = lat.nodes[0]
     np.testing.assert_array_equal(a[n1: n1 + lat.nodes[1]], b[n1: n1 + lat.nodes[1]])
     np.testing.assert_allclose(a, b, rtol=0, atol=100 * EPS)  # as above
@@ -105,7 +112,7 @@ def test_compiled_rest_is_the_expanded_graph(net):
         xr = _rest_state(net, _box_samples(net.scenario.lattice, N, 1.2, rng))
         xr = xr + 0.05 * rng.normal(size=xr.size)
         WS = rng.normal(size=(3, N))
-        for u, v in zip(rest(xr, WS), mx(xr, WS)):
+        for u, v in zip(rest(xr, WS, 0.0, _pn(net)), mx(xr, WS, 0.0, _pn(net))):
             u, v = np.asarray(u), np.asarray(v)
             # measured equal to the last bit; 4 ulp of the output's scale is the margin for
             # a CasADi version that orders an expanded product differently

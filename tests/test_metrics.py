@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from formlearn_sym.metrics import (AXES, UNITS, compute_cost, control_effort, phase_summary,
-                                   step_cost, summary_legend, weight_drift, weight_drift_windows)
-from formlearn_sym.metrics import _count
-from formlearn_sym.simulate import SimulationResult
+from formlearn_sym.export.cost import _count, compute_cost, step_cost
+from formlearn_sym.results.metrics import (AXES, UNITS, control_effort, phase_summary, summary_legend,
+                                           weight_drift, weight_drift_windows)
+from formlearn_sym.solver.result import SimulationResult
 
 
 def synthetic_result(t, tau=None, nu=None, period=10.0, n_agents=2, pmw=None, mode="learning",
@@ -99,14 +99,15 @@ class TestComputeCost:
 
     def test_learning_step_costs_the_adaptation(self, scaled):
         # the learning step has every operation of the experience step plus the update of
-        # eq. (17) in its exact discrete form, Ŵ⁺ = φŴ − c S z2ᵀ: per weight one product φŴ,
-        # one product S_j (c z2_k) and one sum, 3 N_n × 3 operations; a handful more form
-        # c z2 and φ (scalars). W̄ random: no weight folds away as an exact zero.
-        nn = scaled.lattice.size
+        # eq. (17) in its exact discrete form, Ŵ⁺ = φŴ + S gᵀ, done row by row: per weight
+        # one product φŴ, one product (g_k p)·e3 and one sum, 3 N_n × 3 operations, and
+        # g_k p once per row and output (3 N_n / n3); a handful more form g and φ (scalars)
+        nn, n3 = scaled.lattice.size, scaled.lattice.nodes[2]
         W = np.random.default_rng(1).normal(size=(nn, 3)) + 0.1
         learn = step_cost(scaled, 1, "learning")
         exp = step_cost(scaled, 1, "experience", W)
-        assert 3 * nn * 3 <= learn.flops - exp.flops <= 3 * nn * 3 + 50
+        update = 3 * nn * 3 + 3 * nn // n3
+        assert update <= learn.flops - exp.flops <= update + 50
         out = compute_cost(scaled, np.tile(W, (scaled.n_agents, 1, 1)))
         assert len(out["learning_step"]["flops"]) == scaled.n_agents
         assert_allclose(out["ratio"][0], exp.flops / learn.flops, rtol=1e-15)

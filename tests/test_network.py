@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from formlearn_sym.network import StateLayout, build_network, pack_weights, unpack_weights
-from formlearn_sym.simulate import simulate
+from formlearn_sym.network.layout import StateLayout, pack_weights, unpack_weights
+from formlearn_sym.network.assembly import build_network
+from formlearn_sym.solver.engine import simulate
 from formlearn_sym.upper.graph import Digraph
 
 import handcalc as hc
@@ -82,7 +83,7 @@ def test_network_rhs_equals_hand_assembly(request, preset):
             x[lay.field(a.id, "eta")] += rng.normal(0, 1, 3)
             x[lay.field(a.id, "chi_hat")] = rng.normal(0, 1, 6)
             x[lay.field(a.id, "A_hat")] = rng.normal(0, 0.3, 36)
-        got = np.asarray(net.rhs(x, [])).ravel()
+        got = np.asarray(net.rhs(x, net.params())).ravel()
         ref = _hand_network_rhs(sc, lay, x)
         # same formulas, different summation order; scale by the largest entry
         assert_allclose(got, ref, rtol=1e-10, atol=1e-11 * np.abs(ref).max())
@@ -94,7 +95,7 @@ def test_experience_network_uses_constant_weights(scaled):
     W = rng.normal(0, 0.3, (5, 512, 3))
     xl = learn_net.initial_state(W)
     xe = exp_net.initial_state()
-    dl = np.asarray(learn_net.rhs(xl, [])).ravel()[learn_net.layout.n_weights:]
+    dl = np.asarray(learn_net.rhs(xl, learn_net.params())).ravel()[learn_net.layout.n_weights:]
     de = np.asarray(exp_net.rhs(xe, exp_net.params(W))).ravel()
     assert exp_net.layout.size == 246
     assert_allclose(de, dl, rtol=1e-14, atol=1e-14)

@@ -1,4 +1,4 @@
-"""The Newton-matrix Jacobian of BDF (formlearn_sym.newton) and the zero-copy calls.
+"""The Newton-matrix Jacobian of BDF (formlearn_sym.solver.newton) and the zero-copy calls.
 
 The Newton Jacobian is meant to equal the exact Jacobian on the whole non-weight block
 and to carry the weights only through their diagonal; both are checked against CasADi's
@@ -11,12 +11,14 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from formlearn_sym.compile import compile_network_rhs, compiler_available
-from formlearn_sym.network import MODES, build_network
-from formlearn_sym.newton import (_index_sets, newton_jacobian_function, newton_sparsity,
+from formlearn_sym.solver.compile import compiler_available
+from formlearn_sym.solver.compiled_rhs import compile_network_rhs
+from formlearn_sym.network.layout import MODES
+from formlearn_sym.network.assembly import build_network
+from formlearn_sym.solver.newton import (_index_sets, newton_jacobian_function, newton_sparsity,
                                   rhs_with_newton_jacobian)
-from formlearn_sym.backend import BufferedCall
-from formlearn_sym.simulate import simulate
+from formlearn_sym.solver.backend import BufferedCall
+from formlearn_sym.solver.engine import simulate
 
 
 @pytest.fixture(scope="module", params=MODES)
@@ -27,7 +29,9 @@ def net(request, scaled):
 def _state(net, seed):
     rng = np.random.default_rng(seed)
     x = net.initial_state() + 0.2 * rng.normal(size=net.layout.size)
-    p = 0.5 * rng.normal(size=net.n_params)
+    sc = net.scenario
+    W = 0.5 * rng.normal(size=(sc.n_agents, sc.lattice.size, 3))  # W̄ of the experience mode
+    p = net.params(W if net.mode == "experience" else None)  # the scenario's numbers besides
     return x, p
 
 
@@ -82,6 +86,7 @@ def test_newton_jacobian_is_exact_with_thrust_limits(saturated_net, seed):
     np.testing.assert_allclose(J[nw:, nw:].full(), ref, rtol=0, atol=1e-10 * np.abs(ref).max())
 
 
+@pytest.mark.slow  # AD of the clamped learning network on the VM (~9 s); CI runs -m slow
 def test_fully_saturated_agent_is_open_loop_in_the_newton_matrix(scaled):
     """Hand-derived: with every axis clamped, τ is a constant, so ν̇ no longer depends on the
     observer (the controller's references) and ∂ν̇/∂ν is the plant's own, at τ = ±τ_max."""
@@ -139,6 +144,7 @@ def test_rhs_with_newton_jacobian_keeps_the_values(net):
 
 
 @pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+@pytest.mark.slow  # a cold build of the BDF library with its Newton matrix (~15 s); CI runs -m slow
 def test_compiled_library_carries_the_newton_jacobian(scaled):
     net = build_network(scaled, "learning")
     f, _ = compile_network_rhs(net)
@@ -151,7 +157,8 @@ def test_compiled_library_carries_the_newton_jacobian(scaled):
                                rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("compile_", [True, False])
+# on the virtual machine it takes ~17 s: slow (CI runs -m slow)
+@pytest.mark.parametrize("compile_", [True, pytest.param(False, marks=pytest.mark.slow)])
 def test_bdf_close_to_adams(scaled, compile_):
     if compile_ and not compiler_available():
         pytest.skip("no C compiler")

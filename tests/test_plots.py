@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from formlearn_sym import plots
-from formlearn_sym.learning import Knowledge
-from formlearn_sym.simulate import SimulationResult
+from formlearn_sym.results import plots
+from formlearn_sym.learning.phases import Knowledge
+from formlearn_sym.solver.result import SimulationResult
 
 README_NAMES = ["fig4_observer.png", "fig5_tracking.png", "fig6_formation.png",
                 "fig7_weights_auv3.png", "fig8_approximation_auv3.png",
@@ -77,6 +77,7 @@ def test_write_figures_names_and_pngs(tmp_path, scaled, runs):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(README_NAMES)  # no temp files
 
 
+@pytest.mark.slow  # a second pipeline run (~8 s); CI runs -m slow
 def test_without_experience_only_learning_figures(tmp_path, scaled, runs):
     L, _, _, know, _ = runs
     files = plots.write_figures(tmp_path, scaled, L, None, None, know)
@@ -176,7 +177,8 @@ def test_fig8_error_panel_and_component_names(scaled, runs):
     plt.close(fig)
 
 
-@pytest.mark.parametrize("n_agents,exp_s", [(1, 100.0), (2, 0.5)])
+# the single-agent case runs 100 s of (27) (~13 s): slow, CI runs -m slow
+@pytest.mark.parametrize("n_agents,exp_s", [pytest.param(1, 100.0, marks=pytest.mark.slow), (2, 0.5)])
 def test_few_agents_and_a_phase_that_stopped_early(tmp_path, scaled, n_agents, exp_s):
     from formlearn_sym.scenario import scenario_from_dict, scenario_to_dict
 

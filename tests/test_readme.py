@@ -16,7 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from formlearn_sym.cli import build_parser
+from timing import HANG_S
+
+from formlearn_sym.cli.main import build_parser
 
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / "README.md").read_text()
@@ -33,8 +35,14 @@ def _commands() -> list[str]:
         for line in body.splitlines():
             line = line.split(" #", 1)[0].strip()
             if line and not line.startswith("#"):
-                cmds.append(line)
+                cmds += [c.strip() for c in line.split("&&")]
     return cmds
+
+
+def _make_targets() -> set[str]:
+    text = (REPO / "codegen" / "Makefile").read_text()
+    return {t for line in text.splitlines() if line.startswith(".PHONY:")
+            for t in line.split(":", 1)[1].split()}
 
 
 def test_readme_has_runnable_blocks():
@@ -59,6 +67,15 @@ def test_bash_command_is_valid(cmd):
         assert callable(args.func)
     elif argv[:3] == ["python", "-m", "pytest"]:
         assert argv[3:] in ([ "-q"], ["-q", "-m", "slow"])
+    elif argv[:2] == ["python", "-m"]:
+        import importlib.util
+
+        assert importlib.util.find_spec(argv[2]) is not None, f"README runs {argv[2]}, not a module"
+    elif argv[:3] == ["make", "-C", "codegen"]:
+        targets = [a for a in argv[3:] if "=" not in a]
+        assert set(targets) <= _make_targets(), f"no such make target: {targets}"
+    elif argv[0] in ("cmake", "ctest"):
+        assert "codegen" in cmd or "--test-dir" in argv or "--build" in argv, cmd
     elif argv[0] == "python":
         script = REPO / argv[1]
         assert script.is_file(), f"README names {argv[1]}, which does not exist"
@@ -79,7 +96,7 @@ EXPECTED_EXIT = {"formlearn check --preset paper": 1}
 def test_cheap_commands_run(cmd):
     argv = shlex.split(cmd)
     r = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", *argv[1:]], cwd=REPO,
-                       capture_output=True, text=True, timeout=300)
+                       capture_output=True, text=True, timeout=HANG_S)
     assert r.returncode == EXPECTED_EXIT.get(cmd, 0), r.stderr
     assert "Traceback" not in r.stderr
 
@@ -88,3 +105,39 @@ def test_cheap_commands_run(cmd):
 @pytest.mark.parametrize("body", _blocks("python"), ids=lambda b: b.splitlines()[0][:30])
 def test_python_block_runs(body):
     exec(compile(body, "README.md", "exec"), {"__name__": "readme"})
+
+
+# ----------------------------------------------------------------------------- the TOML blocks run
+
+def test_the_at_sea_block_is_the_example_file():
+    # the README shows examples/at_sea_acoustic.toml itself (its header comment aside)
+    text = (REPO / "examples" / "at_sea_acoustic.toml").read_text()
+    body = "".join(line + "\n" for line in text.splitlines() if not line.startswith("#"))
+    assert body.strip() in [b.strip() for b in _blocks("toml")]
+
+
+@pytest.mark.parametrize("body", _blocks("toml"), ids=lambda b: b.splitlines()[1][:30])
+def test_toml_block_starts_from_what_its_links_need(tmp_path, body):
+    # the cheap half of "runs as written": a block with sampled links starts its observers
+    # at the leader (from zero the run leaves its envelope in 2 s), and the check holds
+    from formlearn_sym.check import run_check
+    from formlearn_sym.scenario import load_scenario
+
+    path = tmp_path / "readme.toml"
+    path.write_text(body)
+    sc = load_scenario(path)
+    rep = run_check(sc.with_updates({"phases.learning_s": 130.0}), boundaries=False)
+    assert not [w for w in rep.warnings if w.condition == "comms.zero_estimates"]
+    assert rep.ok, [f.message for f in rep.failures]
+
+
+@pytest.mark.slow  # every block for its full phases: ~3 min
+@pytest.mark.parametrize("body", _blocks("toml"), ids=lambda b: b.splitlines()[1][:30])
+def test_toml_block_runs_as_written(tmp_path, body):
+    from formlearn_sym.cli.main import main
+
+    path = tmp_path / "readme.toml"
+    path.write_text(body)
+    rc = main(["run", "--scenario", str(path), "--out", str(tmp_path / "run"), "--no-figures",
+               "--no-progress"])
+    assert rc == 0

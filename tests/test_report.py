@@ -9,7 +9,9 @@ import subprocess
 import numpy as np
 import pytest
 
-from formlearn_sym.report import render_run_report, write_run_report, write_sweep_report
+from timing import HANG_S
+
+from formlearn_sym.results.report import render_run_report, write_run_report, write_sweep_report
 
 
 def _png(path, color="tab:blue"):
@@ -135,7 +137,7 @@ def test_report_in_a_headless_browser(tmp_path):
     base = ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
             f"--user-data-dir={tmp_path / 'profile'}"]
     proc = subprocess.run(base + [f"--screenshot={shot}", "--window-size=1200,2400", path.as_uri()],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=HANG_S)
     assert shot.is_file(), proc.stderr[-2000:]
     img = mpimg.imread(shot)
     assert img.shape[0] == 2400 and img.shape[1] == 1200
@@ -144,7 +146,7 @@ def test_report_in_a_headless_browser(tmp_path):
     assert np.any(np.all(np.abs(rgb - [42, 125, 46]) <= 3, axis=-1))
     assert np.any((rgb[..., 0] > 200) & (rgb[..., 1] < 60) & (rgb[..., 2] < 60))
     dom = subprocess.run(base + ["--dump-dom", path.as_uri()], capture_output=True, text=True,
-                         timeout=120).stdout
+                         timeout=HANG_S).stdout
     assert "twoboats" in dom and "<table" in dom and 'naturalWidth' not in dom
 
 
@@ -160,13 +162,13 @@ def test_embedded_figure_decodes_in_the_browser(tmp_path):
     dom = subprocess.run(["chromium", "--headless", "--no-sandbox", "--disable-gpu",
                           f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom",
                           (tmp_path / "probe.html").as_uri()],
-                         capture_output=True, text=True, timeout=120).stdout
+                         capture_output=True, text=True, timeout=HANG_S).stdout
     assert "<title>180x120</title>" in dom
 
 
 @pytest.mark.slow  # a full pipeline run (~40 s); CI runs -m slow
 def test_pipeline_writes_report_and_summary_fields(tmp_path, scaled):
-    from formlearn_sym.pipeline import run_pipeline
+    from formlearn_sym.run.pipeline import run_pipeline
 
     out = run_pipeline(scaled, tmp_path / "run", duration=130, experience_duration=70,
                        progress=False, log=lambda *a: None)

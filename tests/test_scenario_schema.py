@@ -16,8 +16,8 @@ from formlearn_sym.errors import ScenarioError
 from formlearn_sym.scenario import (PRESETS, SOLVER_METHODS, Scenario, load_preset, load_scenario,
                                     scenario_from_dict, scenario_to_dict)
 from formlearn_sym.scenario import model
-from formlearn_sym.scenario.schema import (POSITIVE, field_rows, integer, number, read_fields, spec_of,
-                                          table, vector, write_fields)
+from formlearn_sym.scenario.fieldio import read_fields, write_fields
+from formlearn_sym.scenario.schema import POSITIVE, field_rows, integer, number, spec_of, table, vector
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -466,8 +466,10 @@ class TestSettings:
     def test_toml_table_covers_every_field(self):
         import dataclasses
 
+        from formlearn_sym.sea import WaveFilter
+
         for section, cls in (("actuators", Actuators), ("current", Current), ("waves", Waves),
-                             ("navigation", NavigationNoise)):
+                             ("navigation", NavigationNoise), ("wave_filter", WaveFilter)):
             listed = {row[0] for row in TOML_FIELDS[section]}
             names = {f.name for f in dataclasses.fields(cls)}
             assert listed == names, section

@@ -153,7 +153,7 @@ def test_sil_with_anti_windup_tracks_continuous(tmp_path, scaled, case, bound):
     error, so the test sees the ξ states."""
     from formlearn_sym.export.build import build_shared
     from formlearn_sym.export.codegen import generate
-    from formlearn_sym.export.knowledge import load_knowledge
+    from formlearn_sym.learning.knowledge import load_knowledge
     from formlearn_sym.export.sil import (FirmwareLibrary, continuous_reference,
                                           on_orbit_initial, run_sil)
     from test_export_sil import WEIGHTS, _max_diff

@@ -18,7 +18,7 @@ import pytest
 
 from formlearn_sym.export.build import build_shared
 from formlearn_sym.export.codegen import generate
-from formlearn_sym.export.knowledge import load_knowledge
+from formlearn_sym.learning.knowledge import load_knowledge
 from formlearn_sym.export.sil import FirmwareLibrary, continuous_reference, on_orbit_initial, run_sil
 
 from test_export_sil import TAU_MAX, WEIGHTS, _max_diff

@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from formlearn_sym.backend import rhs_backend
+from formlearn_sym.solver.backend import rhs_backend
 from formlearn_sym.lower.rbf import rbf_function
 from formlearn_sym.lower.plant import plant_function, unknown_dynamics_function
-from formlearn_sym.network import build_network
-from formlearn_sym.newton import newton_jacobian_function
+from formlearn_sym.network.assembly import build_network
+from formlearn_sym.solver.newton import newton_jacobian_function
 from formlearn_sym.sea.waves import wave_train
-from formlearn_sym.simulate import simulate
+from formlearn_sym.solver.engine import simulate
 
 V_C = (0.3, -0.2)
 WAVES = {"waves.amplitude": [[20.0, 30.0, 5.0], [4.0, 0.0, 1.0]], "waves.frequency": [0.7, 1.9]}
@@ -54,8 +54,12 @@ def _lower_point(net, seed=3):
     return L, R, W
 
 
-def _lower(net, L, R, W, **extra):
-    out = net.lower(lower=L, refs=R, W=W, **extra)
+def _lower(net, L, R, W, noise=None, **extra):
+    # the block reads the scenario's numbers from pn (p without W̄), the held noise too
+    pn = net.params()[net.param_layout.n_weights:]
+    if noise is not None:
+        pn[net.param_layout.rest.slice("nav")] = np.asarray(noise, float).ravel(order="F")
+    out = net.lower(lower=L, refs=R, W=W, pn=pn, **extra)
     return {k: np.asarray(v) for k, v in out.items()}
 
 
@@ -88,7 +92,8 @@ def test_current_off_is_the_paper_plant(scaled):
     off = scaled.with_updates({"current.velocity": [0.0, 0.0]})
     assert off.structure_hash() == scaled.structure_hash()
     net = build_network(off)
-    assert not net.time_input and net.n_params == 0
+    # no time input, no current numbers: the parameters of the still-water graph
+    assert not net.time_input and net.p_blocks == build_network(scaled).p_blocks
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +103,8 @@ def wave_nets(scaled):
 
 def test_waves_add_the_force_at_absolute_time(scaled, wave_nets):
     net, still = wave_nets
-    assert net.time_input and net.p_blocks == (("t0", 1),)
+    K = len(WAVES["waves.frequency"])  # amplitudes, ω and phases of K components are numbers of p
+    assert net.time_input and net.p_blocks == build_network(scaled).p_blocks + (("waves", 7 * K), ("t0", 1))
     x = net.initial_state() + 0.05 * np.random.default_rng(1).normal(size=net.layout.size)
     t0, t = 3.0, 0.5
     p = net.params_at(net.params(), t0)
@@ -222,7 +228,8 @@ def test_zero_sigma_run_is_the_default_run(scaled):
 def test_noisy_run_stops_at_every_hold_edge(scaled):
     """The run equals integrating hold period by period with the held noise in p, and the
     recorded η is the true state (the measured one differs by the noise)."""
-    sc = scaled.with_updates({**SETTINGS, **NOISE, "solver.output_dt": 0.2})  # 2 hold periods per sample
+    # on CVODES BDF, which the per-period integrator below also is (auto would pick lowrank)
+    sc = scaled.with_updates({**SETTINGS, **NOISE, "solver.output_dt": 0.2, "solver.method": "bdf"})
     net = build_network(sc)
     res = simulate(net, 1.0)
     assert res.ok

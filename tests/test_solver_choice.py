@@ -1,8 +1,8 @@
-"""``solver.method = "auto"`` (formlearn_sym.solver_choice): lowrank where it applies, else bdf.
+"""``solver.method = "auto"`` (formlearn_sym.solver.choice): lowrank wherever a compiler exists.
 
 The shipped ``scaled*`` presets use it; a user who adds a sea option or a non-ideal
-``[comms]`` to them must get CVODES BDF, not an error, and every run must record the
-method it actually used.
+``[comms]`` to them stays on the fast path (one engine carries every option), and every run
+records the method it actually used.
 """
 
 import math
@@ -11,16 +11,16 @@ import warnings
 import numpy as np
 import pytest
 
-from formlearn_sym import compile as flc
-from formlearn_sym.network import build_network
+from formlearn_sym.solver import compile as flc
+from formlearn_sym.network.assembly import build_network
 from formlearn_sym.scenario import load_preset
-from formlearn_sym.simulate import simulate
-from formlearn_sym.solver_choice import lowrank_refusal, resolve_method, resolve_settings
+from formlearn_sym.solver.engine import simulate
+from formlearn_sym.solver.choice import resolve_method, resolve_settings
 
 needs_cc = pytest.mark.skipif(not flc.compiler_available(), reason="no C compiler")
 
-#: Options lowrank cannot take, with the words of the refusal (the sea rule's fields).
-REFUSING = [
+#: Options that once took lowrank off the fast path (CVODES only until one engine carried them).
+OPTIONS = [
     ({"current.velocity": [0.1, 0.0]}, "[current]"),
     ({"waves.amplitude": [[1.0, 1.0, 0.5]], "waves.frequency": [0.8]}, "[waves]"),
     ({"navigation.sigma_eta": [0.01, 0.01, 0.0]}, "[navigation]"),
@@ -45,28 +45,25 @@ def test_shipped_presets(preset, method):
 
 @needs_cc
 def test_auto_is_lowrank_on_the_plain_preset(scaled_auto):
-    assert lowrank_refusal(scaled_auto) is None
     assert resolve_method(scaled_auto) == "lowrank"
     assert resolve_settings(scaled_auto).method == "lowrank"
 
 
-@pytest.mark.parametrize("updates, words", REFUSING)
-def test_auto_is_bdf_where_lowrank_cannot_run(scaled_auto, updates, words):
+@needs_cc
+@pytest.mark.parametrize("updates, words", OPTIONS)
+def test_auto_is_lowrank_with_every_option(scaled_auto, updates, words):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # e.g. the lattice-orbit warning of a current
-        sc = scaled_auto.with_updates(updates)  # no error: auto takes any of these
-    assert words in lowrank_refusal(sc)
-    assert resolve_method(sc) == "bdf"
+        sc = scaled_auto.with_updates(updates)
+    assert resolve_method(sc) == "lowrank", words
     so = resolve_settings(sc)
-    assert so.method == "bdf" and (so.rtol, so.atol) == (sc.solver.rtol, sc.solver.atol)
+    assert so.method == "lowrank" and (so.rtol, so.atol) == (sc.solver.rtol, sc.solver.atol)
 
 
-@pytest.mark.parametrize("updates, words", REFUSING[:1] + REFUSING[-1:])
-def test_explicit_lowrank_is_still_refused(scaled_auto, updates, words):
-    from formlearn_sym.errors import ScenarioError
-
-    with pytest.raises(ScenarioError, match="solver.method"):
-        scaled_auto.with_updates({**updates, "solver.method": "lowrank"})
+@pytest.mark.parametrize("updates, words", OPTIONS[:1] + OPTIONS[-1:])
+def test_explicit_lowrank_takes_every_option(scaled_auto, updates, words):
+    sc = scaled_auto.with_updates({**updates, "solver.method": "lowrank"})  # no refusal
+    assert sc.solver.method == "lowrank", words
 
 
 @pytest.mark.parametrize("updates, used", [({}, "adams"),  # the VM's faster method
@@ -89,8 +86,9 @@ def test_named_methods_stand_for_themselves(scaled_auto, method):
 
 @needs_cc
 @pytest.mark.parametrize("updates, used", [({}, "lowrank"),
-                                           ({"current.velocity": [0.1, 0.0]}, "bdf"),
-                                           ({"comms.periods": 1.0}, "bdf")])
+                                           ({"current.velocity": [0.1, 0.0]}, "lowrank"),
+                                           ({"comms.periods": 1.0, "leader.estimates0": "converged"},
+                                            "lowrank")])
 def test_simulate_records_the_method_used(scaled_auto, updates, used):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -118,7 +116,7 @@ def test_auto_run_is_the_lowrank_run(scaled_auto):
 def test_report_names_the_method_used(stats, shown):
     import re
 
-    from formlearn_sym.report import render_run_report
+    from formlearn_sym.results.report import render_run_report
 
     phase = {"status": "ok", "duration_s": 10.0, "wall_s": 1.0, "tracking_rms": [0.01],
              "solver": stats}
@@ -145,15 +143,15 @@ def test_a_failing_compiler_falls_back_to_cvodes(scaled_auto, monkeypatch, tmp_p
 
 def test_a_hand_made_integrator_resolves_auto(scaled_auto):
     """The low-level path (a backend's integrator with the scenario's settings) resolves
-    ``auto`` as simulate() does: here bdf in a current, the same steps as an explicit bdf."""
-    from formlearn_sym.backend import rhs_backend
+    ``auto`` as simulate() does: here lowrank in a current, the same steps as an explicit one."""
+    from formlearn_sym.solver.backend import rhs_backend
 
     sc = scaled_auto.with_updates({"current.velocity": [0.1, 0.0], "solver.compile": False})
     net = build_network(sc)
     grid = np.array([0.05])
     x0, p = net.initial_state(), net.params()
     runs = []
-    for method in ("auto", "bdf"):
+    for method in ("auto", "lowrank"):
         so = sc.with_updates({"solver.method": method}).solver
         integ = rhs_backend(net, so).integrator(net, grid, so)
         runs.append((np.asarray(integ(x0=x0, p=p)["xf"]), integ.stats()["nsteps"]))

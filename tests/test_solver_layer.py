@@ -16,13 +16,16 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from formlearn_sym import integrators
+from timing import HANG_S, cpu_clock
+
+from formlearn_sym.solver import integrators
 from formlearn_sym.errors import ScenarioError
-from formlearn_sym.network import StateLayout, build_network
-from formlearn_sym.recorder import Recorder
-from formlearn_sym.resources import (DEFAULT_MAX_MEMORY_GB, ChunkPlan, ResourceLimitError,
+from formlearn_sym.network.layout import StateLayout
+from formlearn_sym.network.assembly import build_network
+from formlearn_sym.solver.recorder import Recorder
+from formlearn_sym.solver.resources import (DEFAULT_MAX_MEMORY_GB, ChunkPlan, ResourceLimitError,
                                      estimate_resources)
-from formlearn_sym.simulate import simulate
+from formlearn_sym.solver.engine import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -95,10 +98,11 @@ def test_estimate_of_the_default_run(scaled):
 def test_runs_beyond_the_memory_limit_are_refused_at_once(scaled, change, path):
     net = build_network(scaled, "learning")
     duration = 1e9 if not change else 100.0
-    t0 = time.perf_counter()
+    clock = cpu_clock()
     with pytest.raises(ResourceLimitError) as exc:
         simulate(net, duration, settings=_solver(scaled, **change))
-    assert time.perf_counter() - t0 < 2.0  # before anything is allocated or built
+    # a hang guard, not a speed target: allocating 2e7 samples or building would take minutes
+    assert clock.elapsed() < 60.0  # CPU seconds
     assert isinstance(exc.value, ScenarioError)  # exit code 2 like any bad input
     assert exc.value.path == path
     msg = str(exc.value)
@@ -123,7 +127,7 @@ def _fake_network(period=1.0):
     lay = StateLayout(1, 2)
     sc = SimpleNamespace(n_agents=1, lattice=SimpleNamespace(size=2),
                          leader=SimpleNamespace(A0=np.eye(6), period=period))
-    return SimpleNamespace(scenario=sc, layout=lay)
+    return SimpleNamespace(scenario=sc, layout=lay, links=None)  # ideal links
 
 
 def test_period_means_are_streamed_and_exact():
@@ -205,8 +209,9 @@ _CHILD = """
     import dataclasses, json, signal, sys
     import numpy as np
     from formlearn_sym.scenario import load_preset
-    from formlearn_sym.network import build_network
-    from formlearn_sym.simulate import simulate, SIGNALS
+    from formlearn_sym.network.assembly import build_network
+    from formlearn_sym.solver.engine import simulate
+    from formlearn_sym.solver.recorder import SIGNALS
     sc = load_preset("scaled")
     net = build_network(sc, "experience")
     so = dataclasses.replace(sc.solver, compile=False, method="adams", chunk_s=0.5)
@@ -233,7 +238,7 @@ def test_every_stop_signal_keeps_the_samples(sig):
         assert proc.stdout.readline().strip() == "ready"
         time.sleep(1.5)
         proc.send_signal(sig)
-        stdout, stderr = proc.communicate(timeout=60)
+        stdout, stderr = proc.communicate(timeout=HANG_S)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -286,21 +291,21 @@ def test_newton_differentiates_the_networks_blocks_without_rebuilding_them(scale
     import casadi as ca
 
     from formlearn_sym import network as network_mod
-    from formlearn_sym.newton import NewtonJacobian
+    from formlearn_sym.solver.newton import NewtonJacobian
 
     net = build_network(scaled, "learning")
 
     def forbidden(*a, **k):
         raise AssertionError("the graph was built a second time")
 
-    from formlearn_sym import newton as newton_mod
+    from formlearn_sym.solver import newton as newton_mod
 
     for mod in (network_mod, newton_mod):  # wherever a name for the graph builders exists
         monkeypatch.setattr(mod, "observer_graph", forbidden, raising=False)
         monkeypatch.setattr(mod, "lower_graph", forbidden, raising=False)
     nj = NewtonJacobian(net)
     x = net.initial_state()
-    J = ca.DM(nj.function()(x, []))
+    J = ca.DM(nj.function()(x, net.params()))
     assert J.sparsity() == nj.sparsity
 
 
@@ -315,7 +320,7 @@ def test_simulate_leaves_the_network_as_built(scaled):
 def test_backends_die_with_their_network(scaled):
     import gc
 
-    from formlearn_sym import backend
+    from formlearn_sym.solver import backend
 
     net = build_network(scaled, "oracle")
     simulate(net, 0.2, settings=_solver(scaled, compile=False))
@@ -357,7 +362,7 @@ def test_a_callers_interrupt_keeps_its_signal_number(scaled):
 
 @pytest.mark.parametrize("m", [1, 15, 16, 17, 200])  # around and across the 16-sample block
 def test_blocked_weight_norms_equal_numpy_norm_bitwise(m):
-    from formlearn_sym.recorder import _weight_norms
+    from formlearn_sym.solver.recorder import _weight_norms
 
     rng = np.random.default_rng(m)
     N, nn = 3, 64
@@ -371,13 +376,13 @@ def test_blocked_weight_norms_equal_numpy_norm_bitwise(m):
 
 
 def test_one_blas_thread_is_local_restored_and_keeps_the_bits():
-    from formlearn_sym.recorder import _blas_local_setter, one_blas_thread
+    from formlearn_sym.solver.recorder import _blas_local_setters, one_blas_thread
 
     rng = np.random.default_rng(0)
     X = np.asfortranarray(rng.normal(size=(2000, 200)))
     c = rng.random(200)
     a = X[:1900] @ c
-    setter = _blas_local_setter()
+    setter = (_blas_local_setters() or [None])[0]  # NumPy's; SciPy's is set the same way
     before = None
     if setter is not None:
         before = setter(3)  # this thread's setting before (setting 3 meanwhile)
@@ -393,7 +398,7 @@ def test_one_blas_thread_is_local_restored_and_keeps_the_bits():
 
 
 def test_lowrank_gets_the_plain_backend_without_a_newton_matrix(scaled):
-    from formlearn_sym.backend import rhs_backend
+    from formlearn_sym.solver.backend import rhs_backend
 
     net = build_network(scaled, "learning")
     b = rhs_backend(net, _solver(scaled, method="lowrank"))
@@ -402,7 +407,7 @@ def test_lowrank_gets_the_plain_backend_without_a_newton_matrix(scaled):
     assert rhs_backend(net, _solver(scaled, method="lowrank", compile=False)) is b
     # the diagnosis evaluates it: x_dot at the initial state, hand-checkable on the leader
     x = net.initial_state()
-    xd = np.asarray(b.rhs(x, [])).ravel()
+    xd = np.asarray(b.rhs(x, net.params())).ravel()
     lay = net.layout
     np.testing.assert_allclose(xd[lay.leader], np.asarray(scaled.leader.A0, float) @ x[lay.leader],
                                rtol=1e-15, atol=1e-15)

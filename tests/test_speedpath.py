@@ -14,9 +14,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 from numpy_baseline import NumpyNetwork  # noqa: E402
 
-from formlearn_sym.compile import compile_network_rhs, compiler_available  # noqa: E402
-from formlearn_sym.network import build_network  # noqa: E402
-from formlearn_sym.simulate import simulate  # noqa: E402
+from formlearn_sym.solver.compile import compiler_available  # noqa: E402
+from formlearn_sym.solver.compiled_rhs import compile_network_rhs  # noqa: E402
+from formlearn_sym.network.assembly import build_network  # noqa: E402
+from formlearn_sym.solver.engine import simulate  # noqa: E402
 
 needs_cc = pytest.mark.skipif(not compiler_available(), reason="no C compiler")
 
@@ -39,7 +40,7 @@ def _blocks(lay):
 def test_numpy_baseline_equals_casadi_rhs(scaled, net):
     nb = NumpyNetwork(scaled)
     for x in _random_states(net):
-        a = np.asarray(net.rhs(x, [])).ravel()
+        a = np.asarray(net.rhs(x, net.params())).ravel()
         b = nb.rhs(0.0, x)
         for s in _blocks(net.layout):
             assert np.max(np.abs(a[s] - b[s])) <= 1e-12 * np.max(np.abs(a[s]))
@@ -60,12 +61,14 @@ def test_compiled_rhs_and_forward_equal_vm(net, compiled):
     fwd_c = f.forward(1)
     rng = np.random.default_rng(2)
     for x in _random_states(net, 2):
-        a = np.asarray(net.rhs(x, [])).ravel()
-        b = np.asarray(f(x, [])).ravel()
+        p = net.params()  # the scenario's numbers are parameters of the graph
+        a = np.asarray(net.rhs(x, p)).ravel()
+        b = np.asarray(f(x, p)).ravel()
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.max(np.abs(a)))
         v = rng.normal(size=x.size)
-        da = np.asarray(fwd_vm(x, [], a, v, [])).ravel()
-        db = np.asarray(fwd_c(x, [], a, v, [])).ravel()
+        dp = np.zeros(p.size)  # the direction: the states only
+        da = np.asarray(fwd_vm(x, p, a, v, dp)).ravel()
+        db = np.asarray(fwd_c(x, p, a, v, dp)).ravel()
         np.testing.assert_allclose(db, da, rtol=1e-10, atol=1e-12 * np.max(np.abs(da)))
 
 
@@ -104,9 +107,10 @@ def _chunk_states(net, r, m=40, seed=3):
 
 
 @needs_cc
-@pytest.mark.parametrize("mode", ["learning", "experience", "oracle"])
+# the oracle's output map is a cold build (~9 s): slow (CI runs -m slow)
+@pytest.mark.parametrize("mode", ["learning", "experience", pytest.param("oracle", marks=pytest.mark.slow)])
 def test_compiled_output_map_equals_the_vm_one(scaled, mode):
-    from formlearn_sym.backend import rhs_backend
+    from formlearn_sym.solver.backend import rhs_backend
 
     net = build_network(scaled, mode)
     W = 0.1 * np.random.default_rng(4).normal(size=(5, scaled.lattice.size, 3)) \
@@ -132,7 +136,7 @@ def test_compiled_output_map_equals_the_vm_one(scaled, mode):
 
 
 def test_output_map_takes_p_once(scaled):
-    from formlearn_sym.backend import rhs_backend
+    from formlearn_sym.solver.backend import rhs_backend
 
     net = build_network(scaled, "experience")
     W = 0.1 * np.random.default_rng(5).normal(size=(5, scaled.lattice.size, 3))
@@ -154,7 +158,7 @@ def test_output_map_takes_p_once(scaled):
 def test_blocked_output_map_equals_one_map(scaled, mode, m):
     # the samples go through maps of at most MAP_BLOCK columns: the same per-sample calls as
     # one map over all of them, so the same bits, for any split (block edges at 31/32/33)
-    from formlearn_sym.backend import MAP_BLOCK, OutputMap
+    from formlearn_sym.solver.backend import MAP_BLOCK, OutputMap
 
     net = build_network(scaled, mode)
     W = 0.1 * np.random.default_rng(6).normal(size=(5, scaled.lattice.size, 3)) \
@@ -172,7 +176,7 @@ def test_blocked_output_map_equals_one_map(scaled, mode, m):
 
 @needs_cc
 def test_simulate_records_the_same_outputs_compiled_or_not(scaled, net, monkeypatch):
-    import formlearn_sym.simulate as sim
+    import formlearn_sym.solver.engine as sim
 
     a = simulate(net, 3.0)  # compiled RHS and output map (the shipped settings)
     monkeypatch.setattr(sim, "_compiled_outputs", lambda so: False)

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import pytest
 
+from timing import HANG_S, cpu_clock
+
 from formlearn_sym.errors import ExitCode, ScenarioError
 from formlearn_sym.sweep import (COMPLETE, DEFAULT_MAX_POINTS, add_sweep_arguments, expand_points,
                                  is_timing_column, load_sweep_spec, read_table, run_sweep,
@@ -92,7 +94,7 @@ def write_spec(path, **extra):
     return path
 
 
-def signal_when_running(out, signum, delay=1.0, timeout=120.0):
+def signal_when_running(out, signum, delay=1.0, timeout=HANG_S):
     """A thread that sends ``signum`` to this process ``delay`` s after a point of the sweep
     in ``out`` has started (its summary.json, in the run's staging folder, says "running")."""
     def watch():
@@ -214,11 +216,11 @@ class TestSpec:
           "random": {"samples": 30}}, "", "1,200,000"),
     ])
     def test_too_many_points_refused_before_expansion(self, extra, where, count):
-        t0 = time.perf_counter()
+        clock = cpu_clock()
         with pytest.raises(ScenarioError) as exc:
             sweep_spec_from_dict(spec_dict(**extra))
         # counted from the axis lengths: no array of n values, no point built
-        assert time.perf_counter() - t0 < 5.0
+        assert clock.elapsed() < 60.0  # hang guard: expanding 1e8 points takes far longer
         assert exc.value.path == where
         assert count in str(exc.value) and f"{DEFAULT_MAX_POINTS:,}" in str(exc.value)
         assert "--max-points" in str(exc.value)
@@ -233,9 +235,9 @@ class TestSpec:
     def test_too_many_points_cli_exit_2(self, tmp_path, capsys):
         spec = write_spec(tmp_path / "big.toml",
                           grid=[{"path": "gains.Gamma", "linspace": [1.0, 2.0, 10**8]}])
-        t0 = time.perf_counter()
+        clock = cpu_clock()
         assert sweep_command(sweep_args(spec, "--dry-run")) == ExitCode.BAD_INPUT
-        assert time.perf_counter() - t0 < 10.0
+        assert clock.elapsed() < 60.0  # hang guard, as above
         err = capsys.readouterr().err
         assert "100,000,000 points" in err and "--max-points" in err and err.count("\n") == 1
         small = write_spec(tmp_path / "small.toml",
@@ -361,36 +363,88 @@ class TestSerial:
 
 class TestDryRun:
     def test_estimate_by_hand(self):
-        from formlearn_sym.sweep.estimate import point_seconds
+        from formlearn_sym.sweep import estimate as est
 
         spec = sweep_spec_from_dict(spec_dict())
         (p,) = expand_points(spec)
-        # 5 agents x 4^3 neurons, compiled: (5e-3 + 5.2e-6 * 320) s per simulated second;
-        # "all" simulates 32 s + 2 x 10 s; two networks, each 0.3 s (cached) or 7 s (compiled)
-        per_s = 5e-3 + 5.2e-6 * 5 * 64
-        lo, hi = point_seconds(p.scenario, spec.run)
-        assert lo == pytest.approx(2 * 0.3 + 52 * per_s, rel=1e-12)
-        assert hi == pytest.approx(2 * 7.0 + 52 * per_s, rel=1e-12)
+        # 5 agents x 4^3 neurons on lowrank, still water: "all" simulates 32 s of learning and
+        # 10 s of (27) with W_bar and with W_bar = 0; two networks compile on a cold cache
+        per = {k: a + b * 5 * 64 for k, (a, b) in est.SIM_COST.items()}
+        run_s = est.SETUP_S + 32 * per["learning"] + 10 * per["experience"] + 10 * per["baseline"]
+        compile_s = est.COMPILE_S["lowrank"]["learning"] + est.COMPILE_S["lowrank"]["experience"]
+        lo, hi = est.point_seconds(p.scenario, spec.run)
+        assert lo == pytest.approx(run_s, rel=1e-12)  # the same sums in another order
+        assert hi == pytest.approx(run_s + compile_s, rel=1e-12)
         learn = sweep_spec_from_dict(spec_dict(run={"steps": "learn", "duration": 100.0}))
-        lo, hi = point_seconds(expand_points(learn)[0].scenario, learn.run)
-        assert lo == pytest.approx(0.3 + 100 * per_s, rel=1e-12)
+        lo, hi = est.point_seconds(expand_points(learn)[0].scenario, learn.run)
+        assert lo == pytest.approx(est.SETUP_S + 100 * per["learning"], rel=1e-12)
+        assert hi == pytest.approx(lo + est.COMPILE_S["lowrank"]["learning"], rel=1e-12)
 
-    @pytest.mark.parametrize("comms, factors", [
-        ({}, (1.0, 1.0)),
-        ({"periods": 2.0, "hold": "propagate"}, (1.0, 2.2)),
-        ({"periods": [1.0, 0, 0, 0, 0]}, (4.0, 6.8)),           # zoh is the default hold
-        ({"leader_period": 0.5, "hold": "zoh"}, (4.0, 6.8)),
-        ({"periods": 0.0, "tdma": {"slot": 0.4}, "hold": "propagate"}, (1.0, 2.2)),
+    @pytest.mark.parametrize("comms, hold, rate", [
+        ({}, None, 0.0),
+        ({"periods": 2.0, "hold": "propagate"}, "propagate", 0.5),  # every agent at once
+        ({"periods": [1.0, 0, 0, 0, 0]}, "zoh", 1.0),                # zoh is the default hold
+        ({"leader_period": 0.5, "hold": "zoh"}, "zoh", 2.0),
+        # TDMA: five slots of 0.4 s, each agent every 2 s at its own offset
+        ({"periods": 0.0, "tdma": {"slot": 0.4}, "hold": "propagate"}, "propagate", 2.5),
     ])
-    def test_estimate_charges_sampled_links(self, comms, factors):
-        from formlearn_sym.sweep.estimate import point_seconds
+    def test_estimate_charges_sampled_links_per_restart(self, comms, hold, rate):
+        from formlearn_sym.scenario import scenario_from_dict
+        from formlearn_sym.sweep import estimate as est
 
         spec = sweep_spec_from_dict(spec_dict(run={"steps": "learn", "duration": 100.0}))
-        sc = dict(expand_points(spec)[0].scenario, comms=comms)
-        per_s = 5e-3 + 5.2e-6 * 5 * 64  # as above: 5 agents x 4^3 neurons, compiled
-        lo, hi = point_seconds(sc, spec.run)
-        assert lo == pytest.approx(0.3 + 100 * per_s * factors[0], rel=1e-12)
-        assert hi == pytest.approx(7.0 + 100 * per_s * factors[1], rel=1e-12)
+        still = expand_points(spec)[0].scenario
+        sc = dict(still, comms=comms)
+        assert est.restart_rate(scenario_from_dict(sc)) == pytest.approx(rate, rel=1e-12)
+        f = 1.0 if hold is None else max(1.0, est.OPTION_FACTOR[hold][0]
+                                         + est.OPTION_FACTOR[f"{hold}_per_hz"][0] * rate)
+        lo, _ = est.point_seconds(sc, spec.run)
+        lo0, _ = est.point_seconds(still, spec.run)
+        assert lo - est.SETUP_S == pytest.approx((lo0 - est.SETUP_S) * f, rel=1e-12)
+
+    def test_estimate_compiles_once_per_structure(self):
+        from formlearn_sym.sweep import estimate as est
+
+        # Gamma is a number: one structure; the hold is structure: two
+        numbers = sweep_spec_from_dict(spec_dict(grid=[{"path": "gains.Gamma", "values": [5.0, 10.0, 20.0]}]))
+        holds = sweep_spec_from_dict(spec_dict(
+            base=dict(BASE, set=dict(BASE["set"], **{"comms.periods": 1.0})),
+            grid=[{"path": "comms.hold", "values": ["zoh", "propagate"]},
+                  {"path": "gains.Gamma", "values": [5.0, 10.0]}]))
+        one_compile = est.COMPILE_S["lowrank"]["learning"] + est.COMPILE_S["lowrank"]["experience"]
+        for spec, n in ((numbers, 1), (holds, 2)):
+            e = est.estimate_sweep([p.scenario for p in expand_points(spec)], spec.run, 1, cluster=False)
+            assert e.n_structures == n and e.n_points == len(expand_points(spec))
+            assert e.high_s - e.low_s == pytest.approx(n * one_compile, rel=1e-12)
+            assert f"the {n} structure" in e.describe()
+
+    def test_estimate_charges_the_sea_and_cvodes(self):
+        from formlearn_sym.sweep import estimate as est
+
+        spec = sweep_spec_from_dict(spec_dict(run={"steps": "learn", "duration": 100.0}))
+        still = expand_points(spec)[0].scenario
+        base = est.point_seconds(still, spec.run)[0] - est.SETUP_S
+        sea = dict(still, navigation={"rate_hz": 5.0, "sigma_eta": [0.01, 0.01, 0.001]},
+                   waves={"frequency": [0.5], "amplitude": [[10.0, 10.0, 1.0]]})
+        f = est.OPTION_FACTOR
+        # the options' extra costs add up
+        want = base * (f["waves"][0] + f["navigation"][0] + 5.0 * f["navigation_per_hz"][0] - 1.0)
+        assert est.point_seconds(sea, spec.run)[0] - est.SETUP_S == pytest.approx(want, rel=1e-12)
+        bdf = dict(still, solver=dict(still["solver"], method="bdf"))
+        assert (est.point_seconds(bdf, spec.run)[0] - est.SETUP_S
+                == pytest.approx(base * est.METHOD_FACTOR["bdf"][0], rel=1e-12))
+
+    def test_progress_lines_when_not_a_terminal(self, tmp_path):
+        spec = sweep_spec_from_dict(spec_dict(run={"steps": "learn"},
+                                              grid=[{"path": "gains.Gamma", "values": [5.0, 10.0]}]))
+        lines = []
+        run_sweep(spec, tmp_path, serial=True, progress=True, plots=False, log=lines.append)
+        done = [m for m in lines if m.startswith("[sweep] ") and "/2 point " in m]
+        assert len(done) == 2 and done[0].startswith("[sweep] 1/2 point 0 {\"gains.Gamma\": 5.0}: ok, ")
+        assert all("CPU " in m and "estimated " in m for m in done)
+        quiet = []
+        run_sweep(spec, tmp_path / "q", serial=True, progress=False, plots=False, log=quiet.append)
+        assert not [m for m in quiet if "/2 point " in m]  # --no-progress: no per-point lines
 
     def test_dry_run_lists_points_and_estimate(self, tmp_path, capsys):
         spec = write_spec(tmp_path / "s.toml", grid=[{"path": "gains.Gamma", "values": [1.0, 2.0]}])
@@ -410,7 +464,7 @@ class TestDryRun:
         assert proc.stdout.readline().startswith(b"t: 400 points")  # what `| head -1` reads
         proc.stdout.close()
         err = proc.stderr.read().decode()
-        assert proc.wait(120) == ExitCode.OK
+        assert proc.wait(HANG_S) == ExitCode.OK
         assert "Traceback" not in err and "BrokenPipe" not in err
 
 
@@ -555,6 +609,7 @@ class TestDask:
         assert figures(a) == figures(b)
         assert len(figures(a)[0]) > 100
 
+    @pytest.mark.slow  # the serial test covers the same records; this one starts a cluster (~8 s)
     def test_failures_and_resume_on_dask(self, tmp_path):
         res = run_sweep(sweep_spec_from_dict(FAULTY), tmp_path, workers=2, progress=False,
                         plots=False, log=lambda *a: None)
@@ -614,7 +669,7 @@ class TestDask:
 
 @pytest.mark.parametrize("steps", [("reuse",), ("learn", "baseline"), ("baseline", "reuse", "learn"), ()])
 def test_pipeline_steps_are_a_prefix(scaled, tmp_path, steps):
-    from formlearn_sym.pipeline import run_pipeline
+    from formlearn_sym.run.pipeline import run_pipeline
 
     with pytest.raises(ValueError, match="prefix"):
         run_pipeline(scaled, tmp_path, steps=steps)

@@ -6,7 +6,7 @@
 import numpy as np
 import pytest
 
-from formlearn_sym.pipeline import run_pipeline
+from formlearn_sym.run.pipeline import run_pipeline
 from formlearn_sym.scenario import load_preset
 
 pytestmark = pytest.mark.slow

@@ -16,11 +16,11 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from formlearn_sym.lower.plant import plant_function
-from formlearn_sym.metrics import SATURATION_UNITS, phase_summary, summary_legend
-from formlearn_sym.network import build_network
+from formlearn_sym.results.metrics import SATURATION_UNITS, phase_summary, summary_legend
+from formlearn_sym.network.assembly import build_network
 from formlearn_sym.scenario import load_scenario, scenario_to_dict
 from formlearn_sym.sea.actuators import saturation_function
-from formlearn_sym.simulate import simulate
+from formlearn_sym.solver.engine import simulate
 
 INF = math.inf
 
@@ -77,14 +77,14 @@ def test_network_rhs_is_the_plant_at_the_saturated_command(scaled, smooth):
     sc = scaled.with_updates({"actuators.tau_max": lim.tolist(), "actuators.smooth": smooth})
     free, net = build_network(scaled), build_network(sc)
     x = _state(free, 0)
-    tau_cmd = np.asarray(free.outputs(x=x, p=[])["tau"])
-    tau = np.asarray(net.outputs(x=x, p=[])["tau"])
+    tau_cmd = np.asarray(free.outputs(x=x, p=free.params())["tau"])
+    tau = np.asarray(net.outputs(x=x, p=net.params())["tau"])
     hand = lim[:, None] * np.tanh(tau_cmd / lim[:, None]) if smooth else \
         np.clip(tau_cmd, -lim[:, None], lim[:, None])
     assert np.sum(np.abs(tau_cmd) > lim[:, None]) >= 5  # the state really saturates
     # clamp: exact; tanh: CasADi's and NumPy's tanh agree to an ulp
     assert_allclose(tau, hand, rtol=1e-15 if smooth else 0, atol=0)
-    xd_free, xd = (np.asarray(n.rhs(x, [])).ravel() for n in (free, net))
+    xd_free, xd = (np.asarray(n.rhs(x, n.params())).ravel() for n in (free, net))
     lay = net.layout
     for k, a in enumerate(sc.agents):
         ed, nd = plant_function(a)(x[lay.field(a.id, "eta")], x[lay.field(a.id, "nu")], tau[:, k])
@@ -107,8 +107,8 @@ def test_limits_equal_to_inf_on_one_axis_leave_that_axis_free(scaled):
     sc = scaled.with_updates({"actuators.tau_max": [INF, 3.0, INF]})
     free, net = build_network(scaled), build_network(sc)
     x = _state(free, 1)
-    t0 = np.asarray(free.outputs(x=x, p=[])["tau"])
-    t1 = np.asarray(net.outputs(x=x, p=[])["tau"])
+    t0 = np.asarray(free.outputs(x=x, p=free.params())["tau"])
+    t1 = np.asarray(net.outputs(x=x, p=net.params())["tau"])
     assert_array_equal(t1[[0, 2]], t0[[0, 2]])
     assert_array_equal(t1[1], np.clip(t0[1], -3.0, 3.0))
 
@@ -150,7 +150,7 @@ def test_thrust_need_at_sea_makes_the_plant_follow_the_reference(scaled, case):
     ν̇_ref from central differences of the reference state along the orbit."""
     from formlearn_sym.check.lower_layer import (reference_state_function, sea_thrust_function,
                                                  _sea_samples)
-    from formlearn_sym.network import current_horizon
+    from formlearn_sym.network.kernels import current_horizon
     from formlearn_sym.sea.current import current_signal, plant_with_current_function
     from formlearn_sym.sea.waves import wave_train
 

@@ -1,4 +1,4 @@
-"""formlearn_sym.tomlio: file checks, key checks and value readers, message by message."""
+"""formlearn_sym.scenario.tomlio: file checks, key checks and value readers, message by message."""
 
 from __future__ import annotations
 
@@ -10,8 +10,10 @@ import textwrap
 
 import pytest
 
+from timing import HANG_S
+
 from formlearn_sym.errors import ScenarioError
-from formlearn_sym.tomlio import (
+from formlearn_sym.scenario.tomlio import (
     MAX_TOML_BYTES,
     check_keys,
     did_you_mean,
@@ -167,14 +169,14 @@ def test_load_toml_file_refuses_fifo_without_blocking(tmp_path):
     fifo = tmp_path / "s.toml"
     os.mkfifo(fifo)
     code = textwrap.dedent(f"""
-        from formlearn_sym.tomlio import load_toml_file
+        from formlearn_sym.scenario.tomlio import load_toml_file
         from formlearn_sym.errors import ScenarioError
         try:
             load_toml_file({str(fifo)!r}, "scenario file")
         except ScenarioError as exc:
             print(exc)
     """)
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30,
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S,
                        cwd=os.getcwd())
     assert r.stdout.strip() == f"cannot read scenario file {str(fifo)!r}: not a regular file (a FIFO)"
 

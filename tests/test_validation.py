@@ -12,17 +12,15 @@ path and contains a fragment of the rule.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import dataclasses
 import importlib.util
 import math
 import os
 import re
-import signal
 import subprocess
 import sys
-import threading
+import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,9 +29,11 @@ from typing import Any, Callable
 import numpy as np
 import pytest
 
+from timing import HANG_S, deadline
+
 from formlearn_sym import cli
 from formlearn_sym.errors import KnowledgeError, ScenarioError
-from formlearn_sym.learning import Knowledge
+from formlearn_sym.learning.phases import Knowledge
 from formlearn_sym.scenario import (
     Gains,
     Lattice,
@@ -392,9 +392,60 @@ TOML_CASES: list[Case] = [
     T("navigation-rate-output-step", "a navigation rate that does not fit the output step",
       "navigation.rate_hz", "must be whole multiples of one another",
       {"navigation": {"sigma_eta": [0.01, 0.01, 0.0], "rate_hz": 3.0}}),
-    T("sea-lowrank", "current with solver.method = lowrank", "solver.method",
-      '"lowrank" cannot take the time or held inputs of [current]',
-      {"current": {"velocity": [0.1, 0.0]}, "solver.method": "lowrank"}),
+    # numbers that scale the work or memory of a run (issue 24)
+    T("navigation-rate-huge", "a navigation rate of 100 kHz", "navigation.rate_hz",
+      "must be at most 1000 Hz, got 100000",
+      {"navigation": {"sigma_eta": [0.01, 0.01, 0.0], "rate_hz": 1e5}}),
+    T("waves-n-components-huge", "a spectrum sampled into 10^9 sinusoids", "waves.n_components",
+      "must be <= 10000, got 1000000000",
+      {"waves": {"spectrum": "jonswap", "Hs": 1.0, "Tp": 8.0, "gain": [1.0, 1.0, 0.1],
+                 "n_components": 10**9}}),
+    T("waves-Hs-overflow", "a significant wave height of 1e308 m", "waves.Hs",
+      "the spectrum's elevation amplitudes overflow",
+      {"waves": {"spectrum": "jonswap", "Hs": 1e308, "Tp": 8.0, "gain": [1.0, 1.0, 0.1]}}),
+    T("waves-gain-overflow", "a wave force gain that overflows", "waves.gain",
+      "gain x elevation overflows",
+      {"waves": {"spectrum": "pierson-moskowitz", "Hs": 1e150, "Tp": 8.0, "gain": [1e300, 1.0, 0.1]}}),
+    T("current-samples-many", "a current sampled every millisecond", "current.gm_sample_s",
+      "2e+06 samples, at most 100000",
+      {"current": {"gm_sigma": [0.1, 0.1], "gm_sample_s": 1e-3}}),
+    T("comms-period-tiny", "a broadcast period of 1 ns", "comms.periods",
+      "must be 0 (continuous) or at least 0.001 s, got 1e-09: 1e+09 broadcasts",
+      {"comms": {"periods": 1e-9}}),
+    T("comms-period-tiny-per-agent", "one agent's broadcast period of 1 µs", "comms.periods[3]",
+      "must be 0 (continuous) or at least 0.001 s, got 1e-06",
+      {"comms": {"periods": [1.0, 1.0, 1.0, 1e-6, 1.0]}}),
+    T("comms-leader-period-tiny", "a leader period of 1 ns", "comms.leader_period",
+      "must be 0 (continuous) or at least 0.001 s", {"comms": {"periods": 1.0, "leader_period": 1e-9}}),
+    T("comms-tdma-slot-tiny", "a TDMA slot of 1 ns", "comms.tdma.slot",
+      "must be 0 (no TDMA) or at least 0.001 s", {"comms": {"tdma": {"slot": 1e-9}}}),
+    T("comms-outage-tiny", "link outages of 1 ns on average", "comms.outages.mean_up",
+      "must be 0 (no random outages) or at least 0.001 s",
+      {"comms": {"periods": 1.0, "outages": {"mean_up": 1e-9, "mean_down": 1e-9}}}),
+    T("comms-tick-tiny", "a delivery tick of 1e-320 s", "comms.tick",
+      "must be 0 (exact) or at least 1e-06 s", {"comms": {"periods": 1.0, "tick": 1e-320}}),
+    T("comms-cycle-tiny", "a topology cycle of 1 ns", "comms.topology_cycle",
+      "must be 0 (the last mode holds) or at least 0.001 s",
+      {"comms": {"periods": 1.0, "topology_cycle": 1e-9,
+                 "topology": [{"start": 0.0, "edges": [[0, 1], [1, 2], [1, 3], [3, 4], [2, 5]]}]}}),
+    T("comms-topology-never-connected", "a topology schedule never jointly connected",
+      "comms.topology", "never jointly connected, Assumption 2): agents [1, 2, 3, 4, 5] cannot be "
+      "reached from node 0", {"comms": {"topology": [{"start": 0.0, "edges": [[1, 2], [1, 3]]}]}}),
+    # wave filtering (docs/at_sea.md, "Wave filtering")
+    T("wave-filter-no-frequency", "a wave filter without [waves] or frequencies", "wave_filter.frequency",
+      "needs frequencies (rad/s) when [waves] gives none", {"wave_filter": {"enabled": True}}),
+    T("wave-filter-frequency-zero", "a zero filter frequency", "wave_filter.frequency[1]",
+      "must be positive, got 0.0", {"wave_filter": {"enabled": True, "frequency": [0.3, 0.0]}}),
+    T("wave-filter-frequency-repeated", "a filter frequency given twice", "wave_filter.frequency",
+      "must be distinct", {"wave_filter": {"enabled": True, "frequency": [0.3, 0.7, 0.3]}}),
+    T("wave-filter-variant-unknown", "an unknown filter variant", "wave_filter.variant",
+      "must be one of", {"wave_filter": {"enabled": True, "variant": "kalman", "frequency": [0.3]}}),
+    T("wave-filter-depth", "a notch as deep as it is wide", "wave_filter.depth",
+      "must be below wave_filter.damping (0.1), got 0.1", {"wave_filter": {"depth": 0.1}}),
+    T("wave-filter-gain-zero", "a zero resonator gain", "wave_filter.gain", "must be positive, got 0.0",
+      {"wave_filter": {"enabled": True, "gain": 0.0, "frequency": [0.3]}}),
+    T("wave-filter-leakage-negative", "a negative resonator leakage", "wave_filter.leakage",
+      "must be >= 0, got -0.1", {"wave_filter": {"leakage": -0.1}}),
 ]
 
 
@@ -481,6 +532,27 @@ def _knowledge(lattice: Lattice, n_agents: int = 5) -> Knowledge:
     return Knowledge(np.zeros((n_agents, lattice.size, 3)), lattice, (0.0, 1.0), "test", "")
 
 
+def _altered_knowledge(path: Path, **members) -> None:
+    """The scaled preset's knowledge file (format 2) with ``members`` replaced."""
+    import io
+    import zipfile
+
+    from formlearn_sym.learning.phases import plant_hash
+
+    sc = load_preset("scaled")
+    Knowledge(np.zeros((sc.n_agents, sc.lattice.size, 3)), sc.lattice, (0.0, 1.0), sc.name,
+              sc.structure_hash(), plant_hash(sc)).save(path)
+    with zipfile.ZipFile(path) as z:
+        data = {i.filename: z.read(i) for i in z.infolist()}
+    for key, value in members.items():
+        buf = io.BytesIO()
+        np.lib.format.write_array(buf, np.asarray(value), allow_pickle=False)
+        data[f"{key}.npy"] = buf.getvalue()
+    with zipfile.ZipFile(path, "w") as z:
+        for name, blob in sorted(data.items()):
+            z.writestr(name, blob)
+
+
 def _write_knowledge(path: Path, kind: str) -> None:
     scaled_lat = load_preset("scaled").lattice
     if kind == "nodes":
@@ -497,6 +569,8 @@ def _write_knowledge(path: Path, kind: str) -> None:
         path.write_bytes(data[: len(data) // 2])
     elif kind == "empty":
         path.write_bytes(b"")
+    elif kind in ("format-99", "format-2-blank"):
+        _altered_knowledge(path, **({"format": 99} if kind == "format-99" else {"plant_hash": ""}))
     elif kind == "missing":
         pass
     else:  # pragma: no cover
@@ -519,7 +593,43 @@ KNOWLEDGE_CASES: list[Case] = [
          text="missing"),
     Case("weights-truncated", "a truncated weights file", "", "cannot read knowledge file", text="truncated"),
     Case("weights-empty", "an empty weights file", "", "cannot read knowledge file", text="empty"),
+    Case("weights-format-99", "a weights file of an unknown format", "",
+         "knowledge format 99 is not one this version reads (1, 2)", text="format-99"),
+    Case("weights-format-2-blank", "a format-2 weights file whose plant hash was blanked", "",
+         "knowledge format 2 needs its plant_hash (16 hex digits), got ''", text="format-2-blank"),
 ]
+
+# Runs refused before anything is built or written (formlearn_sym.solver.event_estimate, .resources): the
+# scenario is valid, the phase it asks for is not. ``make`` gives the phases' durations
+# (None: the scenario's phases.learning_s / experience_s), ``show`` the command line.
+LIMIT_CASES: list[Case] = [
+    Case("limit-hold-edges", "navigation noise at 1 kHz over 3000 s", "navigation.rate_hz",
+         "1000 Hz gives ~3e+06 hold edges of the navigation noise in the 3000 s learning phase",
+         {"navigation": {"sigma_eta": [0.01, 0.01, 0.0], "rate_hz": 1000.0}},
+         make=lambda: (3000.0, 2.0), show="--duration 3000"),
+    Case("limit-broadcasts", "broadcasts every millisecond over the 1000 s phase", "comms.periods",
+         "0.001 s gives ~5e+06 broadcasts in the 1000 s learning phase",
+         {"comms": {"periods": 0.001}}, make=lambda: (None, None), show=""),
+    Case("limit-outages", "link outages of 1 ms on average over the 1000 s phase",
+         "comms.outages.mean_up", "link outage transitions in the 1000 s learning phase",
+         {"comms": {"periods": 1.0, "outages": {"mean_up": 0.001, "mean_down": 0.001}}},
+         make=lambda: (None, None), show=""),
+    # CVODES keeps one integrator per relative grid (the low-rank loop, auto's choice, needs none)
+    Case("limit-jitter-without-tick", "random jitter without comms.tick over 50 s, CVODES BDF",
+         "comms.tick", "gives every delivery segment its own output grid",
+         {"comms": {"periods": 0.1, "jitter": 0.05}, "solver.method": "bdf"},
+         make=lambda: (50.0, 2.0), show="--duration 50"),
+    Case("limit-memory-samples", "10^10 output samples", "duration",
+         "the largest part is the stored signals", {}, make=lambda: (1e9, 2.0),
+         show="--duration 1e9"),
+    Case("limit-memory-chunk", "output_dt = 1e-6 s", "solver.output_dt",
+         "the largest part is one chunk's output buffers",
+         {"solver.output_dt": 1e-6, "solver.min_step": 1e-12}, make=lambda: (100.0, 2.0),
+         show="--duration 100"),
+]
+
+#: Values of $FORMLEARN_MAX_MEMORY_GB that are refused (docs/errors.md lists their messages).
+MEMORY_LIMIT_VALUES = ("nan", "-1", "0", "inf", "8GB")
 
 WARNING_CASES: list[Case] = [
     Case("warn-box", "a lattice box that does not contain the leader's velocity orbit (warning)", "",
@@ -569,7 +679,7 @@ def run_file_case(case: Case, folder: Path) -> ScenarioError:
     old = os.getcwd()
     os.chdir(folder)
     try:
-        with warnings.catch_warnings(), _deadline(20):  # a loader that opens a FIFO blocks for ever
+        with warnings.catch_warnings(), deadline(20):  # a loader that opens a FIFO blocks for ever
             warnings.simplefilter("ignore", ScenarioWarning)
             load_scenario("scenario.toml")
     except ScenarioError as exc:
@@ -577,25 +687,6 @@ def run_file_case(case: Case, folder: Path) -> ScenarioError:
     finally:
         os.chdir(old)
     raise AssertionError(f"{case.id}: accepted")
-
-
-@contextlib.contextmanager
-def _deadline(seconds: int):
-    """Raise TimeoutError in the block after ``seconds`` (SIGALRM; no-op where unavailable)."""
-    if not hasattr(signal, "SIGALRM") or threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def expire(signum, frame):
-        raise TimeoutError(f"no answer within {seconds} s")
-
-    previous = signal.signal(signal.SIGALRM, expire)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, previous)
 
 
 def run_python_case(case: Case) -> ScenarioError:
@@ -624,6 +715,40 @@ def run_knowledge_case(case: Case, folder: Path) -> KnowledgeError:
     finally:
         os.chdir(old)
     raise AssertionError(f"{case.id}: accepted")
+
+
+def run_limit_case(case: Case) -> ScenarioError:
+    """The refusal of the run of ``case`` (its phases checked as ``formlearn run`` checks them)."""
+    from formlearn_sym.run.pipeline import _check_memory
+
+    data = apply_edits(base_dict(), case.edits)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)
+        sc = scenario_from_dict(data)
+    learn_s, exp_s = case.make()
+    try:
+        _check_memory(sc, learn_s, exp_s, ("learn", "reuse", "baseline"))
+    except ScenarioError as exc:
+        return exc
+    raise AssertionError(f"{case.id}: accepted")
+
+
+def run_memory_limit_value(value: str) -> ScenarioError:
+    """The refusal of ``$FORMLEARN_MAX_MEMORY_GB = value``."""
+    from formlearn_sym.solver.resources import memory_limit_gb
+
+    old = os.environ.get("FORMLEARN_MAX_MEMORY_GB")
+    os.environ["FORMLEARN_MAX_MEMORY_GB"] = value
+    try:
+        memory_limit_gb()
+    except ScenarioError as exc:
+        return exc
+    finally:
+        if old is None:
+            del os.environ["FORMLEARN_MAX_MEMORY_GB"]
+        else:
+            os.environ["FORMLEARN_MAX_MEMORY_GB"] = old
+    raise AssertionError(f"FORMLEARN_MAX_MEMORY_GB={value!r}: accepted")
 
 
 def run_warning_case(case: Case) -> str:
@@ -658,7 +783,8 @@ def test_presets_are_valid():
 
 
 def test_case_ids_unique():
-    ids = [c.id for c in TOML_CASES + FILE_CASES + PYTHON_CASES + KNOWLEDGE_CASES + WARNING_CASES]
+    ids = [c.id for c in TOML_CASES + FILE_CASES + PYTHON_CASES + KNOWLEDGE_CASES + LIMIT_CASES
+           + WARNING_CASES]
     assert len(ids) == len(set(ids))
 
 
@@ -683,6 +809,20 @@ def test_knowledge_case(case, tmp_path):
     assert case.rule in str(exc)
     assert str(exc).startswith("weights.npz: ")
     assert "\n" not in str(exc)
+
+
+@pytest.mark.parametrize("case", LIMIT_CASES, ids=lambda c: c.id)
+def test_limit_case(case, monkeypatch):
+    monkeypatch.delenv("FORMLEARN_MAX_MEMORY_GB", raising=False)
+    t0 = time.perf_counter()
+    _check(run_limit_case(case), case)
+    assert time.perf_counter() - t0 < 5.0  # counted, not generated
+
+
+@pytest.mark.parametrize("value", MEMORY_LIMIT_VALUES)
+def test_memory_limit_value(value):
+    exc = run_memory_limit_value(value)
+    assert exc.path == "$FORMLEARN_MAX_MEMORY_GB" and "must be a finite number of GB > 0" in exc.rule
 
 
 @pytest.mark.parametrize("case", WARNING_CASES, ids=lambda c: c.id)
@@ -733,11 +873,11 @@ def _cli(argv, capsys):
 
 CLI_INPUT_CASES = [
     ("missing-file", ["run", "--scenario", "{tmp}/missing.toml"], None,
-     "formlearn: invalid scenario: cannot read scenario file"),
+     "formlearn run: error: invalid scenario: cannot read scenario file"),
     ("syntax", ["run", "--scenario", "{tmp}/s.toml"], "name = \n", "not valid TOML"),
     ("not-utf8", ["run", "--scenario", "{tmp}/s.toml"], b"\xff\xfe", "not UTF-8"),
     ("field", ["run", "--scenario", "{tmp}/s.toml"], 'preset = "scaled"\n[gains]\nGamma = -1.0\n',
-     "formlearn: invalid scenario: gains.Gamma: must be positive, got -1.0"),
+     "formlearn run: error: invalid scenario: gains.Gamma: must be positive, got -1.0"),
     ("unknown-preset", ["run", "--preset", "nope"], None, "preset: unknown preset 'nope'"),
     ("duration-inf", ["run", "--duration", "inf", "--out", "{tmp}/o"], None, "--duration"),
     ("duration-nan", ["run", "--duration", "nan", "--out", "{tmp}/o"], None, "--duration"),
@@ -756,7 +896,7 @@ def test_cli_bad_input_exits_2_with_one_line(name, argv, content, expect, tmp_pa
     assert rc == 2, err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1, err
-    assert lines[0].startswith("formlearn: ")
+    assert lines[0].startswith("formlearn run: error: ")
     assert expect.replace("{tmp}", str(tmp_path)) in lines[0]
 
 
@@ -773,7 +913,8 @@ def test_cli_warning_is_one_line(tmp_path, capsys):
     rc, _, err = _cli(["run", "--scenario", str(p), "--duration", "1"], capsys)
     assert rc == 2
     lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert all(ln.startswith("formlearn: ") for ln in lines), err
+    assert all(ln.startswith(("formlearn run: warning: ", "formlearn run: error: "))
+               for ln in lines), err
     assert any("does not contain the leader's velocity orbit" in ln for ln in lines)
 
 
@@ -809,11 +950,12 @@ def test_cli_subprocess_refuses_special_files_quickly(kind, tmp_path):
         path, expect = str(tmp_path / "s.toml"), "not a regular file (a FIFO)"
         os.mkfifo(path)
     r = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", "run", "--scenario", path],
-                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+                       capture_output=True, text=True, timeout=HANG_S, cwd=ROOT)
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert lines[0] == f"formlearn: invalid scenario: cannot read scenario file {path!r}: {expect}"
+    assert lines[0] == (f"formlearn run: error: invalid scenario: cannot read scenario file "
+                        f"{path!r}: {expect}")
 
 
 @pytest.mark.parametrize("content", [None, "name = \n"], ids=["missing", "syntax"])
@@ -822,7 +964,7 @@ def test_cli_subprocess_no_traceback(content, tmp_path):
     if content is not None:
         p.write_text(content)
     r = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", "run", "--scenario", str(p)],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=HANG_S)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -1,5 +1,8 @@
 """Stability checks: the paper's conditions, and the lower layer beyond them.
 
+Holds one module per condition, the report and the command; may import scenario, network,
+upper, lower, sea, comms and the base modules (never the solver: nothing is simulated).
+
 ``formlearn check`` answers, before anything is simulated, whether a scenario satisfies the
 conditions under which the paper's guarantees hold, and by how much — one module per
 condition:
@@ -23,54 +26,47 @@ condition:
 :mod:`~formlearn_sym.check.run` :func:`run_check`, :mod:`~formlearn_sym.check.cli` the command.
 """
 
-from ..errors import ResultsFileError
-from .assumption1 import check_assumption1
-from .assumption2 import check_assumption2
-from .cli import add_check_arguments, check_command, main
-from .eigen import block_eigvals, group_eigenvalues, match_eigenvalues
-from .inputs import DEFAULT_TOL
-from .lower_layer import (
-    DEFAULT_ORBIT_SAMPLES,
-    DEFAULT_THRUST_SAMPLES,
-    LEARNING_MARGIN,
-    check_lower_layer,
-    lower_layer_function,
-    observer_reference_function,
-    reference_orbit,
-    reference_state_function,
-    reference_thrust,
-)
-from .excitation import DEFAULT_PE_THRESHOLD, load_results, observer_decay_rate, partial_pe
-from .report import (
-    AgentExcitation,
-    AgentGainReport,
-    AgentLowerLayer,
-    AgentThrust,
-    Assumption1Report,
-    Assumption2Report,
-    CheckReport,
-    EigenGroup,
-    Finding,
-    LowerLayerReport,
-    PartialPEReport,
-    Theorem1Report,
-    Theorem2Report,
-    ThrustReport,
-    to_data,
-)
-from .run import run_check
-from .theorem1 import (
-    check_theorem1,
-    observer_error_function,
-    observer_error_jacobian_function,
-    observer_network_function,
-)
-from .theorem2 import (
-    DEFAULT_HEADINGS,
-    check_theorem2,
-    tracking_error_function,
-    tracking_error_jacobian_function,
-)
+# the names below are imported from their modules on first use: importing one module of
+# the check (a run reads check.inputs) does not import the others (CasADi graphs, SciPy)
+_WHERE = {
+    "ResultsFileError": "..errors",
+    "check_assumption1": ".assumption1", "check_assumption2": ".assumption2",
+    "add_check_arguments": ".cli", "check_command": ".cli", "main": ".cli",
+    "block_eigvals": ".eigen", "group_eigenvalues": ".eigen", "match_eigenvalues": ".eigen",
+    "DEFAULT_TOL": ".inputs",
+    "DEFAULT_ORBIT_SAMPLES": ".lower_layer", "DEFAULT_THRUST_SAMPLES": ".lower_layer",
+    "LEARNING_MARGIN": ".lower_layer", "check_lower_layer": ".lower_layer",
+    "lower_layer_function": ".lower_layer", "observer_reference_function": ".lower_layer",
+    "reference_orbit": ".lower_layer", "reference_state_function": ".lower_layer",
+    "reference_thrust": ".lower_layer",
+    "DEFAULT_PE_THRESHOLD": ".excitation", "load_results": ".excitation",
+    "observer_decay_rate": ".excitation", "partial_pe": ".excitation",
+    "run_check": ".run",
+    "check_theorem1": ".theorem1", "observer_error_function": ".theorem1",
+    "observer_error_jacobian_function": ".theorem1", "observer_network_function": ".theorem1",
+    "DEFAULT_HEADINGS": ".theorem2", "check_theorem2": ".theorem2",
+    "tracking_error_function": ".theorem2", "tracking_error_jacobian_function": ".theorem2",
+    **{name: ".report" for name in (
+        "AgentExcitation", "AgentGainReport", "AgentLowerLayer", "AgentThrust",
+        "Assumption1Report", "Assumption2Report", "CheckReport", "EigenGroup", "Finding",
+        "LowerLayerReport", "PartialPEReport", "Theorem1Report", "Theorem2Report",
+        "ThrustReport", "to_data")},
+}
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(_WHERE[name], __name__), name)
+    globals()[name] = value  # once: later lookups do not come here
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))
+
 
 __all__ = [
     "DEFAULT_TOL",

@@ -8,7 +8,7 @@ import sys
 import warnings
 from typing import Any, Sequence
 
-from ..cliargs import add_scenario_arguments, load_from_args
+from ..scenario.select import add_scenario_arguments
 from ..errors import ExitCode, ResultsFileError, ScenarioError
 from ..io import json_text
 from ..scenario import ScenarioWarning
@@ -21,7 +21,7 @@ __all__ = ["add_check_arguments", "check_command", "main"]
 def add_check_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the options of ``formlearn check`` to ``parser``.
 
-    ``--preset NAME`` | ``--scenario FILE`` (:func:`formlearn_sym.cli.add_scenario_arguments`;
+    ``--preset NAME`` | ``--scenario FILE`` (:func:`formlearn_sym.cli.main.add_scenario_arguments`;
     default preset ``scaled``), ``--results FILE``, ``--phase NAME``, ``--json``,
     ``--pe-threshold X``.
 
@@ -43,13 +43,22 @@ def add_check_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
 
 
 def _bad_input(exc: Exception, kind: str, as_json: bool) -> ExitCode:
-    print(f"formlearn check: error: {exc}", file=sys.stderr)
+    what = "invalid scenario: " if kind == "scenario" else ""
+    print(f"formlearn check: error: {what}{exc}", file=sys.stderr)
     if as_json:
         err: dict[str, Any] = {"kind": kind, "message": str(exc)}
         if isinstance(exc, ScenarioError):
             err.update(path=exc.path, rule=exc.rule)
         print(json.dumps({"ok": False, "error": err}, indent=2))
     return ExitCode.BAD_INPUT
+
+
+def _load(args: argparse.Namespace):
+    """The scenario of the arguments, a misspelt root table named first
+    (:func:`formlearn_sym.scenario.select.load_from_args`)."""
+    from ..scenario.select import load_from_args
+
+    return load_from_args(args)
 
 
 def check_command(args: argparse.Namespace) -> ExitCode:
@@ -67,7 +76,7 @@ def check_command(args: argparse.Namespace) -> ExitCode:
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ScenarioWarning)
-            sc = load_from_args(args)
+            sc = _load(args)
         for w in caught:
             print(f"formlearn check: warning: {w.message}", file=sys.stderr)
         report = run_check(sc, results_path=getattr(args, "results", None),

@@ -118,7 +118,7 @@ def load_results(path: str | Path, scenario: Scenario | None = None,
 
     Two layouts are accepted: flat keys (``time``, ``nu``, optionally ``chi_hat``, ``chi0``,
     ``status``), or one group per phase, ``<phase>/time``, ``<phase>/nu``, ... as written by
-    :mod:`formlearn_sym.pipeline` (phases ``learning``, ``experience``, ``experience_zero``).
+    :mod:`formlearn_sym.run.pipeline` (phases ``learning``, ``experience``, ``experience_zero``).
     Only those arrays are read, each at most :data:`MAX_MEMBER_BYTES` uncompressed.
 
     Parameters

@@ -7,13 +7,17 @@ malformed to analyse at all raises :class:`~formlearn_sym.errors.ScenarioError` 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..errors import ScenarioError
 from ..scenario import Scenario
 from ..upper.graph import Digraph
+from .findings import Finding
 
-__all__ = ["DEFAULT_TOL", "MAX_A0_ENTRY", "scenario_graph", "leader_matrix", "leader_state"]
+__all__ = ["DEFAULT_TOL", "MAX_A0_ENTRY", "scenario_graph", "leader_matrix", "leader_state",
+           "heading_findings"]
 
 #: Relative tolerance of every eigenvalue test (scaled by max(1, ‖matrix‖₂)).
 DEFAULT_TOL = 1e-9
@@ -60,3 +64,25 @@ def leader_state(sc: Scenario) -> np.ndarray:
     """χ0(0) as a float array; raises ScenarioError unless 6 finite numbers of bounded size."""
     return _bounded(sc.leader.chi0, "leader.chi0", (6,), "6 finite numbers",
                     "the Jacobians built from it overflow")
+
+
+def heading_findings(sc: Scenario) -> tuple[Finding, ...]:
+    """Warnings for initial headings beyond one turn (|psi| > 2 pi rad): given in degrees?
+
+    Headings are in radians (``agents[].eta0[2]``, ``leader.chi0[2]``); 90.0 there is 14.3
+    turns, which the controller unwinds as a real yaw error of 90 rad.
+    """
+    out = []
+    places = [(f"agents[{k}].eta0[2]", a.eta0[2]) for k, a in enumerate(sc.agents)]
+    places.append(("leader.chi0[2]", sc.leader.chi0[2]))
+    for path, psi in places:
+        try:
+            psi = float(psi)
+        except (TypeError, ValueError):
+            continue
+        if math.isfinite(psi) and abs(psi) > 2 * math.pi:
+            out.append(Finding(
+                "scenario.heading",
+                f"{path} = {psi:g} rad is {abs(psi) / (2 * math.pi):.3g} turns: headings are in "
+                f"radians; if {psi:g} was meant in degrees, write {math.radians(psi):.6g}"))
+    return tuple(out)

@@ -3,10 +3,11 @@
 Theorems 1–2 are sufficient conditions about the observers and the tracking errors; they say
 nothing about how violent the learning transient is. This module looks at the lower layer of
 each agent — plant (1) with controller (16) — from the same CasADi graphs the network is
-built from (:func:`formlearn_sym.network.observer_graph`, :func:`~formlearn_sym.network.lower_graph`):
+built from (:func:`formlearn_sym.network.upper.observer_graph`, :func:`~formlearn_sym.network.lower.lower_graph`):
 
 * **Local stability** (a LOCAL condition): the eigenvalues of the (η, ν) Jacobian of the
-  closed loop with Ŵ = 0 at the initial state (observers at zero, as a run starts) and along
+  closed loop with Ŵ = 0 at the initial state (the observers as a run starts them,
+  ``leader.estimates0``: at zero, or converged to the leader) and along
   the reference orbit (z = 0, observers converged, sampled over one leader period). A positive
   real part λ means small deviations grow like e^{λt} there.
 
@@ -34,16 +35,20 @@ import numpy as np
 from ..errors import ScenarioError
 from ..linalg import expm
 from ..lower.controller import virtual_control
-from ..network import kernel_functions, lower_graph, observer_graph
+from ..network.kernels import kernel_functions
+from ..network.lower import lower_graph
+from ..network.params import number_dm, param_layout
+from ..network.upper import observer_graph
 from ..scenario import Scenario
 from ..sea.waves import wave_train
-from .inputs import leader_matrix, leader_state, scenario_graph
+from .inputs import heading_findings, leader_matrix, leader_state, scenario_graph
 from .report import AgentLowerLayer, AgentThrust, Finding, LowerLayerReport, ThrustReport
 from .text import fmt_c, fmt_rate, fmt_reals
 
 __all__ = ["DEFAULT_ORBIT_SAMPLES", "DEFAULT_THRUST_SAMPLES", "LEARNING_MARGIN", "THRUST_AXES",
            "observer_reference_function", "reference_state_function", "lower_layer_function",
            "reference_orbit", "check_lower_layer", "reference_thrust", "sea_thrust_function",
+           "initial_estimates_text",
            "SEA_SAMPLES_PER_PERIOD"]
 
 #: Samples of the reference orbit (one leader period) for the eigenvalues.
@@ -57,6 +62,13 @@ THRUST_AXES = ("X (surge force)", "Y (sway force)", "N (yaw moment)")
 LEARNING_MARGIN = 1.0
 
 _STATE_NAMES = ("x", "y", "psi", "u", "v", "r")
+
+
+def initial_estimates_text(sc: Scenario) -> str:
+    """How the observers start, as the check's text names it."""
+    if sc.leader.estimates0 == "converged":
+        return 'observers converged: leader.estimates0 = "converged"'
+    return 'observers at zero: leader.estimates0 = "zero"'
 
 
 def _kernels(sc: Scenario, kernels: dict | None) -> dict:
@@ -75,7 +87,7 @@ def observer_reference_function(scenario: Scenario, kernels: dict | None = None)
     N = scenario.n_agents
     scenario_graph(scenario)
     ch, Av, c0 = ca.MX.sym("chi_hat", 6, N), ca.MX.sym("A_hat", 36, N), ca.MX.sym("chi0", 6)
-    cd, _, cdd = observer_graph(scenario, _kernels(scenario, kernels), ch, Av, c0)
+    cd, _, cdd, _ = observer_graph(scenario, _kernels(scenario, kernels), ch, Av, c0)
     return ca.Function("observer_reference", [ch, Av, c0], [ch[0:3, :], cd[0:3, :], cdd[0:3, :]],
                        ["chi_hat", "A_hat", "chi0"], ["eta_ref", "eta_ref_dot", "eta_ref_ddot"])
 
@@ -177,8 +189,13 @@ def _evaluate(sc: Scenario, kern: dict, t: np.ndarray, chi0: np.ndarray) -> dict
     ref_state = reference_state_function(sc, kern).map(t.size)
     eta, nu, ref, rd, rdd = (np.asarray(v) for v in ref_state(chi0.T))
     obs = observer_reference_function(sc, kern)
-    r0, rd0, rdd0 = (np.asarray(v) for v in obs(np.zeros((6, N)), np.zeros((36, N)),
-                                                 leader_state(sc)))
+    c0 = leader_state(sc)
+    if sc.leader.estimates0 == "converged":  # the run starts from them (Network.initial_state)
+        chi_hat0 = np.repeat(c0[:, None], N, axis=1)
+        A_hat0 = np.repeat(leader_matrix(sc).ravel(order="F")[:, None], N, axis=1)
+    else:
+        chi_hat0, A_hat0 = np.zeros((6, N)), np.zeros((36, N))
+    r0, rd0, rdd0 = (np.asarray(v) for v in obs(chi_hat0, A_hat0, c0))
     eta0 = np.array([a.eta0 for a in sc.agents], float).T
     nu0 = np.array([a.nu0 for a in sc.agents], float).T
     cat = lambda a, b: np.hstack([a, b])  # noqa: E731  initial state first, then the orbit
@@ -219,7 +236,7 @@ def _agent_report(a, k: int, J: np.ndarray, S2: np.ndarray, t: np.ndarray, Gamma
         learning_rate=float(np.min(omega[1:])), growth_ratio=float(max(ratio)))
 
 
-def _stability_findings(agents: list[AgentLowerLayer], Gamma: float) -> list[Finding]:
+def _stability_findings(sc: Scenario, agents: list[AgentLowerLayer], Gamma: float) -> list[Finding]:
     """One finding naming the worst agent and every agent beyond :data:`LEARNING_MARGIN`."""
     bad = [a for a in agents if not a.growth_ratio <= LEARNING_MARGIN]
     if not bad:
@@ -230,7 +247,7 @@ def _stability_findings(agents: list[AgentLowerLayer], Gamma: float) -> list[Fin
                else (a.initial_max_real, a.initial_slowest))
     where = (f"on the reference orbit (z = 0, observers converged) at t = {a.reference_time:.4g} s"
              f" (mode in {a.reference_mode})" if on_ref
-             else "at the initial state (observers at zero)")
+             else f"at the initial state ({initial_estimates_text(sc)})")
     return [Finding(
         "lower_layer.local_stability",
         f"agents {[b.id for b in bad]}: the lower layer (plant (1) + controller (16), W^ = 0) "
@@ -251,7 +268,7 @@ def check_lower_layer(scenario: Scenario, samples: int = DEFAULT_ORBIT_SAMPLES,
     samples : int
         Reference samples over one leader period.
     kernels : dict, optional
-        The kernels of :func:`formlearn_sym.network.kernel_functions` (built when omitted).
+        The kernels of :func:`formlearn_sym.network.assembly.kernel_functions` (built when omitted).
 
     Returns
     -------
@@ -261,7 +278,7 @@ def check_lower_layer(scenario: Scenario, samples: int = DEFAULT_ORBIT_SAMPLES,
     sc = scenario
     kern = _kernels(sc, kernels)
     t, chi0, T = reference_orbit(sc, samples)
-    warns = []
+    warns = list(heading_findings(sc))  # a heading in degrees is an initial yaw error of turns
     if not math.isfinite(T):
         warns.append(Finding("lower_layer.period", "the leader has no period (leader.period_s "
                              "unset, no oscillatory mode of A0): only t = 0 of the reference"))
@@ -271,7 +288,8 @@ def check_lower_layer(scenario: Scenario, samples: int = DEFAULT_ORBIT_SAMPLES,
                             float(np.linalg.eigvalsh(a.hydro.mass_matrix()).max()))
               for k, a in enumerate(sc.agents)]
     return LowerLayerReport(period=T, samples=int(t.size), agents=tuple(agents),
-                            failures=tuple(_stability_findings(agents, Gamma)),
+                            failures=tuple(_stability_findings(sc, agents, Gamma)),
+                            initial_estimates=sc.leader.estimates0,
                             warnings=tuple(warns))
 
 
@@ -312,7 +330,9 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
     eta, nu, ref, rd, rdd = (np.asarray(v) for v in
                              reference_state_function(sc, kern).map(t.size)(chi0.T))
     if sc.time_varying:
-        out = sea_thrust_function(sc, kern).map(t.size)(eta, nu, ref, rd, rdd, t[None, :])
+        f = sea_thrust_function(sc, kern)
+        gm = [_gm_pieces(sc, t)] if f.n_in() > 6 else []
+        out = f.map(t.size)(eta, nu, ref, rd, rdd, t[None, :], *gm)
         tau = np.asarray(out).reshape(3, t.size, N)
     else:
         out = lower_layer_function(sc, kern, jacobian=False).map(t.size)(eta, nu, ref, rd, rdd)
@@ -354,6 +374,11 @@ def reference_thrust(scenario: Scenario, tau_max=None, samples: int = DEFAULT_TH
 #: Samples per period of the fastest sea component (waves, current sinusoids) in the thrust
 #: check at sea: the max of a sinusoid sampled 16 times per period is within 1 − cos(π/16) ≈ 2 %.
 SEA_SAMPLES_PER_PERIOD = 16
+#: Most samples of the thrust check at sea: beyond, the first part of the learning phase that
+#: holds this many is sampled (its span is in the ``thrust.sea`` note). The default sea needs
+#: about 10,000 (1000 s at a tenth of a second); a component of period 1e-300 s would ask
+#: for 10^304. Measured: about 10 s for 50,000 samples of 5 agents.
+MAX_SEA_SAMPLES = 50_000
 
 
 def _sea_samples(scenario: Scenario, T: float, samples: int) -> tuple[np.ndarray, np.ndarray]:
@@ -365,9 +390,13 @@ def _sea_samples(scenario: Scenario, T: float, samples: int) -> tuple[np.ndarray
     if sc.waves.enabled:
         w = wave_train(sc.waves).omega
         periods += [2 * math.pi / float(x) for x in w if x > 0]
+    periods = [P for P in periods if math.isfinite(P) and P > 0]
     if periods:
         dt = min(dt, min(periods) / SEA_SAMPLES_PER_PERIOD)
-    t = np.linspace(0.0, horizon, int(math.ceil(horizon / dt)) + 1)
+    n = horizon / dt if dt > 0 else math.inf
+    if not n < MAX_SEA_SAMPLES:  # the first part of the phase (the note gives its span)
+        horizon, n = (MAX_SEA_SAMPLES - 1) * dt, MAX_SEA_SAMPLES - 1
+    t = np.linspace(0.0, horizon, int(math.ceil(n)) + 1)
     return t, _leader_states(leader_matrix(sc), leader_state(sc), t)
 
 
@@ -382,7 +411,8 @@ def sea_thrust_function(scenario: Scenario, kernels: dict | None = None) -> ca.F
     -------
     casadi.Function
         Inputs ``eta``, ``nu``, ``eta_ref``, ``eta_ref_dot``, ``eta_ref_ddot`` (3×N), ``t``
-        (absolute time, s); output ``tau_need`` (3×N; N, N, N·m).
+        (absolute time, s) and, with a Gauss–Markov current, ``gm`` (its piece at t,
+        :func:`_gm_pieces`); output ``tau_need`` (3×N; N, N, N·m).
     """
     sc = scenario
     N, nn = sc.n_agents, sc.lattice.size
@@ -390,9 +420,21 @@ def sea_thrust_function(scenario: Scenario, kernels: dict | None = None) -> ca.F
     eta, nu = ca.MX.sym("eta", 3, N), ca.MX.sym("nu", 3, N)
     ref, rd, rdd = (ca.MX.sym(n, 3, N) for n in ("eta_ref", "eta_ref_dot", "eta_ref_ddot"))
     t = ca.MX.sym("t")
-    low = lower_graph(sc, kern, eta, nu, ca.MX.zeros(nn, 3 * N), ref, rd, rdd, t=t)
+    num = number_dm(sc)
+    ins, names = [eta, nu, ref, rd, rdd, t], ["eta", "nu", "eta_ref", "eta_ref_dot", "eta_ref_ddot", "t"]
+    if param_layout(sc, "learning").has("gm"):
+        num["gm"] = ca.MX.sym("gm", 9)
+        ins, names = ins + [num["gm"]], names + ["gm"]
+    low = lower_graph(sc, kern, eta, nu, ca.MX.zeros(nn, 3 * N), ref, rd, rdd, num, t=t)
     need = low["tau_cmd"] + low["F"]  # F is F_eff in the current at t
     if sc.waves.enabled:
         need = need - ca.repmat(wave_train(sc.waves).function()(t), 1, N)
-    return ca.Function("sea_thrust", [eta, nu, ref, rd, rdd, t], [need],
-                       ["eta", "nu", "eta_ref", "eta_ref_dot", "eta_ref_ddot", "t"], ["tau_need"])
+    return ca.Function("sea_thrust", ins, [need], names, ["tau_need"])
+
+
+def _gm_pieces(sc: Scenario, t: np.ndarray) -> np.ndarray:
+    """The Gauss–Markov current's ``gm`` block at each time of ``t`` (9 × len(t))."""
+    from ..network.inputs import HeldInputs
+
+    held = HeldInputs(sc, param_layout(sc, "learning"), None)
+    return np.stack([held.gm_at(float(s)) for s in t], axis=1)

@@ -17,11 +17,12 @@ Each condition part carries its ``kind``:
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+
+from .findings import _OMIT_NONE, Finding, _Conditions, _Serialisable, to_data
 
 __all__ = [
     "to_data",
@@ -40,80 +41,6 @@ __all__ = [
     "ThrustReport",
     "CheckReport",
 ]
-
-_OMIT_NONE = {"omit_none": True}
-
-
-def to_data(obj: Any) -> Any:
-    """JSON-ready data of a report (or of any value inside one).
-
-    Dataclasses become dicts: ``ok`` first when the class has an ``ok`` property, then the
-    fields in order (a field with metadata ``omit_none`` is left out while it is ``None``),
-    then the attributes named in the class's ``_json_extra``. Complex numbers become
-    ``[re, im]``, NumPy arrays lists, NumPy scalars Python numbers, tuples lists.
-    """
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        out: dict[str, Any] = {}
-        if isinstance(getattr(type(obj), "ok", None), property):
-            out["ok"] = bool(obj.ok)
-        for f in dataclasses.fields(obj):
-            value = getattr(obj, f.name)
-            if value is None and f.metadata.get("omit_none"):
-                continue
-            out[f.name] = to_data(value)
-        for name in getattr(type(obj), "_json_extra", ()):
-            out[name] = to_data(getattr(obj, name))
-        return out
-    if isinstance(obj, np.ndarray):
-        return [to_data(x) for x in obj.tolist()]
-    if isinstance(obj, np.generic):
-        return to_data(obj.item())
-    if isinstance(obj, complex):
-        return [float(obj.real), float(obj.imag)]
-    if isinstance(obj, dict):
-        return {str(k): to_data(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_data(x) for x in obj]
-    return obj
-
-
-class _Serialisable:
-    """``to_dict`` through :func:`to_data`."""
-
-    def to_dict(self) -> dict:
-        """JSON-ready dict (see :func:`to_data`)."""
-        return to_data(self)
-
-
-class _Conditions(_Serialisable):
-    """A report part with conditions: ``ok`` iff nothing in ``failures``."""
-
-    failures: tuple  # a dataclass field of each report
-    _json_extra: ClassVar[tuple[str, ...]] = ("kind",)
-    #: ``sufficient``, ``necessary`` or ``local`` (see the module docstring).
-    kind: ClassVar[str] = "sufficient"
-
-    @property
-    def ok(self) -> bool:
-        """No failed condition."""
-        return not self.failures
-
-
-@dataclass(frozen=True)
-class Finding(_Serialisable):
-    """One failed condition or warning.
-
-    Attributes
-    ----------
-    condition : str
-        Dotted name of the condition, e.g. ``"assumption2.spanning_tree"``.
-    message : str
-        What is wrong, with the numbers, in words.
-    """
-
-    condition: str
-    message: str
-
 
 @dataclass(frozen=True)
 class EigenGroup(_Serialisable):
@@ -374,7 +301,8 @@ class AgentLowerLayer(_Serialisable):
     ----------
     id : int
     initial_max_real : float
-        Largest real part of the (η, ν) Jacobian at the initial state (observers at zero).
+        Largest real part of the (η, ν) Jacobian at the initial state (the observers as
+        ``leader.estimates0`` starts them).
     initial_slowest : complex
         The eigenvalue that attains it.
     reference_max_real : float
@@ -417,6 +345,9 @@ class LowerLayerReport(_Conditions):
         Number of reference samples.
     agents : tuple of AgentLowerLayer
     failures, warnings : tuple of Finding
+    initial_estimates : {"zero", "converged"}
+        How the observers start at the initial state the check evaluates (the scenario's
+        ``leader.estimates0``, as a run starts them).
     """
 
     period: float
@@ -424,6 +355,7 @@ class LowerLayerReport(_Conditions):
     agents: tuple[AgentLowerLayer, ...]
     failures: tuple[Finding, ...] = ()
     warnings: tuple[Finding, ...] = ()
+    initial_estimates: str = "zero"
 
     kind: ClassVar[str] = "local"
     _json_extra: ClassVar[tuple[str, ...]] = ("kind", "initial_max_real", "reference_max_real",
@@ -487,6 +419,12 @@ class ThrustReport(_Conditions):
     warnings: tuple[Finding, ...] = ()
 
     kind: ClassVar[str] = "necessary"
+    _json_extra: ClassVar[tuple[str, ...]] = ("kind", "limited")
+
+    @property
+    def limited(self) -> bool:
+        """Thrust limits were given: only then can the condition fail (else it is reported)."""
+        return any(a.tau_max is not None for a in self.agents)
 
 
 @dataclass(frozen=True)
@@ -528,7 +466,14 @@ class CheckReport(_Serialisable):
     thrust: ThrustReport | None = None
     comms: Any = field(default=None, metadata=_OMIT_NONE)
 
-    _json_extra: ClassVar[tuple[str, ...]] = ("failures", "warnings")
+    _json_extra: ClassVar[tuple[str, ...]] = ("failures", "warnings", "verdicts")
+
+    @property
+    def verdicts(self) -> tuple:
+        """Every condition's verdict with its rule (:func:`formlearn_sym.check.text.verdicts`)."""
+        from .text import verdicts
+
+        return verdicts(self)
 
     def _parts(self) -> tuple:
         extra = tuple(p for p in (self.lower_layer, self.thrust, self.comms) if p is not None)

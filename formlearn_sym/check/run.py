@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..network import kernel_functions
+from ..network.kernels import kernel_functions
 from ..scenario import Scenario, load_preset
 from .assumption1 import check_assumption1
 from .assumption2 import check_assumption2
@@ -20,6 +20,7 @@ from .excitation import DEFAULT_PE_THRESHOLD, load_results, partial_pe
 from .report import CheckReport, Finding, LowerLayerReport, PartialPEReport, ThrustReport
 from .theorem1 import check_theorem1
 from .theorem2 import DEFAULT_HEADINGS, check_theorem2
+from .wave_filter import with_wave_filter
 
 __all__ = ["run_check"]
 
@@ -38,10 +39,11 @@ def _partial_pe_from_file(sc: Scenario, path, threshold: float, phase: str | Non
     return pe
 
 
-def _lower_parts(sc: Scenario, samples: int, tau_max) -> tuple[LowerLayerReport, ThrustReport]:
+def _lower_parts(sc: Scenario, samples: int, tau_max,
+                 kernels: dict | None = None) -> tuple[LowerLayerReport, ThrustReport]:
     """Both lower-layer parts; a scenario whose plant cannot be built (singular M) fails them."""
     try:
-        kern = kernel_functions(sc)
+        kern = kernels if kernels is not None else kernel_functions(sc)
         return (check_lower_layer(sc, samples, kern), reference_thrust(sc, tau_max, kernels=kern))
     except np.linalg.LinAlgError as exc:
         why = (Finding("lower_layer.unavailable",
@@ -50,17 +52,18 @@ def _lower_parts(sc: Scenario, samples: int, tau_max) -> tuple[LowerLayerReport,
                 ThrustReport(math.nan, 0, (), failures=why))
 
 
-def _comms_part(sc: Scenario):
+def _comms_part(sc: Scenario, boundaries: bool):
     """The comms part (None for an ideal ``[comms]``, or a scenario without one)."""
     if not hasattr(sc, "comms"):
         return None
-    return check_comms(sc)
+    return check_comms(sc, boundaries=boundaries)
 
 
 def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
               tol: float = DEFAULT_TOL, headings: int = DEFAULT_HEADINGS,
               pe_threshold: float = DEFAULT_PE_THRESHOLD, phase: str | None = None,
-              orbit_samples: int = DEFAULT_ORBIT_SAMPLES, tau_max=None) -> CheckReport:
+              orbit_samples: int = DEFAULT_ORBIT_SAMPLES, tau_max=None,
+              boundaries: bool = True, kernels: dict | None = None) -> CheckReport:
     """Check Assumptions 1–2, Theorems 1–2, the lower layer (and partial PE given a run).
 
     Works on any :class:`~formlearn_sym.scenario.Scenario` object, including ones the loader
@@ -88,6 +91,12 @@ def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
         Thrust limits (3,) or (N, 3) in N, N, N·m: the thrust part then has margins and can
         fail. Default: the scenario's own limits (``[actuators] tau_max``, ``[[agents]]
         tau_max``) when any is finite, else none.
+    boundaries : bool
+        Search the sampled observer's largest stable period and delay (a ``[comms]``
+        scenario; a few dozen period maps). A run's report leaves them out.
+    kernels : dict, optional
+        The scenario's kernels (:func:`~formlearn_sym.network.kernels.kernel_functions`),
+        e.g. a run's network's; built when omitted.
 
     Returns
     -------
@@ -109,10 +118,10 @@ def run_check(scenario: Scenario | str, results_path: str | Path | None = None,
         pe = _partial_pe_from_file(sc, results_path, pe_threshold, phase)
     if tau_max is None and sc.thrust_limited:
         tau_max = sc.thrust_limits()  # the scenario's [actuators] / [[agents]] tau_max
-    lower, thrust = _lower_parts(sc, orbit_samples, tau_max)
-    return CheckReport(
+    lower, thrust = _lower_parts(sc, orbit_samples, tau_max, kernels)
+    return with_wave_filter(CheckReport(  # the [wave_filter] part (check/wave_filter.py)
         scenario=sc.name, n_agents=sc.n_agents, tolerance=tol,
         assumption1=check_assumption1(sc, tol), assumption2=check_assumption2(sc, tol),
         theorem1=check_theorem1(sc, tol), theorem2=check_theorem2(sc, tol, headings),
-        partial_pe=pe, lower_layer=lower, thrust=thrust, comms=_comms_part(sc),
-        elapsed_s=_time.perf_counter() - start)
+        partial_pe=pe, lower_layer=lower, thrust=thrust, comms=_comms_part(sc, boundaries),
+        elapsed_s=_time.perf_counter() - start), sc, orbit_samples)

@@ -1,7 +1,7 @@
 """Theorem 1 from CasADi Jacobians: the observer error dynamics (5)(6) decay exponentially.
 
 The observers (3)(4) of all agents, wired over the digraph by
-:func:`formlearn_sym.network.observer_graph` (the same graph the simulated network uses), are
+:func:`formlearn_sym.network.upper.observer_graph` (the same graph the simulated network uses), are
 rewritten in the error coordinates χ̃ = χ̂ − 1⊗χ0, Ã = Â − 1⊗A0 and differentiated with
 ``casadi.jacobian`` at the origin. The χ̃ block (I_N⊗A0 − β1 H⊗I6), the Ã block (−β2 H⊗I36)
 and the whole Jacobian must be Hurwitz; their largest real parts are cross-checked against
@@ -13,7 +13,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..network import observer_graph
+from ..network.upper import observer_graph
 from ..scenario import Scenario
 from ..upper.observer import observer_function
 from .eigen import EPS, block_eigvals, group_eigenvalues, match_eigenvalues, scale
@@ -27,7 +27,7 @@ __all__ = ["observer_network_function", "observer_error_function",
 def observer_network_function(scenario: Scenario, name: str = "observer_network") -> ca.Function:
     """The DA observers (3)(4) of all agents over the digraph, the leader state as input.
 
-    A flat-vector view of :func:`formlearn_sym.network.observer_graph`, expanded to SX.
+    A flat-vector view of :func:`formlearn_sym.network.upper.observer_graph`, expanded to SX.
 
     Parameters
     ----------
@@ -47,12 +47,12 @@ def observer_network_function(scenario: Scenario, name: str = "observer_network"
     N = sc.n_agents
     scenario_graph(sc)  # edges naming absent nodes: ScenarioError, not an index error
     A0 = leader_matrix(sc)
-    kern = {"observer": observer_function(sc.gains.beta1, sc.gains.beta2)}
+    kern = {"observer": observer_function(None, None)}  # the graph feeds it β1, β2
     chi_hat = ca.MX.sym("chi_hat", 6 * N)
     A_hat = ca.MX.sym("A_hat", 36 * N)
     chi0 = ca.MX.sym("chi0", 6)
-    chi_dot, A_dot, _ = observer_graph(sc, kern, ca.reshape(chi_hat, 6, N),
-                                       ca.reshape(A_hat, 36, N), chi0)
+    chi_dot, A_dot, _, _ = observer_graph(sc, kern, ca.reshape(chi_hat, 6, N),
+                                          ca.reshape(A_hat, 36, N), chi0)
     f = ca.Function(name, [chi_hat, A_hat, chi0],
                     [ca.vec(chi_dot), ca.vec(A_dot), ca.mtimes(ca.DM(A0), chi0)],
                     ["chi_hat", "A_hat", "chi0"], ["chi_hat_dot", "A_hat_dot", "chi0_dot"])

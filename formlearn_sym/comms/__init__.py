@@ -1,5 +1,8 @@
 """Imperfect communication for the distributed observer: links, events, topologies, stability.
 
+Holds the link model, message formats, event schedules and the sampled-observer stability
+check; may import upper and the base modules.
+
 * :mod:`~formlearn_sym.comms.link` — the link model (periods, TDMA, delay, loss, overrides).
 * :mod:`~formlearn_sym.comms.quantize` — message formats, sizes and the bit-rate table.
 * :mod:`~formlearn_sym.comms.topology` — switching digraphs, Assumption 2 per mode, joint

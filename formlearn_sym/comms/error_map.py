@@ -288,8 +288,12 @@ def period_map(jac: ErrorJacobian, settings: SamplingSettings) -> PeriodMap:
 
 
 def spectral_radius(M: np.ndarray) -> float:
-    """max |λ(M)|."""
-    return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+    """max |λ(M)|; inf when M is not finite (a map that overflowed is not a contraction)."""
+    if not M.size:
+        return 0.0
+    if not np.all(np.isfinite(M)):
+        return math.inf
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 
 def leader_hold_lag(beta1: float, a_i0: float, degree: float, speed: float, period: float,

@@ -18,6 +18,7 @@ sequence number uint16, send time stamp uint32 in milliseconds, little-endian) f
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from dataclasses import dataclass
@@ -83,9 +84,8 @@ class MessageRanges:
                 raise ScenarioError(f"comms.ranges.{name}", f"must be a finite number > 0, got {v!r}")
 
     def vector(self) -> np.ndarray:
-        """R for each of the 48 entries of the message."""
-        return np.concatenate([np.full(3, self.position), np.full(3, self.velocity),
-                               np.full(36, self.A_hat), np.full(6, self.chi_hat_dot)])
+        """R for each of the 48 entries of the message (a fresh array)."""
+        return _range_vector(self).copy()
 
 
 @dataclass(frozen=True)
@@ -134,22 +134,36 @@ def quantize(msg: np.ndarray, settings: QuantSettings = QuantSettings()) -> tupl
 
     Parameters
     ----------
-    msg : (48,) array
+    msg : (48,) array, or (48, k): k messages, one per column
     settings : QuantSettings
 
     Returns
     -------
     (numpy.ndarray, int)
-        Decoded float64 values and the number of clipped entries.
+        Decoded float64 values (the shape of ``msg``) and the number of clipped entries.
     """
-    m = np.asarray(msg, float).reshape(MESSAGE_SIZE)
+    m = np.asarray(msg, float)
+    m = m.reshape(MESSAGE_SIZE) if m.ndim < 2 else m.reshape(MESSAGE_SIZE, -1)
     if settings.format == "float64":
         return m.copy(), 0
     if settings.format == "float32":
         return m.astype(np.float32).astype(float), 0
-    R = settings.ranges.vector()
-    q = _to_int16(m, R)
-    return q.astype(float) * (R / _QMAX), int(np.count_nonzero(np.abs(m) > R))
+    R = _range_vector(settings.ranges)  # built once per ranges: a send costs microseconds
+    R = R if m.ndim == 1 else R[:, None]
+    # the integers of _to_int16, kept as floats (exact: |q| <= 32767), in place: a send
+    # costs microseconds
+    q = m / R
+    q *= _QMAX
+    np.rint(q, out=q)
+    np.clip(q, -_QMAX, _QMAX, out=q)
+    q *= R / _QMAX
+    return q, int(np.count_nonzero(np.abs(m) > R))
+
+
+@functools.lru_cache(maxsize=16)
+def _range_vector(r: "MessageRanges") -> np.ndarray:
+    return np.concatenate([np.full(3, r.position), np.full(3, r.velocity),
+                           np.full(36, r.A_hat), np.full(6, r.chi_hat_dot)])
 
 
 def _to_int16(m: np.ndarray, R: np.ndarray) -> np.ndarray:

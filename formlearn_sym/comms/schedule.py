@@ -22,6 +22,7 @@ time stamp by the sender's Â (``hold="propagate"``).
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Iterator
@@ -184,8 +185,12 @@ class EventSchedule:
         down = np.zeros(len(t), bool)
         if len(t) and math.isfinite(self.outages.mean_up):
             self._advance_outages(s, float(t.max()))
-            for a, b in s.down:
-                down |= (t >= a) & (t < b)
+            if s.down:
+                # the random outages are generated in order and do not overlap: the last
+                # one starting at or before t decides (a search, not a scan of all of them)
+                iv = np.asarray(s.down, float)
+                k = np.searchsorted(iv[:, 0], t, side="right") - 1
+                down |= (k >= 0) & (t < iv[np.maximum(k, 0), 1])
         for o in self.outages.fixed:
             if o.sender == j and o.receiver == i:
                 down |= (t >= o.start) & (t < o.end)
@@ -257,13 +262,33 @@ class EventSchedule:
         for m in self.topology.modes(t0, t1):
             cuts.add(m.start)
         cuts = sorted(cuts)
+        # per link, the outage intervals sorted by start and the running maximum of their
+        # ends: link (j, i) is down at a iff some interval with start <= a ends after a
+        # (a bisection per cut and link, not a scan of every interval)
+        down = {}
+        for key, iv in intervals.items():
+            iv = sorted(iv)
+            starts = [x for x, _ in iv]
+            reach, hi = [], -math.inf
+            for _, y in iv:
+                hi = max(hi, y)
+                reach.append(hi)
+            down[key] = (starts, reach)
         out = []
         for a, b in zip(cuts, cuts[1:]):
             g = self.topology.graph_at(a)
-            edges = [(j, i, w) for j, i, w in g.edges
-                     if not any(x <= a < y for x, y in intervals.get((j, i), ()))]
+            edges = [(j, i, w) for j, i, w in g.edges if not _down_at(down.get((j, i)), a)]
             out.append(Mode(a, b, Digraph(g.n, edges)))
         return out
+
+
+def _down_at(intervals, a: float) -> bool:
+    """Whether ``a`` lies in one of the intervals [x, y) given as (sorted starts, running
+    maximum of the ends)."""
+    if not intervals or not intervals[0]:
+        return False
+    k = bisect.bisect_right(intervals[0], a) - 1
+    return k >= 0 and intervals[1][k] > a
 
 
 class ReceiverBuffers:
@@ -280,6 +305,9 @@ class ReceiverBuffers:
         self._init = {j: np.asarray(m, float).reshape(MESSAGE_SIZE) for j, m in initial.items()}
         self._held: dict[tuple[int, int], tuple[float, np.ndarray]] = {}
         self.dropped = 0
+        # exp(Â·age) by the exact bits of (Â, age): the receivers of one packet, and every
+        # packet of an instant once Â has converged, share one exponential (the same result)
+        self._expm: dict[tuple[bytes, float], np.ndarray] = {}
 
     def offer(self, receiver: int, sender: int, send_time: float, message: np.ndarray) -> bool:
         """Deliver a packet; returns False (and counts it) if it is not newer than the held one."""
@@ -307,7 +335,12 @@ class ReceiverBuffers:
             raise ValueError(f"hold must be 'zoh' or 'propagate', got {hold!r}")
         lay = message_layout()
         A = m[lay["A_hat"]].reshape(6, 6, order="F")
-        E = expm(A * (t - stamp))
+        key = (A.tobytes(), float(t - stamp))
+        E = self._expm.get(key)
+        if E is None:
+            if len(self._expm) > 256:
+                self._expm.clear()
+            E = self._expm[key] = expm(A * (t - stamp))
         out = m.copy()
         out[lay["chi_hat"]] = E @ m[lay["chi_hat"]]
         out[lay["chi_hat_dot"]] = E @ m[lay["chi_hat_dot"]]
@@ -324,7 +357,9 @@ class SteppedHold:
     Â (all of them A0 once converged): exp(Â (a + h)) = exp(Â h) exp(Â a) exactly in
     arithmetic, so the two differ only by rounding (≈ 1e-16 relative per step, tested to
     1e-12 over 500 steps). Any other time falls back to the direct exponential. A message's
-    propagated value is shared by every receiver that holds it.
+    propagated value is shared by every receiver that holds it; a message is known by its
+    sender, its stamp and its content (a packet sent at t = 0 is not the boot message it
+    replaces, though both are stamped 0).
 
     Parameters
     ----------
@@ -342,7 +377,7 @@ class SteppedHold:
             raise ValueError(f"h must be a finite number > 0, got {h!r}")
         self.buffers, self.h = buffers, float(h)
         self._Eh: dict[bytes, np.ndarray] = {}
-        self._state: "OrderedDict[tuple[int, float], tuple[float, np.ndarray]]" = OrderedDict()
+        self._state: "OrderedDict[tuple[int, float, bytes], tuple[float, np.ndarray]]" = OrderedDict()
         self._max = int(max_entries)
         self.exponentials = 0  #: matrix exponentials evaluated
 
@@ -353,7 +388,7 @@ class SteppedHold:
     def value(self, receiver: int, sender: int, t: float) -> np.ndarray:
         """The message ``receiver`` uses at ``t`` for ``sender`` (propagating hold)."""
         stamp, m = self.buffers.held(receiver, sender)
-        key = (sender, stamp)
+        key = (sender, stamp, m.tobytes())
         lay = message_layout()
         blocks = np.concatenate([m[lay["chi_hat"]], m[lay["chi_hat_dot"]]]).reshape(2, 6).T
         st = self._state.get(key)

@@ -154,5 +154,6 @@ def comms_setup(scenario) -> CommsSetup:
 
 
 def comms_active(scenario) -> bool:
-    """True when ``[comms]`` is not ideal: the run takes the hybrid path (:mod:`formlearn_sym.hybrid`)."""
+    """True when ``[comms]`` is not ideal: the engine holds the messages between deliveries
+    (:mod:`formlearn_sym.solver.events`)."""
     return not comms_setup(scenario).ideal

@@ -182,9 +182,25 @@ def connectivity_report(modes: list[Mode], window: float) -> ConnectivityReport:
     t_end = modes[-1].end
     starts = [m.start for m in modes if m.start + window <= t_end + 1e-9] or [modes[0].start]
     wrep = []
+    # the modes are consecutive: those meeting [s, e) are an index range [lo, hi) that only
+    # moves forward as s does; the union is kept as edge counts (linear, not a scan of every
+    # mode per window)
+    count: dict[tuple[int, int], int] = {}
+    lo = hi = 0
+    n = modes[0].graph.n
     for s in starts:
         e = min(s + window, t_end)
-        g = union_graph(m.graph for m in modes if m.end > s and m.start < e)
+        while hi < len(modes) and modes[hi].start < e:
+            for j, i, _ in modes[hi].graph.edges:
+                count[(j, i)] = count.get((j, i), 0) + 1
+            hi += 1
+        while lo < hi and not modes[lo].end > s:
+            for j, i, _ in modes[lo].graph.edges:
+                count[(j, i)] -= 1
+                if not count[(j, i)]:
+                    del count[(j, i)]
+            lo += 1
+        g = Digraph(n, [(j, i, 1.0) for (j, i) in sorted(count)])
         wrep.append(WindowReport(s, e, g.has_spanning_tree(), tuple(g.unreachable())))
     return ConnectivityReport(mrep, tuple(wrep), float(window),
                               all(m.spanning_tree for m in mrep),

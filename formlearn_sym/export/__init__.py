@@ -1,5 +1,8 @@
 """Embedded C export: what an AUV's onboard computer runs, generated from the CasADi graphs.
 
+Holds the firmware, its C (CasADi's units and the templates), builds, checks and operation count;
+may import learning, solver, network, sea, lower, upper, comms, scenario and the base modules.
+
 Pipeline (``formlearn codegen``): the per-agent firmware step and the building blocks
 (:mod:`~formlearn_sym.export.firmware`) → CasADi C code, a single-precision copy, API
 headers and a manifest (:mod:`~formlearn_sym.export.codegen`) → host and Cortex-M4F
@@ -7,7 +10,11 @@ builds (:mod:`~formlearn_sym.export.build`, :mod:`~formlearn_sym.export.arm`, an
 ``codegen/`` Makefile/CMake) → checks: equality with CasADi at random points
 (:mod:`~formlearn_sym.export.verify`), the closed loop of the compiled steps with the
 CVODES plants (:mod:`~formlearn_sym.export.sil`), and byte-for-byte freshness of the
-committed ``generated/`` (:mod:`~formlearn_sym.export.freshness`).
+committed ``generated/`` (:mod:`~formlearn_sym.export.freshness`). The hand-written C (API
+headers, function tables, the wire format ``fl_wire``) is rendered from ``templates/``
+(:mod:`~formlearn_sym.export.render`); the weights come from a knowledge file
+(:mod:`formlearn_sym.learning.knowledge`); :mod:`~formlearn_sym.export.cost` counts the
+operations of a firmware step.
 """
 
 from .codegen import (
@@ -29,7 +36,6 @@ from .firmware import (
     message_function,
     n_slots,
 )
-from .knowledge import load_knowledge, orbit_fit_weights, save_knowledge
 from .sil import FirmwareLibrary, SilResult, continuous_reference, on_orbit_initial, run_sil
 
 __all__ = [
@@ -48,9 +54,6 @@ __all__ = [
     "leader_step_function",
     "message_function",
     "n_slots",
-    "load_knowledge",
-    "orbit_fit_weights",
-    "save_knowledge",
     "FirmwareLibrary",
     "SilResult",
     "continuous_reference",

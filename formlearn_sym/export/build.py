@@ -111,16 +111,16 @@ def build_shared(generated: Path, units: Sequence[str], out: Path | None = None,
         Unit names, e.g. ``["fl_blocks", "fl_firmware"]``.
     out : Path, optional
         Library path. Default: a cache entry under
-        :func:`formlearn_sym.compile.cache_dir` ``/export`` named by the SHA-256 of the
+        :func:`formlearn_sym.solver.compile.cache_dir` ``/export`` named by the SHA-256 of the
         sources, flags and compiler, reused when its ``.sha256`` vouches for it
-        (rebuilt with a :class:`~formlearn_sym.compile.CacheWarning` otherwise).
+        (rebuilt with a :class:`~formlearn_sym.solver.compile.CacheWarning` otherwise).
     flags : sequence of str
         Optimization flags (the warning flags come from :func:`unit_flags`).
     """
     srcs = [Path(generated) / f"{u}.c" for u in units]
     cached = out is None
     if cached:
-        from ..compile import CacheWarning, cache_dir, verified_library
+        from ..solver.compile import CacheWarning, cache_dir, cache_subdir, verified_library
 
         h = hashlib.sha256()
         for src in srcs:
@@ -128,7 +128,14 @@ def build_shared(generated: Path, units: Sequence[str], out: Path | None = None,
         for hdr in sorted(Path(generated).glob("*.h")):
             h.update(hdr.read_bytes())
         h.update(" ".join([cc(), *flags, *units]).encode())
-        out = cache_dir() / "export" / f"lib{'_'.join(units)}_{h.hexdigest()[:16]}.so"
+        name = f"lib{'_'.join(units)}_{h.hexdigest()[:16]}.so"
+        folder = cache_subdir(cache_dir(), "export")
+        if folder is None:  # never write through a link out of the cache
+            warnings.warn(f"{cache_dir() / 'export'} is not a folder of the compile cache (a "
+                          "symbolic link?); building into a temporary folder", CacheWarning,
+                          stacklevel=2)
+            folder = Path(tempfile.mkdtemp(prefix="formlearn_sym-export-"))
+        out = folder / name
         state = verified_library(out)
         if state:
             return out
@@ -145,7 +152,7 @@ def build_shared(generated: Path, units: Sequence[str], out: Path | None = None,
         if p.returncode != 0:
             raise BuildError(f"$ {' '.join(cmd)}\n{p.stderr[-4000:]}")
         if cached:  # a checksum beside it, as for the network libraries
-            from ..compile import install_library
+            from ..solver.compile import install_library
 
             install_library(tmp_lib, out)
         else:

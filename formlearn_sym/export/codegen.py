@@ -13,7 +13,8 @@ Pipeline (acados-style: describe → generate → render → build → load):
    absence of software double routines (``__aeabi_d*``);
 3. ``formlearn_fw.h`` / ``formlearn_fw_f32.h`` (scenario constants, slot tables, the
    discretization), ``fl_registry*.c/.h`` (a table of the generated functions for the C
-   test driver), a byte copy of the weights and ``manifest.json``.
+   test driver), rendered from the templates ``formlearn_fw.h.j2`` and ``fl_registry.*.j2``
+   (:mod:`formlearn_sym.export.render`), a byte copy of the weights and ``manifest.json``.
 
 Everything is byte-deterministic: no timestamps, sorted JSON, fixed CasADi options; the
 output depends only on the CasADi version (recorded, and checked by
@@ -37,9 +38,12 @@ import casadi as ca
 import numpy as np
 
 from .. import __version__
+from ..comms.setup import comms_active, comms_setup
 from ..errors import ExitCode, KnowledgeError, OutputError, ScenarioError
+from ..learning.knowledge import file_sha256, load_knowledge
 from ..outdir import OutputLock, member, new_staging_dir, prepare_output_dir, remove_stale_staging
 from ..scenario import Scenario, load_preset, load_scenario
+from ..scenario.select import add_scenario_arguments, load_from_args
 from ..upper.graph import Digraph
 from ..upper.observer import MESSAGE_SIZE, message_layout
 from .firmware import (
@@ -49,7 +53,8 @@ from .firmware import (
     make_kernels,
     n_slots,
 )
-from .knowledge import file_sha256, load_knowledge
+from .render import render
+from .wire import wire_manifest, wire_sources
 
 __all__ = [
     "CODEGEN_OPTIONS",
@@ -143,38 +148,10 @@ def _io(f: ca.Function, inputs: bool) -> list[dict]:
     return rows
 
 
-def _registry(prefix_unit: str, headers: Sequence[str], names: Sequence[str]) -> tuple[str, str]:
-    guard = f"{prefix_unit.upper()}_H"
-    h = [f"/* Table of the generated functions, for the C test driver (formlearn_sym). */",
-         f"#ifndef {guard}", f"#define {guard}"]
-    h += [f'#include "{hd}"' for hd in headers]
-    h += ["",
-          "typedef struct {",
-          "  const char* name;",
-          "  int (*eval)(const casadi_real** arg, casadi_real** res, casadi_int* iw, "
-          "casadi_real* w, int mem);",
-          "  int (*work)(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, "
-          "casadi_int* sz_w);",
-          "  casadi_int (*n_in)(void);",
-          "  casadi_int (*n_out)(void);",
-          "  const casadi_int* (*sparsity_in)(casadi_int i);",
-          "  const casadi_int* (*sparsity_out)(casadi_int i);",
-          "} fl_function_entry;",
-          "",
-          f"extern const fl_function_entry {prefix_unit}[];",
-          f"extern const int {prefix_unit}_size;",
-          "",
-          f"#endif /* {guard} */", ""]
-    c = [f'#include "{prefix_unit}.h"', "", f"const fl_function_entry {prefix_unit}[] = {{"]
-    for n in names:
-        c.append(f'  {{"{n}", {n}, {n}_work, {n}_n_in, {n}_n_out, {n}_sparsity_in, '
-                 f'{n}_sparsity_out}},')
-    c += ["};", f"const int {prefix_unit}_size = {len(names)};", ""]
-    return "\n".join(h), "\n".join(c)
-
-
-def _c_comment(text: str) -> str:
-    return "\n".join((" * " + line).rstrip() for line in text.rstrip("\n").split("\n"))
+def _registry(table: str, headers: Sequence[str], names: Sequence[str]) -> tuple[str, str]:
+    """``<table>.h`` and ``<table>.c``: the entry points of ``names`` in one C array."""
+    data = {"table": table, "guard": f"{table.upper()}_H", "headers": list(headers), "names": list(names)}
+    return render("fl_registry.h.j2", **data), render("fl_registry.c.j2", **data)
 
 
 def c_comment_safe(text: str, limit: int = 200) -> str:
@@ -189,91 +166,37 @@ def c_comment_safe(text: str, limit: int = 200) -> str:
     return t if len(t) <= limit else t[: limit - 3] + "..."
 
 
+def _literals(values, real: str) -> list[str]:
+    """C literals of ``values`` in ``real`` precision (shortest round trip, ``f`` for float)."""
+    suffix = "f" if real == "float" else ""
+    return [f"{float(v)!r}{suffix}" for v in values]
 
-def _anti_windup_lines(scenario: Scenario) -> list[str]:
-    """The header's note on the learning step's extra anti-windup state (none by default)."""
-    if not scenario.actuators.anti_windup:
-        return []
-    lines = [" *   anti-windup ([actuators] anti_windup): the learning step also takes xi[6]",
-             " *        (xi1, xi2 of the auxiliary system, start at 0) and returns xi_next[6] last;"]
-    if scenario.rate_limited:
-        lines.append(" *        with rate limits it reads tau_applied[3], the thrust delivered at t_k,"
-                     " after xi;")
-    lines.append(" *        law (17) trains on z2 - xi2.")
-    return lines
 
 def _api_header(scenario: Scenario, prefix: str, unit: str, sizes: dict, names: Sequence[str],
                 source: dict, weights_sha: str | None) -> str:
-    P = prefix.upper()
+    """``formlearn_fw.h`` (``prefix`` ``fl``) or ``formlearn_fw_f32.h`` (``fl32``) of ``unit``."""
     graph = Digraph(scenario.n_agents, scenario.edges)
     K = n_slots(scenario)
     real = "float" if prefix == "fl32" else "double"
-
-    def lits(values) -> str:
-        suffix = "f" if real == "float" else ""
-        return "{" + ", ".join(f"{float(v)!r}{suffix}" for v in values) + "}"
-    lay = message_layout()
-    lines = [
-        "/* formlearn firmware API (generated by formlearn_sym; do not edit).",
-        " *",
-        f" * Scenario {c_comment_safe(repr(scenario.name))} ({c_comment_safe(_source_text(source))}), structure hash "
-        f"{scenario.structure_hash()}; CasADi {ca.__version__}; casadi_real = {real}.",
-        f" * Weights W_bar (experience steps): "
-        + (f"weights.npz, sha256 {weights_sha[:16]}" if weights_sha else "none"),
-        " *",
-        f" * Per agent i (C names {prefix}_step_learning_<i>, {prefix}_step_experience_<i>):",
-        " *   in : h, nbr_msgs[48 x K], nbr_weights[K], eta[3], nu[3], chi_hat[6],",
-        " *        A_hat[6x6] (column-major), W[N_n x 3] (learning only, column-major)",
-        " *   out: tau[3], chi_hat_next[6], A_hat_next[6x6], W_next (learning only),",
-        " *        msg[48] (this agent's broadcast for t_{k+1}), z1[3] (tracking error at t_k)",
-        *_anti_windup_lines(scenario),
-        f" * {prefix}_message(nbr_msgs, nbr_weights, chi_hat, A_hat) -> msg: boot message.",
-        f" * {prefix}_leader_step(h, chi0) -> (chi0_next, msg), {prefix}_leader_message(chi0)"
-        " -> msg:",
-        " *   the virtual leader (2).",
-        " * Calling convention (CasADi): f(arg, res, iw, w, 0) with arg/res arrays of",
-        " * pointers of length <f>_SZ_ARG/<f>_SZ_RES and caller-provided work arrays",
-        " * iw[<f>_SZ_IW], w[<f>_SZ_W]; no allocation, no static mutable state, reentrant.",
-        " *",
-        _c_comment(DISCRETIZATION),
-        " *",
-        f" * Message m = [chi_hat ({lay['chi_hat'].start}..{lay['chi_hat'].stop - 1}), "
-        f"vec A_hat ({lay['A_hat'].start}..{lay['A_hat'].stop - 1}), "
-        f"chi_hat_dot ({lay['chi_hat_dot'].start}..{lay['chi_hat_dot'].stop - 1})].",
-        " */",
-        f"#ifndef {P}_FW_API_H",
-        f"#define {P}_FW_API_H",
-        "",
-        f'#include "{unit}.h"',
-        "",
-        f"#define {P}_N_AGENTS {scenario.n_agents}",
-        f"#define {P}_N_SLOTS {K}",
-        f"#define {P}_MSG_SIZE {MESSAGE_SIZE}",
-        f"#define {P}_N_NEURONS {scenario.lattice.size}",
-        f"#define {P}_W_SIZE {3 * scenario.lattice.size}",
-        "",
-        "/* Slot tables: node heard in each slot (0 = leader, -1 = unused) and weight a_ij. */",
-    ]
+    agents = []
     for a in scenario.agents:
         nb = graph.neighbours(a.id)
-        nodes = [j for j, _ in nb] + [-1] * (K - len(nb))
-        ws = [w for _, w in nb] + [0.0] * (K - len(nb))
-        lines.append(f"#define {P}_SLOT_NODES_{a.id} {{{', '.join(str(j) for j in nodes)}}}")
-        lines.append(f"#define {P}_SLOT_WEIGHTS_{a.id} {lits(ws)}")
-    lines.append("")
-    lines.append("/* Scenario initial conditions (for examples and hardware-in-the-loop runs). */")
-    lines.append(f"#define {P}_CHI0 {lits(scenario.leader.chi0)}")
-    for a in scenario.agents:
-        lines.append(f"#define {P}_ETA0_{a.id} {lits(a.eta0)}")
-        lines.append(f"#define {P}_NU0_{a.id} {lits(a.nu0)}")
-    lines.append("")
-    lines.append("/* Largest work sizes over the functions of this unit (one static set serves all). */")
-    for kind in ("arg", "res", "iw", "w"):
-        mx = max(sizes[n][f"sz_{kind}"] for n in names)
-        lines.append(f"#define {P}_MAX_SZ_{kind.upper()} {mx}")
-    lines.append("")
-    lines.append(f"#endif /* {P}_FW_API_H */")
-    return "\n".join(lines) + "\n"
+        agents.append({"id": a.id,
+                       "slot_nodes": [j for j, _ in nb] + [-1] * (K - len(nb)),
+                       "slot_weights": _literals([w for _, w in nb] + [0.0] * (K - len(nb)), real),
+                       "eta0": _literals(a.eta0, real), "nu0": _literals(a.nu0, real)})
+    return render(
+        "formlearn_fw.h.j2", P=prefix.upper(), prefix=prefix, unit=unit, real=real,
+        scenario_name=c_comment_safe(repr(scenario.name)), source=c_comment_safe(_source_text(source)),
+        structure_hash=scenario.structure_hash(), casadi_version=ca.__version__,
+        weights_sha=weights_sha[:16] if weights_sha else None,
+        anti_windup=scenario.actuators.anti_windup, rate_limited=scenario.rate_limited,
+        discretization=DISCRETIZATION.rstrip("\n").split("\n"),
+        message={k: [v.start, v.stop - 1] for k, v in message_layout().items()},
+        n_agents=scenario.n_agents, n_slots=K, msg_size=MESSAGE_SIZE,
+        n_neurons=scenario.lattice.size, w_size=3 * scenario.lattice.size,
+        agents=agents, chi0=_literals(scenario.leader.chi0, real),
+        max_sizes={kind: max(sizes[n][f"sz_{kind}"] for n in names) for kind in ("arg", "res", "iw", "w")})
 
 
 def _source_text(source: dict) -> str:
@@ -323,7 +246,7 @@ def generate(scenario: Scenario, out_dir: str | Path, weights: str | Path | None
         or ``{"file": "path.toml"}``.
     accept_foreign : bool
         Use weights whose provenance names another plant or lattice (see
-        :meth:`~formlearn_sym.learning.Knowledge.check`).
+        :meth:`~formlearn_sym.learning.knowledge.Knowledge.check`).
     wire : bool, optional
         Also emit the message packers ``fl_wire.c/.h`` (:mod:`formlearn_sym.export.wire`,
         in ``comms.format`` with ``[comms.ranges]``) and a ``"wire"`` manifest entry. Default
@@ -344,9 +267,10 @@ def generate(scenario: Scenario, out_dir: str | Path, weights: str | Path | None
         If ``out_dir`` cannot be used (a file, not writable, full, in use); it is then
         left as it was.
     """
+    # the weights are checked first: a refused file leaves no folder behind
+    W = load_knowledge(weights, scenario, accept_foreign) if weights is not None else None
     out = prepare_output_dir(out_dir, "codegen output folder")
     source = dict(source or {"preset": scenario.name})
-    W = load_knowledge(weights, scenario, accept_foreign) if weights is not None else None
 
     units = unit_functions(scenario, W)
     opts = {"fl_blocks": dict(CODEGEN_OPTIONS, casadi_real="double"),
@@ -354,7 +278,7 @@ def generate(scenario: Scenario, out_dir: str | Path, weights: str | Path | None
             "fl_firmware_f32": dict(CODEGEN_OPTIONS, casadi_real="float")}
 
     old = _old_manifest(out)
-    files = _c_sources(units, opts)
+    files = _c_sources(units, opts, scenario)
     sizes = {}
     for unit in units:
         sizes.update(_work_sizes(files[f"{unit}.h"].decode()))
@@ -380,9 +304,6 @@ def generate(scenario: Scenario, out_dir: str | Path, weights: str | Path | None
 
 def _wire_files(scenario: Scenario, files: dict[str, bytes], wire: bool | None) -> dict | None:
     """Add ``fl_wire.c/.h`` to ``files`` if asked (or, by default, if ``[comms]`` is active)."""
-    from ..comms.setup import comms_active, comms_setup
-    from .wire import wire_manifest, wire_sources
-
     if wire is None:
         wire = comms_active(scenario)
     if not wire:
@@ -392,8 +313,13 @@ def _wire_files(scenario: Scenario, files: dict[str, bytes], wire: bool | None) 
     return wire_manifest(quant.format, quant.ranges)
 
 
-def _c_sources(units: dict[str, list[ca.Function]], opts: dict) -> dict[str, bytes]:
-    """The .c/.h of every unit, generated by CasADi in a temporary folder (float unit post-processed)."""
+def _c_sources(units: dict[str, list[ca.Function]], opts: dict,
+               scenario: Scenario) -> dict[str, bytes]:
+    """The .c/.h of every unit, generated by CasADi in a temporary folder; the network
+    kernels' bodies replaced by their template's C (:mod:`~formlearn_sym.export.nnkernel`),
+    then the float unit made single precision."""
+    from .nnkernel import KERNEL_KINDS, substitute_kernels
+
     files: dict[str, bytes] = {}
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -403,6 +329,10 @@ def _c_sources(units: dict[str, list[ca.Function]], opts: dict) -> dict[str, byt
             for unit in units:
                 for ext in (".c", ".h"):
                     text = (tdir / f"{unit}{ext}").read_text()
+                    prefix = "fl32" if unit == "fl_firmware_f32" else "fl"
+                    if ext == ".c":
+                        text = substitute_kernels(text, scenario.lattice,
+                                                  {k: f"{prefix}_{k}" for k in KERNEL_KINDS})
                     if unit == "fl_firmware_f32":
                         text = to_single_precision(text)
                     files[f"{unit}{ext}"] = text.encode()
@@ -433,9 +363,23 @@ def _manifest(scenario: Scenario, source: dict, units: dict, opts: dict, sizes: 
         "message_layout": {k: [v.start, v.stop] for k, v in message_layout().items()},
         "discretization": DISCRETIZATION.rstrip("\n").split("\n"),
         "units": FILE_GROUPS,
+        "kernels": _hand_written(files),
         "functions": functions,
         "files": {k: _sha(v) for k, v in sorted(files.items())},
     }
+
+
+def _hand_written(files: dict[str, bytes]) -> dict[str, str]:
+    """The functions whose C body is a template's, not CasADi's (name → template)."""
+    from .nnkernel import KERNEL_KINDS
+
+    out = {}
+    for unit, prefix in (("fl_firmware", "fl"), ("fl_firmware_f32", "fl32")):
+        text = files.get(f"{unit}.c", b"")
+        for kind in KERNEL_KINDS:
+            if f"/* {prefix}_{kind}: hand-written".encode() in text:
+                out[f"{prefix}_{kind}"] = "formlearn_sym/templates/nn_kernels.c.j2"
+    return out
 
 
 def _old_manifest(out: Path) -> dict | None:
@@ -515,8 +459,6 @@ def add_codegen_arguments(parser: argparse.ArgumentParser) -> None:
     ``--force`` (write into a folder git tracks, e.g. the committed ``generated/``, or a
     non-empty folder that holds no formlearn manifest).
     """
-    from ..cliargs import add_scenario_arguments
-
     add_scenario_arguments(parser)
     parser.add_argument("--weights", metavar="FILE", default=None,
                         help="knowledge file (.npz with W_bar, from `formlearn run`); "
@@ -563,8 +505,6 @@ def _refuse_foreign(out: Path) -> None:
 
 def codegen_command(args: argparse.Namespace) -> int:
     """Run ``formlearn codegen``; return the exit code (0 ok, 2 bad scenario, weights or folder)."""
-    from ..cliargs import load_from_args
-
     out = Path(args.out)
     try:
         scenario = load_from_args(args)

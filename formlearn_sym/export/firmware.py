@@ -1,6 +1,6 @@
 """What one AUV's onboard computer runs: the per-agent firmware step as a CasADi Function.
 
-The continuous closed loop of :mod:`formlearn_sym.network` is cut at the agent boundary
+The continuous closed loop of :mod:`formlearn_sym.network.assembly` is cut at the agent boundary
 and discretized on purpose with the sample period ``h`` (an input, so one build serves
 any rate). One call at t_k maps
 
@@ -19,8 +19,14 @@ Discretization (:data:`DISCRETIZATION` is the same text, copied into the C heade
   information extrapolated from their messages: χ̂_j(t_k+s) = χ̂_j + s χ̂̇_j (first-order
   hold, using the broadcast derivative), Â_j held (zero-order hold; Â_j is not
   differentiated on the wire). RK4 is stable here with margin (h·β1·deg ≈ 0.1 at 10 ms).
+  Eq. (4) is linear in Â with Â_j held, so Â's RK4 stages are evaluated in closed form
+  (:func:`_observer_rk4`). One SX kernel shared by the agents, :func:`observer_step_function`.
 * **Adaptation (17)**: exact for the held regressor: with S = S(ν_k) and z2 = z2_k held,
   Ŵ(t_k+h) = φ Ŵ − ((1 − φ)/σ) S z2ᵀ, φ = exp(−Γσh) (``expm1`` keeps 1 − φ accurate).
+  ŴᵀS and Ŵ(t_k+h) come from one pass over Ŵ, axis by axis from the lattice's
+  Gaussian factors (:mod:`~formlearn_sym.export.nnkernel`; S(ν) is never formed); z2
+  does not depend on ŴᵀS, so the learning step evaluates (16) without its network term
+  and adds ŴᵀS last.
 * **Anti-windup** (``[actuators] anti_windup``, learning step only): the auxiliary system
   ξ̇1 = −K1 ξ1 + J(ψ) ξ2, ξ̇2 = M⁻¹(−Jᵀ(ψ) ξ1 − K2 ξ2 + Δτ) of
   :func:`~formlearn_sym.sea.actuators.anti_windup_rates` is a state of the step (input
@@ -53,15 +59,18 @@ from ..lower.controller import controller_core_function
 from ..lower.plant import plant_function
 from ..lower.rbf import rbf_function
 from ..scenario import Agent, Scenario
-from ..sea.actuators import anti_windup_rates, saturation_function
+from ..sea.wave_filter import step_filter
 from ..upper.graph import Digraph
 from ..upper.observer import MESSAGE_SIZE, leader_message, message_layout, observer_function
+from .firmware_sea import anti_windup_inputs, anti_windup_step, rk4, saturated_command
+from .nnkernel import nn_factors_function, nn_learning_function, nn_output_function
 
 __all__ = [
     "DISCRETIZATION",
     "STEP_MODES",
     "Kernels",
     "make_kernels",
+    "observer_step_function",
     "n_slots",
     "controller_block_function",
     "experience_controller_function",
@@ -84,9 +93,12 @@ Discretization of the firmware step (sample period h is an input):
     tau_k is held over [t_k, t_k+h) (zero-order hold).
   observer (3)(4): classical RK4 over [t_k, t_k+h] on (chi_hat, A_hat); neighbour
     chi_hat_j extrapolated with the broadcast derivative (first-order hold),
-    neighbour A_hat_j held (zero-order hold).
+    neighbour A_hat_j held (zero-order hold); (4) is then linear in A_hat, whose
+    stages are evaluated in closed form.
   adaptation (17): exact for the held regressor S(nu_k) and z2_k:
     W(t_k+h) = phi W - ((1 - phi)/sigma) S z2^T,  phi = exp(-Gamma sigma h).
+  network: W^T S(nu) and W(t_k+h) in one pass over W, from the lattice's Gaussian
+    factors (S(nu) is never formed; hand-written C, see the manifest's "kernels").
   message: the step returns this agent's message for t_{k+1} (chi_hat, vec A_hat
     column-major, chi_hat_dot at t_{k+1}); at t_k every agent uses messages that
     describe t_k. The first message comes from the *_message function.
@@ -109,21 +121,80 @@ class Kernels:
     controller_core : casadi.Function
         Eqs. (9)(10)(13)(16) with ŴᵀS as input,
         :func:`~formlearn_sym.lower.controller.controller_core_function`.
+    observer_step : casadi.Function
+        The observer over one period with the slot sum, :func:`observer_step_function`.
+    nn_factors, nn_output, nn_learning : casadi.Function
+        The lattice's Gaussian factors of ν, ŴᵀS(ν) from them, and ŴᵀS(ν) with law (17)
+        over a period (:mod:`~formlearn_sym.export.nnkernel`; their C is hand-written).
+    slots : int
+        The number of message slots ``observer_step`` takes.
     """
 
     observer: ca.Function
     rbf: ca.Function
     controller_core: ca.Function
+    observer_step: ca.Function
+    nn_factors: ca.Function
+    nn_output: ca.Function
+    nn_learning: ca.Function
+    slots: int
 
 
 def make_kernels(scenario: Scenario, prefix: str = "fl") -> Kernels:
     """Build the shared kernels of ``scenario`` with C names ``<prefix>_observer`` etc."""
     g = scenario.gains
+    observer = observer_function(g.beta1, g.beta2, name=f"{prefix}_observer")
+    K = n_slots(scenario)
     return Kernels(
-        observer=observer_function(g.beta1, g.beta2, name=f"{prefix}_observer"),
+        observer=observer,
         rbf=rbf_function(scenario.lattice, name=f"{prefix}_rbf"),
         controller_core=controller_core_function(name=f"{prefix}_controller_core"),
+        observer_step=observer_step_function(observer, g.beta2, K, name=f"{prefix}_observer_step"),
+        nn_factors=nn_factors_function(scenario.lattice, name=f"{prefix}_nn_factors"),
+        nn_output=nn_output_function(scenario.lattice, name=f"{prefix}_nn_output"),
+        nn_learning=nn_learning_function(scenario.lattice, name=f"{prefix}_nn_learning"),
+        slots=K,
     )
+
+
+def observer_step_function(observer: ca.Function, beta2: float, slots: int,
+                           name: str = "observer_step") -> ca.Function:
+    """The observer part of the firmware step, one flat kernel shared by the agents.
+
+    From the slots it forms Σ_j a_ij m_j and the in-degree, evaluates (3)(4) at t_k (the
+    controller's η̂̇_0 and η̂̈_0), integrates them over [t_k, t_k + h] by RK4 with the
+    neighbours extrapolated (:func:`_observer_rk4`) and forms the message for t_k+1.
+    Built as an MX graph around ``observer`` (gain β2 of eq. (4) given again for the
+    closed-form Â stages) and expanded to SX: one function of scalar code instead of a
+    loop per vector operation.
+
+    Returns
+    -------
+    casadi.Function
+        ``(h, nbr_msgs[48×K], nbr_weights[K], chi_hat[6], A_hat[6×6]) -> (eta_ref_dot[3],
+        eta_ref_ddot[3], chi_hat_next[6], A_hat_next[6×6], msg[48])``: the first three
+        entries of χ̂̇ and χ̂̈ at t_k, then the state and the message at t_k + h.
+    """
+    h = ca.MX.sym("h")
+    msgs, weights = _slot_inputs(slots)
+    chi, A = ca.MX.sym("chi_hat", 6), ca.MX.sym("A_hat", 6, 6)
+    lay = message_layout()
+    nbr = ca.mtimes(msgs, weights)  # Σ_j a_ij m_j
+    deg = ca.sum1(weights)
+    nbr_chi, nbr_rest, nbr_chi_dot = nbr[lay["chi_hat"]], nbr[6:MESSAGE_SIZE], nbr[lay["chi_hat_dot"]]
+
+    def nbr_at(s):
+        # neighbours' information at t_k + s: chi_hat_j first-order hold, the rest held
+        return nbr if s is None else ca.vertcat(nbr_chi + s * nbr_chi_dot, nbr_rest)
+
+    k1c, k1A, chi_ddot, _ = observer(chi, A, nbr_at(None), deg)
+    chi_next, A_next, msg_next = _observer_rk4(observer, beta2, chi, A, k1c, k1A, nbr_at,
+                                               deg, h)
+    return ca.Function(name, [h, msgs, weights, chi, A],
+                       [k1c[0:3], chi_ddot[0:3], chi_next, A_next, msg_next],
+                       ["h", "nbr_msgs", "nbr_weights", "chi_hat", "A_hat"],
+                       ["eta_ref_dot", "eta_ref_ddot", "chi_hat_next", "A_hat_next",
+                        "msg"]).expand()
 
 
 def n_slots(scenario: Scenario) -> int:
@@ -207,22 +278,6 @@ def experience_controller_function(scenario: Scenario, agent_id: int, W_bar: np.
                        ["tau", "z1", "z2", "alpha", "alpha_dot", "WS"])
 
 
-def saturated_command(scenario: Scenario, agent_id: int, tau):
-    """τ as the thrusters deliver it: sat(τ) with the agent's limits compiled in.
-
-    The same Function as the network's clamp
-    (:func:`formlearn_sym.sea.actuators.saturation_function`), so the generated C holds
-    ``fmin``/``fmax`` (``tanh`` with ``actuators.smooth``). Without finite limits ``tau``
-    is returned as it is: no node, the generated code unchanged. The adaptation update
-    keeps the controller's z2 (no anti-windup).
-    """
-    if not scenario.thrust_limited:
-        return tau
-    k = [a.id for a in scenario.agents].index(agent_id)
-    sat = saturation_function(scenario.actuators.smooth)
-    return sat(tau, ca.DM(scenario.thrust_limits()[k]))[0]
-
-
 def _slot_inputs(K: int):
     msgs = ca.MX.sym("nbr_msgs", MESSAGE_SIZE, K)
     weights = ca.MX.sym("nbr_weights", K)
@@ -261,7 +316,9 @@ def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learn
         t_k+1) and ``z1`` (3, tracking error at t_k, telemetry). With
         ``actuators.anti_windup`` the learning step also takes ``xi`` (6) and, with
         ``actuators.rate_max``, ``tau_applied`` (3, the thrust delivered at t_k), and
-        returns ``xi_next`` (6), after the others.
+        returns ``xi_next`` (6), after the others. With ``[wave_filter]`` (harmonic
+        variant) both steps then take ``wave_filter`` (6 per frequency, zero at start) and
+        return ``wave_filter_next``, last (:func:`formlearn_sym.sea.wave_filter.step_filter`).
     """
     if mode not in STEP_MODES:
         raise ValueError(f"mode must be one of {STEP_MODES}, got {mode!r}")
@@ -272,7 +329,12 @@ def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learn
     g = scenario.gains
     nn = scenario.lattice.size
     K = slots or n_slots(scenario)
-    lay = message_layout()
+    if mode == "experience":
+        W_bar = np.asarray(W_bar, float)
+        if W_bar.shape != (nn, 3):
+            raise ValueError(f"W_bar of agent {agent_id}: shape {W_bar.shape}, expected ({nn}, 3)")
+    obs_step = kern.observer_step if K == kern.slots else observer_step_function(
+        kern.observer, g.beta2, K, name=f"{kern.observer_step.name()}_{K}")
 
     h = ca.MX.sym("h")
     msgs, weights = _slot_inputs(K)
@@ -280,124 +342,91 @@ def firmware_step_function(scenario: Scenario, agent_id: int, mode: str = "learn
     chi, A = ca.MX.sym("chi_hat", 6), ca.MX.sym("A_hat", 6, 6)
     W = ca.MX.sym("W", nn, 3) if mode == "learning" else None
 
-    nbr = ca.mtimes(msgs, weights)  # Σ_j a_ij m_j
-    deg = ca.sum1(weights)
-    nbr_chi, nbr_rest, nbr_chi_dot = nbr[lay["chi_hat"]], nbr[6:MESSAGE_SIZE], nbr[lay["chi_hat_dot"]]
+    # the observer over the period; the controller at t_k with its quantities at t_k
+    ref_dot, ref_ddot, chi_next, A_next, msg_next = obs_step(h, msgs, weights, chi, A)
 
-    def nbr_at(s):
-        # neighbours' information at t_k + s: chi_hat_j first-order hold, the rest held
-        return nbr if s is None else ca.vertcat(nbr_chi + s * nbr_chi_dot, nbr_rest)
+    E = kern.nn_factors(nu)
 
-    # controller at t_k, with the same observer quantities as the continuous loop
-    k1c, k1A, chi_ddot, _ = kern.observer(chi, A, nbr_at(None), deg)
-    S = kern.rbf(nu)
-    if mode == "learning":
-        WS = _nn_output(W, S)
-    else:
-        Wb = np.asarray(W_bar, float)
-        if Wb.shape != (nn, 3):
-            raise ValueError(f"W_bar of agent {agent_id}: shape {Wb.shape}, expected ({nn}, 3)")
-        WS = ca.mtimes(ca.DM(Wb.T), S)
-    tau_cmd, z1, z2, _, _ = kern.controller_core(
-        eta, nu, chi[0:3], k1c[0:3], chi_ddot[0:3], ca.DM(a.offset), WS,
-        ca.DM(a.hydro.mass_matrix()), ca.DM(g.K1), ca.DM(g.K2))
-    tau = saturated_command(scenario, agent_id, tau_cmd)
-    windup = mode == "learning" and scenario.actuators.anti_windup
-    extra_in, extra_out = [], []
-    if windup:
-        xi = ca.MX.sym("xi", 6)
-        extra_in.append(("xi", xi))
-        if scenario.rate_limited:  # the lagged thrusters' output is measured, not modelled
-            delivered = ca.MX.sym("tau_applied", 3)
-            extra_in.append(("tau_applied", delivered))
-        else:
-            delivered = tau
-        xi_next = anti_windup_step(a.hydro.mass_matrix(), g.K1, g.K2, eta[2], xi,
-                                   delivered - tau_cmd, h)
-        extra_out.append(("xi_next", xi_next))
-        z2 = z2 - xi[3:6]
+    tau, z1, W_next, extra_in, extra_out = _control_step(scenario, a, kern, mode, h, eta, nu,
+                                                         chi[0:3], ref_dot, ref_ddot, E, W, W_bar)
 
-    chi_next, A_next, msg_next = _observer_rk4(kern, chi, A, k1c, k1A, nbr_at, deg, h)
-
-    in_names = ["h", "nbr_msgs", "nbr_weights", "eta", "nu", "chi_hat", "A_hat"]
-    ins = [h, msgs, weights, eta, nu, chi, A]
-    out_names = ["tau", "chi_hat_next", "A_hat_next"]
-    outs = [tau, chi_next, A_next]
-    if mode == "learning":
-        W_next = _adaptation_step(S, z2, W, g.Gamma, g.sigma, h)
-        in_names.append("W")
-        ins.append(W)
-        out_names.append("W_next")
-        outs.append(W_next)
-    out_names += ["msg", "z1"]
-    outs += [msg_next, z1]
+    ins = [("h", h), ("nbr_msgs", msgs), ("nbr_weights", weights), ("eta", eta), ("nu", nu),
+           ("chi_hat", chi), ("A_hat", A)] + ([("W", W)] if mode == "learning" else [])
+    outs = [("tau", tau), ("chi_hat_next", chi_next), ("A_hat_next", A_next)] \
+        + ([("W_next", W_next)] if mode == "learning" else []) + [("msg", msg_next), ("z1", z1)]
     # appended last, so the positions of the paper's inputs and outputs do not move
-    in_names += [n for n, _ in extra_in]
-    ins += [v for _, v in extra_in]
-    out_names += [n for n, _ in extra_out]
-    outs += [v for _, v in extra_out]
-    return ca.Function(name or f"fl_step_{mode}_{agent_id}", ins, outs, in_names, out_names)
+    ins, outs = ins + extra_in, outs + extra_out
+    return ca.Function(name or f"fl_step_{mode}_{agent_id}", [v for _, v in ins],
+                       [v for _, v in outs], [n for n, _ in ins], [n for n, _ in outs])
 
 
-def anti_windup_step(M, K1, K2, psi, xi, delta_tau, h):
-    """The anti-windup auxiliary system over one period: RK4 with ψ and Δτ held.
+def _control_step(scenario: Scenario, a: Agent, kern: Kernels, mode: str, h, eta, nu, eta_ref,
+                  ref_dot, ref_ddot, E, W, W_bar):
+    """(16) or (27) at t_k and, learning, law (17) over the period; with the options the
+    thrust limits, the anti-windup state and the harmonic wave filter (τ − τ̂_w).
 
-    Parameters
-    ----------
-    M, K1, K2 : (3, 3) array_like
-        The agent's mass matrix and the gains (compiled in as constants).
-    psi : MX
-        Measured heading at t_k (rad).
-    xi : MX (6)
-        [ξ1; ξ2] at t_k (m, m, rad; m/s, m/s, rad/s).
-    delta_tau : MX (3)
-        τ_delivered − τ_cmd at t_k (N, N, N·m), held over the period.
-    h : MX
-        Sample period (s).
+    Returns (τ, z1, Ŵ(t_k+h) or None, extra inputs, extra outputs)."""
+    g = scenario.gains
+    wfilt = step_filter(scenario)  # [wave_filter]: τ − τ̂_w, the resonators a state (None: off)
 
-    Returns
-    -------
-    MX (6)
-        [ξ1; ξ2] at t_k + h. The system is linear with the error loops' rates (down to
-        about −114 1/s on ``scaled``): RK4 is stable for h·|λ| < 2.78, h < 24 ms there.
-    """
-    M, K1, K2 = (ca.DM(np.asarray(m, float)) for m in (M, K1, K2))
+    def core(WS):
+        WS = WS if wfilt is None else WS - wfilt.tau_hat
+        return kern.controller_core(eta, nu, eta_ref, ref_dot, ref_ddot, ca.DM(a.offset), WS,
+                                    ca.DM(a.hydro.mass_matrix()), ca.DM(g.K1), ca.DM(g.K2))
 
-    def rate(x):
-        x1, x2 = anti_windup_rates(psi, x[0:3], x[3:6], delta_tau, M, K1, K2)
-        return ca.vertcat(x1, x2)
-
-    return _rk4(rate, xi, h)
-
-
-def _rk4(rate, x, h):
-    """One classical RK4 step of x' = rate(x) (autonomous over the step) from x with step h."""
-    k1 = rate(x)
-    k2 = rate(x + h / 2 * k1)
-    k3 = rate(x + h / 2 * k2)
-    k4 = rate(x + h * k3)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    W_next = None
+    if mode == "experience":
+        tau_cmd, z1, z2, _, _ = core(kern.nn_output(E, ca.DM(W_bar)))
+    else:  # z2 does not depend on ŴᵀS: (16) without it, then one pass over Ŵ
+        tau_0, z1, z2, _, _ = core(ca.DM.zeros(3))
+    extra_in, xi = anti_windup_inputs(scenario, mode)
+    extra_out = []
+    if xi is not None:
+        z2 = z2 - xi[3:6]
+    if mode == "learning":
+        WS, W_next = kern.nn_learning(E, W, W, *_adaptation_coefficients(z2, g.Gamma, g.sigma, h))
+        tau_cmd = tau_0 + WS
+    tau = saturated_command(scenario, a.id, tau_cmd)
+    if xi is not None:
+        delivered = extra_in[1][1] if scenario.rate_limited else tau
+        extra_out.append(("xi_next", anti_windup_step(a.hydro.mass_matrix(), g.K1, g.K2, eta[2],
+                                                      xi, delivered - tau_cmd, h)))
+    if wfilt is not None:  # input wave_filter, output wave_filter_next, after the others
+        extra_in.append(("wave_filter", wfilt.q))
+        extra_out.append(("wave_filter_next", wfilt.next(z2, h)))
+    return tau, z1, W_next, extra_in, extra_out
 
 
-def _observer_rk4(kern: Kernels, chi, A, k1c, k1A, nbr_at, deg, h):
+def _observer_rk4(observer: ca.Function, beta2: float, chi, A, k1c, k1A, nbr_at, deg, h):
     """Observer (3)(4) over one period: RK4 with the neighbours' information extrapolated
-    from their messages (first stage given); returns χ̂, Â and the message at t_k + h."""
+    from their messages (first stage given); returns χ̂, Â and the message at t_k + h.
+
+    Eq. (4) is linear in Â with the neighbours' Â_j held, Â̇ = D − β2·deg·(Â − Â(t_k)),
+    D = Â̇(t_k), so RK4's stages are Â + α_s D in closed form: α = h/2, (h/2)(1 − c/2),
+    h(1 − c/2 + c²/4) and, for Â(t_k + h), h(1 − c/2 + c²/6 − c³/24) with c = β2·deg·h
+    (the same numbers as four evaluations of (4), up to round-off, for a third of the
+    operations)."""
     half = h / 2
-    k2c, k2A, _, _ = kern.observer(chi + half * k1c, A + half * k1A, nbr_at(half), deg)
-    k3c, k3A, _, _ = kern.observer(chi + half * k2c, A + half * k2A, nbr_at(half), deg)
-    k4c, k4A, _, _ = kern.observer(chi + h * k3c, A + h * k3A, nbr_at(h), deg)
+    c = beta2 * deg * h
+    A2 = A + half * k1A
+    A3 = A + (half * (1 - c / 2)) * k1A
+    A4 = A + (h * (1 - c / 2 + c * c / 4)) * k1A
+    k2c = observer(chi + half * k1c, A2, nbr_at(half), deg)[0]
+    k3c = observer(chi + half * k2c, A3, nbr_at(half), deg)[0]
+    k4c = observer(chi + h * k3c, A4, nbr_at(h), deg)[0]
     chi_next = chi + (h / 6) * (k1c + 2 * k2c + 2 * k3c + k4c)
-    A_next = A + (h / 6) * (k1A + 2 * k2A + 2 * k3A + k4A)
-    _, _, _, msg_next = kern.observer(chi_next, A_next, nbr_at(h), deg)
+    A_next = A + (h * (1 - c / 2 + c * c / 6 - c * c * c / 24)) * k1A
+    _, _, _, msg_next = observer(chi_next, A_next, nbr_at(h), deg)
     return chi_next, A_next, msg_next
 
 
-def _adaptation_step(S, z2, W, Gamma: float, sigma: float, h):
-    """Eq. (17) over one period, exact for the held S(ν_k), z2_k: Ŵ⁺ = φŴ − ((1−φ)/σ) S z2ᵀ."""
+def _adaptation_coefficients(z2, Gamma: float, sigma: float, h):
+    """(g, φ) of eq. (17) over one period, exact for the held S(ν_k), z2_k:
+    Ŵ⁺ = φŴ + S gᵀ with φ = exp(−Γσh), g = −((1 − φ)/σ) z2 (``expm1``: 1 − φ accurate)."""
     gs = Gamma * sigma
     phi = ca.exp(-gs * h)
     one_minus_phi_over_sigma = -ca.expm1(-gs * h) / sigma
-    return ca.mac(S, -one_minus_phi_over_sigma * z2.T, phi * W)
+    return -one_minus_phi_over_sigma * z2, phi
 
 
 def message_function(scenario: Scenario, kernels: Kernels | None = None,
@@ -443,7 +472,7 @@ def leader_step_function(scenario: Scenario, name: str = "fl_leader_step") -> ca
     A0 = ca.DM(np.asarray(scenario.leader.A0, float))
     h = ca.SX.sym("h")
     x = ca.SX.sym("chi0", 6)
-    xn = _rk4(lambda v: ca.mtimes(A0, v), x, h)
+    xn = rk4(lambda v: ca.mtimes(A0, v), x, h)
     return ca.Function(name, [h, x], [xn, leader_message(np.asarray(scenario.leader.A0), xn)],
                        ["h", "chi0"], ["chi0_next", "msg"])
 

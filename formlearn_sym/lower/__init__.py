@@ -1,4 +1,8 @@
-"""Lower layer of the scheme: the AUV plant, the RBF network, the DDL controller and its adaptation."""
+"""Lower layer of the scheme: the AUV plant, the RBF network, the DDL controller and its adaptation.
+
+Holds the plant (1), the RBF network (15), the controller and the adaptation (17) as named
+CasADi Functions; may import scenario and the base modules.
+"""
 
 from .adaptation import adaptation_function, adaptation_law
 from .controller import (

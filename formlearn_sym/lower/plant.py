@@ -11,7 +11,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..expr import parse_expression
+from ..scenario.expr import parse_expression
 from ..scenario import Agent, Hydrodynamics
 
 __all__ = [
@@ -23,6 +23,7 @@ __all__ = [
     "unknown_dynamics",
     "plant_function",
     "unknown_dynamics_function",
+    "HydroSymbols",
 ]
 
 
@@ -74,37 +75,86 @@ def unmodelled_dynamics(agent: Agent, eta, nu):
     return ca.vertcat(*[parse_expression(s, env) for s in agent.delta])
 
 
-def unknown_dynamics(agent: Agent, eta, nu):
-    """F_i = C_i(ν)ν + D_i(ν)ν + g_i + Δ_i(χ), eq. (14): what the RBF network learns."""
-    h = agent.hydro
+def unknown_dynamics(agent: Agent, eta, nu, hydro=None):
+    """F_i = C_i(ν)ν + D_i(ν)ν + g_i + Δ_i(χ), eq. (14): what the RBF network learns.
+
+    ``hydro`` replaces the agent's coefficients (a :class:`HydroSymbols`: inputs instead of
+    numbers); Δ_i is always the agent's own.
+    """
+    h = agent.hydro if hydro is None else hydro
     return (ca.mtimes(coriolis_matrix(h, nu), nu) + ca.mtimes(damping_matrix(h, nu), nu)
             + unmodelled_dynamics(agent, eta, nu))
 
 
-def plant_function(agent: Agent, name: str | None = None) -> ca.Function:
+class HydroSymbols:
+    """Symbolic stand-in for :class:`~formlearn_sym.scenario.Hydrodynamics`: the damping
+    coefficients and M as inputs of a Function, so that one compiled kernel serves every
+    value (the simulation's kernels; the firmware bakes the numbers in).
+
+    Parameters
+    ----------
+    fields : sequence of str
+        The damping coefficients carried, in order (``formlearn_sym.network.kernels.HYDRO_FIELDS``);
+        every other coefficient of D(ν) is zero.
+    """
+
+    def __init__(self, fields):
+        self.fields = tuple(fields)
+        self.coefficients = ca.SX.sym("hydro", len(self.fields))
+        self.M = ca.SX.sym("M", 3, 3)
+        for k, f in enumerate(self.fields):
+            setattr(self, f, self.coefficients[k])
+
+    def mass_matrix(self):
+        """M (an input)."""
+        return self.M
+
+
+def plant_function(agent: Agent, name: str | None = None, parametric: tuple | None = None
+                   ) -> ca.Function:
     """The plant (1) of one AUV.
+
+    Parameters
+    ----------
+    agent : Agent
+    name : str, optional
+        Default ``plant_<id>``.
+    parametric : tuple of str, optional
+        The damping coefficients to take as inputs (with M and M⁻¹) instead of the agent's
+        numbers; the Δ expressions stay compiled in (they are the plant's structure).
 
     Returns
     -------
     casadi.Function
-        ``plant_<id>(eta[3], nu[3], tau[3]) -> (eta_dot[3], nu_dot[3])``.
+        ``plant_<id>(eta[3], nu[3], tau[3]) -> (eta_dot[3], nu_dot[3])``; parametric:
+        ``plant_<id>(eta, nu, tau, hydro, M[3×3], Minv[3×3])``.
     """
     eta = ca.SX.sym("eta", 3)
     nu = ca.SX.sym("nu", 3)
     tau = ca.SX.sym("tau", 3)
-    Minv = ca.DM(np.linalg.inv(agent.hydro.mass_matrix()))
+    if parametric is None:
+        Minv, ins, names, hs = ca.DM(np.linalg.inv(agent.hydro.mass_matrix())), [], [], None
+    else:
+        hs = HydroSymbols(parametric)
+        Minv = ca.SX.sym("Minv", 3, 3)
+        ins, names = [hs.coefficients, hs.M, Minv], ["hydro", "M", "Minv"]
     eta_dot = ca.mtimes(rotation(eta[2]), nu)
-    nu_dot = ca.mtimes(Minv, tau - unknown_dynamics(agent, eta, nu))
+    nu_dot = ca.mtimes(Minv, tau - unknown_dynamics(agent, eta, nu, hs))
     return ca.Function(
-        name or f"plant_{agent.id}", [eta, nu, tau], [eta_dot, nu_dot],
-        ["eta", "nu", "tau"], ["eta_dot", "nu_dot"],
+        name or f"plant_{agent.id}", [eta, nu, tau, *ins], [eta_dot, nu_dot],
+        ["eta", "nu", "tau", *names], ["eta_dot", "nu_dot"],
     )
 
 
-def unknown_dynamics_function(agent: Agent, name: str | None = None) -> ca.Function:
-    """F_i(Z) of eq. (14) as a Function ``F_<id>(eta[3], nu[3]) -> (F[3])``."""
+def unknown_dynamics_function(agent: Agent, name: str | None = None,
+                              parametric: tuple | None = None) -> ca.Function:
+    """F_i(Z) of eq. (14) as a Function ``F_<id>(eta[3], nu[3]) -> (F[3])``; with
+    ``parametric`` (as in :func:`plant_function`) ``F_<id>(eta, nu, hydro, M)``."""
     eta = ca.SX.sym("eta", 3)
     nu = ca.SX.sym("nu", 3)
+    hs = None if parametric is None else HydroSymbols(parametric)
+    ins, names = ([], []) if hs is None else ([hs.coefficients, hs.M], ["hydro", "M"])
     return ca.Function(
-        name or f"F_{agent.id}", [eta, nu], [unknown_dynamics(agent, eta, nu)], ["eta", "nu"], ["F"]
+        name or f"F_{agent.id}", [eta, nu, *ins], [unknown_dynamics(agent, eta, nu, hs)],
+        ["eta", "nu", *names], ["F"]
     )

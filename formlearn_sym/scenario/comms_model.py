@@ -15,13 +15,37 @@ from dataclasses import dataclass
 from .schema import Rule, edge_list, integer, integer_list, number, number_or_list, string, table, tables
 
 __all__ = ["LossSection", "TdmaSection", "OutageSection", "RangesSection", "LinkOverrideSection",
-           "TopologyModeSection", "CommsSettings", "NONNEG", "PROBABILITY", "HOLDS", "FORMATS"]
+           "TopologyModeSection", "CommsSettings", "NONNEG", "PROBABILITY", "HOLDS", "FORMATS",
+           "MIN_PERIOD_S", "MIN_TICK_S"]
 
 #: >= 0.
 NONNEG = Rule(">= 0", lambda x: x >= 0, lambda x: f"must be >= 0, got {x}")
 #: A probability.
 PROBABILITY = Rule("in [0, 1]", lambda x: 0 <= x <= 1, lambda x: f"must be a probability in [0, 1], got {x}")
 _POS = Rule("> 0", lambda x: x > 0, lambda x: f"must be positive, got {x}")
+#: Shortest broadcast period, TDMA slot, topology cycle and mean outage time (0 switches the
+#: feature off): every broadcast is an event of the run (formlearn_sym.solver.event_estimate), and acoustic
+#: links send every few seconds; at 1 ms a 2 s run already has thousands of events.
+MIN_PERIOD_S = 1e-3
+#: Smallest ``tick`` (0: exact delivery times): below it the rounding changes nothing, and
+#: a tick of 1e-320 s overflows delivery / tick.
+MIN_TICK_S = 1e-6
+
+
+def _zero_or_at_least(minimum: float, zero: str, what: str) -> Rule:
+    def message(x):
+        if x < 0:
+            return f"must be >= 0, got {x}"
+        rate = f": {1 / x:.3g} {what} per second of the run" if what else ""
+        return f"must be 0 ({zero}) or at least {minimum:g} s, got {x:g}{rate}"
+    return Rule(f"0 ({zero}) or >= {minimum:g}", lambda x: x == 0 or x >= minimum, message)
+
+
+_PERIOD = _zero_or_at_least(MIN_PERIOD_S, "continuous", "broadcasts (events)")
+_SLOT = _zero_or_at_least(MIN_PERIOD_S, "no TDMA", "TDMA slots (events)")
+_OUTAGE = _zero_or_at_least(MIN_PERIOD_S, "no random outages", "outage switches per link (events)")
+_CYCLE = _zero_or_at_least(MIN_PERIOD_S, "the last mode holds", "topology cycles (events)")
+_TICK = _zero_or_at_least(MIN_TICK_S, "exact", "")
 #: Hold modes of the receivers' buffers (:class:`~formlearn_sym.comms.schedule.ReceiverBuffers`).
 HOLDS = ("zoh", "propagate")
 #: Message formats (:mod:`formlearn_sym.comms.quantize`).
@@ -46,7 +70,7 @@ class LossSection:
 class TdmaSection:
     """``[comms.tdma]``: a shared channel, the senders transmitting in turn."""
 
-    slot: float = number(0.0, unit="s", rule=NONNEG,
+    slot: float = number(0.0, unit="s", rule=_SLOT,
                          doc="Slot length; 0: no TDMA (each agent on its own period).")
     order: tuple[int, ...] = integer_list((), minimum=0,
                                           doc="Transmission order (default agents 1..N; 0 adds the leader).")
@@ -57,9 +81,9 @@ class TdmaSection:
 class OutageSection:
     """``[comms.outages]``: random link outages (each link up/down, exponential durations)."""
 
-    mean_up: float = number(0.0, unit="s", rule=NONNEG,
+    mean_up: float = number(0.0, unit="s", rule=_OUTAGE,
                             doc="Mean time a link stays up; 0: no random outages.")
-    mean_down: float = number(0.0, unit="s", rule=NONNEG, doc="Mean length of an outage.")
+    mean_down: float = number(0.0, unit="s", rule=_OUTAGE, doc="Mean length of an outage.")
 
 
 @dataclass(frozen=True)
@@ -121,12 +145,12 @@ class CommsSettings:
         See the sub-tables.
     """
 
-    periods: float | tuple[float, ...] = number_or_list(0.0, unit="s", rule=NONNEG,
+    periods: float | tuple[float, ...] = number_or_list(0.0, unit="s", rule=_PERIOD,
                                                  doc="Broadcast period per agent (one value or one "
                                                      "per agent); 0: continuous.")
     offsets: float | tuple[float, ...] = number_or_list(0.0, unit="s", rule=NONNEG,
                                                  doc="First broadcast per agent (ignored with TDMA).")
-    leader_period: float = number(0.0, unit="s", rule=NONNEG,
+    leader_period: float = number(0.0, unit="s", rule=_PERIOD,
                                   doc="Period of the leader's message; 0: continuous.")
     delay: float = number(0.0, unit="s", rule=NONNEG, doc="Fixed part of every packet's delay.")
     jitter: float = number(0.0, unit="s", rule=NONNEG,
@@ -135,11 +159,11 @@ class CommsSettings:
     hold: str = string("zoh", choices=HOLDS, doc="Between deliveries: hold the message (zoh) or "
                                                   "propagate its estimate by exp(Â·age) (propagate).")
     format: str = string("float64", choices=FORMATS, doc="Number format of the 48 message numbers.")
-    tick: float = number(0.0, unit="s", rule=NONNEG,
+    tick: float = number(0.0, unit="s", rule=_TICK,
                          doc="Delivery times rounded up to multiples of tick; 0: exact.")
     window: float = number(0.0, unit="s", rule=NONNEG,
                            doc="Joint-connectivity window of the check; 0: topology_cycle, else the run.")
-    topology_cycle: float = number(0.0, unit="s", rule=NONNEG,
+    topology_cycle: float = number(0.0, unit="s", rule=_CYCLE,
                                    doc="The [[comms.topology]] schedule repeats with this period; 0: "
                                        "the last mode holds.")
     loss: LossSection = table(LossSection, doc="Packet loss.")

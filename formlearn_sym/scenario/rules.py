@@ -1,7 +1,7 @@
 """The rules that span several fields of a scenario, one function per rule.
 
 Per-field rules (types, shapes, finiteness, positivity) are declared with the fields
-(:mod:`.schema`, :mod:`.model`) and checked while reading. The functions here run on a
+(:mod:`.schema`, :mod:`.sections`) and checked while reading. The functions here run on a
 scenario whose fields passed them, in the order of :data:`RULES`; each raises
 :class:`~formlearn_sym.errors.ScenarioError` naming the TOML path it blames. A new rule
 is a function here, appended to :data:`RULES`, plus its case in tests/test_validation.py.
@@ -11,14 +11,19 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from ..comms.setup import comms_setup
 from ..errors import ScenarioError
-from ..expr import evaluate_expression
 from ..linalg import expm_taylor, is_spd
-from .model import Scenario
+from ..upper.graph import Digraph
+from .expr import evaluate_expression
+from .spectra import spectrum_bins
+
+if TYPE_CHECKING:  # the rules read a Scenario; the Scenario's loader runs them
+    from .model import Scenario
 
 __all__ = [
     "MAX_NEURONS",
@@ -39,12 +44,15 @@ __all__ = [
     "lattice_contains_leader_orbit",
     "smooth_saturation_has_limits",
     "anti_windup_has_saturation",
-    "sea_options_need_cvodes",
     "navigation_is_held",
     "navigation_rate_fits_output_step",
+    "wave_filter_has_frequencies",
     "comms_is_consistent",
-    "comms_without_sea_options",
+    "topology_is_jointly_connected",
     "fused_rhs_applies",
+    "current_samples_are_bounded",
+    "wave_force_is_finite",
+    "MAX_CURRENT_SAMPLES",
 ]
 
 #: Largest number of neurons over all agents (N × lattice size). Every neuron carries 3
@@ -53,6 +61,11 @@ __all__ = [
 #: the neurons and each right-hand side evaluates every Gaussian, so far larger states
 #: exhaust memory or never finish. The shipped presets use 5 × 512 = 2 560.
 MAX_NEURONS = 100_000
+
+#: Most Gauss–Markov samples of the current (2 × the longer phase / ``current.gm_sample_s``):
+#: the cubic spline through them is fitted when the network is built, measured at 1.7 s and
+#: 170 MB for 100,000 samples and 4 minutes for 1,000,000 (the default is 67).
+MAX_CURRENT_SAMPLES = 100_000
 
 
 class ScenarioWarning(UserWarning):
@@ -104,8 +117,6 @@ def gain_matrices_are_spd(sc: Scenario) -> None:
 
 def graph_has_spanning_tree(sc: Scenario) -> None:
     """Every agent can be reached from the leader, node 0 (Assumption 2)."""
-    from ..upper.graph import Digraph  # local: graph imports nothing from here
-
     unreachable = Digraph(sc.n_agents, sc.edges).unreachable()
     if unreachable:
         raise ScenarioError(
@@ -238,24 +249,6 @@ def anti_windup_has_saturation(sc: Scenario) -> None:
                                                      "or actuators.rate_max (nothing saturates)")
 
 
-def _sea_sections(sc: Scenario) -> list[str]:
-    return [name for name in ("current", "waves", "navigation") if getattr(sc, name).enabled]
-
-
-def sea_options_need_cvodes(sc: Scenario) -> None:
-    """`solver.method = "lowrank"` (explicit DP5 in C) cannot read time, held inputs or extra
-    per-agent states: `[current]`, `[waves]`, `[navigation]`, `actuators.rate_max` and
-    `actuators.anti_windup` need `bdf` or `adams`."""
-    on = _sea_sections(sc)
-    if sc.rate_limited:
-        on.append("actuators.rate_max")
-    if sc.actuators.anti_windup:
-        on.append("actuators.anti_windup")
-    if sc.solver.method == "lowrank" and on:
-        raise ScenarioError("solver.method", f'"lowrank" cannot take the time or held inputs of '
-                            f'{", ".join(s if "." in s else f"[{s}]" for s in on)}; use "bdf" or "adams"')
-
-
 def navigation_is_held(sc: Scenario) -> None:
     """The simulation holds the navigation samples: `navigation.interpolation = "linear"` is
     a building block of `formlearn_sym.sea.navigation` only."""
@@ -276,43 +269,76 @@ def navigation_rate_fits_output_step(sc: Scenario) -> None:
                             f"{dt:g} s must be whole multiples of one another")
 
 
+def wave_filter_has_frequencies(sc: Scenario) -> None:
+    """`[wave_filter]` needs frequencies: its own `frequency`, or those of `[waves]`."""
+    wf = sc.wave_filter
+    if wf.enabled and not wf.frequencies(sc.waves):
+        raise ScenarioError("wave_filter.frequency", "needs frequencies (rad/s) when [waves] gives "
+                                                     "none (no [waves], or every amplitude zero)")
+
+
 #: The cross-field rules in the order they are checked (the first broken one is reported).
 def comms_is_consistent(sc: Scenario) -> None:
     """`[comms]` maps onto a link model (per-agent lists of length N, TDMA order, topology modes
-    over edges of [graph], outages, overrides), and a non-ideal one runs on CVODES: solver.method
-    = "lowrank" cannot take the held messages (docs/comms.md)."""
-    from ..comms.setup import comms_setup
-
-    setup = comms_setup(sc)
-    if not setup.ideal and sc.solver.method == "lowrank":
-        raise ScenarioError("solver.method", "\"lowrank\" cannot simulate a non-ideal [comms] "
-                                             "(held messages are parameters of the CVODES hybrid "
-                                             "run); use \"bdf\" or \"adams\"")
+    over edges of [graph], outages, overrides; docs/comms.md)."""
+    comms_setup(sc)
 
 
-def comms_without_sea_options(sc: Scenario) -> None:
-    """A non-ideal `[comms]` runs the hybrid simulation, which does not yet carry the sea's time
-    input, held navigation noise or extra actuator states: `[current]`, `[waves]`, `[navigation]`,
-    `actuators.rate_max` and `actuators.anti_windup` cannot be combined with it (thrust limits can)."""
-    from ..comms.setup import comms_setup
+def topology_is_jointly_connected(sc: Scenario) -> None:
+    """A `[[comms.topology]]` schedule has a spanning tree rooted at the leader in the union of
+    its modes (else no window is ever jointly connected: Assumption 2 fails for good, as for a
+    `[graph]` without one); single modes may lack one (joint connectivity is the check's)."""
+    if not sc.comms.topology:
+        return
+    edges = {(j, i) for mode in sc.comms.topology for j, i in mode.edges}
+    weights = {(j, i): a for j, i, a in sc.edges}
+    unreachable = Digraph(sc.n_agents, [(j, i, weights[(j, i)]) for j, i in sorted(edges)
+                                         if (j, i) in weights]).unreachable()
+    if unreachable:
+        raise ScenarioError(
+            "comms.topology",
+            f"no directed spanning tree rooted at the leader in any mode nor in the union of all "
+            f"{len(sc.comms.topology)} modes (the schedule is never jointly connected, "
+            f"Assumption 2): agents {unreachable} cannot be reached from node 0")
 
-    on = _sea_sections(sc)
-    if sc.rate_limited:
-        on.append("actuators.rate_max")
-    if sc.actuators.anti_windup:
-        on.append("actuators.anti_windup")
-    if on and not comms_setup(sc).ideal:
-        raise ScenarioError("comms", "a non-ideal [comms] cannot yet be combined with "
-                            f'{", ".join(s if "." in s else f"[{s}]" for s in on)} '
-                            "(the hybrid simulation has no time input, held noise or actuator states)")
+
+def current_samples_are_bounded(sc: Scenario) -> None:
+    """A current is sampled every `current.gm_sample_s` over twice the longer phase: at most
+    100,000 samples (the spline through them is fitted when the network is built)."""
+    cur = sc.current
+    if not cur.enabled:
+        return
+    horizon = 2.0 * max(sc.phases.learning_s, sc.phases.experience_s)
+    n = horizon / cur.sample_s  # Python floats: a huge ratio is inf, not an error
+    if not n <= MAX_CURRENT_SAMPLES:
+        field = "current.gm_sample_s" if cur.gm_sample_s is not None else "current.gm_correlation_s"
+        raise ScenarioError(field, f"samples the current every {cur.sample_s:g} s over {horizon:g} s "
+                            f"(twice the longer phase): {n:.3g} samples, at most "
+                            f"{MAX_CURRENT_SAMPLES}; sample it less often")
+
+
+def wave_force_is_finite(sc: Scenario) -> None:
+    """The wave force amplitudes of a `[waves]` spectrum (gain × √(2 S(ω) Δω)) are finite:
+    `Hs`, `Tp` or `gain` so large that they overflow are refused, not integrated as inf."""
+    w = sc.waves
+    if w.spectrum is None:
+        return
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        _, elev = spectrum_bins(w)
+        amplitude = np.asarray(w.gain, float)[:, None] * elev[None, :]
+    if not np.all(np.isfinite(elev)):
+        field = "waves.Hs" if not math.isfinite(w.Hs * w.Hs) else "waves.Tp"
+        raise ScenarioError(field, f"the spectrum's elevation amplitudes overflow (Hs = {w.Hs:g} m, "
+                                   f"Tp = {w.Tp:g} s): not a sea state")
+    if not np.all(np.isfinite(amplitude)):
+        raise ScenarioError("waves.gain", f"gain x elevation overflows (gain = {list(w.gain)}, "
+                                          f"Hs = {w.Hs:g} m): the force would be infinite")
 
 
 def fused_rhs_applies(sc: Scenario) -> None:
-    """`solver.rhs = "fused"` (the hand-written weight kernel of formlearn_sym.fused) is a
+    """`solver.rhs = "fused"` (the hand-written weight kernel of formlearn_sym.solver.fused) is a
     right-hand side of CVODES (`bdf`, `adams`, or `auto` where it picks `bdf`) compiled to C
-    (`solver.compile = true`), and reproduces the plain graph only: not the time, held inputs
-    or extra states of `[current]`, `[waves]`, `[navigation]`, `actuators.rate_max`,
-    `actuators.anti_windup`, nor the held messages of a non-ideal `[comms]`."""
+    (`solver.compile = true`); it carries every option of the scenario."""
     so = sc.solver
     if so.rhs != "fused":
         return
@@ -322,20 +348,6 @@ def fused_rhs_applies(sc: Scenario) -> None:
                             'rhs = "graph"')
     if not so.compile:
         raise ScenarioError("solver.rhs", '"fused" is compiled C: it needs solver.compile = true')
-    on = _sea_sections(sc)
-    if sc.rate_limited:
-        on.append("actuators.rate_max")
-    if sc.actuators.anti_windup:
-        on.append("actuators.anti_windup")
-    if on:
-        raise ScenarioError("solver.rhs", f'"fused" cannot take the time, held inputs or extra '
-                            f'states of {", ".join(s if "." in s else f"[{s}]" for s in on)}; '
-                            'use rhs = "graph"')
-    from ..comms.setup import comms_setup
-
-    if not comms_setup(sc).ideal:
-        raise ScenarioError("solver.rhs", '"fused" cannot take a non-ideal [comms] (held '
-                            'messages are parameters of the hybrid run); use rhs = "graph"')
 
 
 RULES: tuple[Callable[[Scenario], None], ...] = (
@@ -352,12 +364,14 @@ RULES: tuple[Callable[[Scenario], None], ...] = (
     lattice_contains_leader_orbit,
     smooth_saturation_has_limits,
     anti_windup_has_saturation,
-    sea_options_need_cvodes,
     navigation_is_held,
     navigation_rate_fits_output_step,
+    wave_filter_has_frequencies,
     comms_is_consistent,
-    comms_without_sea_options,
+    topology_is_jointly_connected,
     fused_rhs_applies,
+    current_samples_are_bounded,
+    wave_force_is_finite,
 )
 
 

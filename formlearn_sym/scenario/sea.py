@@ -1,11 +1,12 @@
-"""The at-sea scenario sections ``[current]``, ``[waves]`` and ``[navigation]`` (docs/at_sea.md).
+"""The at-sea scenario sections ``[current]``, ``[waves]``, ``[navigation]`` and ``[wave_filter]``
+(docs/at_sea.md).
 
 Each section is declared once here with the schema helpers: the loader reads it, the
 writer writes it (``omit_default=True`` on the :class:`~formlearn_sym.scenario.Scenario`
 field, so a scenario without the section keeps its hash), ``docs/scenario.md`` lists it,
 and :mod:`formlearn_sym.sea` uses the same classes as its settings. An instance built in
 Python is checked by the same declarations in ``__post_init__``
-(:func:`~formlearn_sym.scenario.schema.check_instance`), then by the rules that span its
+(:func:`~formlearn_sym.scenario.fieldio.check_instance`), then by the rules that span its
 fields, each raising :class:`~formlearn_sym.errors.ScenarioError` with the TOML path.
 Every section's default is "off": the paper's still water and perfect measurements.
 """
@@ -17,9 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ScenarioError
-from .schema import POSITIVE, Rule, check_instance, integer, number, numbers, string, vector, vectors
+from .fieldio import check_instance
+from .schema import POSITIVE, Rule, boolean, integer, number, numbers, string, vector, vectors
 
-__all__ = ["Current", "Waves", "NavigationNoise", "SPECTRA", "INTERPOLATIONS", "NONNEGATIVE"]
+__all__ = ["Current", "Waves", "NavigationNoise", "WaveFilter", "SPECTRA", "INTERPOLATIONS",
+           "WAVE_FILTER_VARIANTS", "NONNEGATIVE", "MAX_COMPONENTS", "MAX_NAVIGATION_RATE_HZ"]
 
 #: Wave spectra of :class:`Waves`.
 SPECTRA = ("pierson-moskowitz", "jonswap")
@@ -27,6 +30,30 @@ SPECTRA = ("pierson-moskowitz", "jonswap")
 INTERPOLATIONS = ("hold", "linear")
 
 NONNEGATIVE = Rule(">= 0", lambda x: x >= 0, lambda x: f"must be >= 0, got {x}")
+#: What ``[wave_filter]`` filters (docs/at_sea.md, "Wave filtering"): a harmonic estimate
+#: of τ_w fed to (16)/(27), notches on the measured η, ν the controller reads, or a notch on
+#: the training error of (17) only.
+WAVE_FILTER_VARIANTS = ("harmonic", "measurement", "training")
+
+#: Most sinusoids of the waves (``n_components``, or given amplitudes) and of the current:
+#: each costs 0.1 µs in every right-hand-side evaluation (measured: 1 ms at 10,000, about
+#: the rest of the ``scaled`` right-hand side), and 10,000 bins of a spectrum make the sum
+#: periodic only after 2π/Δω, far beyond any run; a billion exhausts memory building it.
+MAX_COMPONENTS = 10_000
+#: Fastest navigation update rate: the integration stops at every sample (hold edge), about
+#: 1.5-3 ms each on ``scaled``; navigation filters output 1-200 Hz, an IMU 1 kHz.
+MAX_NAVIGATION_RATE_HZ = 1000.0
+_RATE = Rule(f"> 0, <= {MAX_NAVIGATION_RATE_HZ:g}", lambda x: 0 < x <= MAX_NAVIGATION_RATE_HZ,
+             lambda x: (f"must be positive, got {x}" if not x > 0 else
+                        f"must be at most {MAX_NAVIGATION_RATE_HZ:g} Hz, got {x:g}: {x:.3g} hold "
+                        f"edges (integrator restarts) per second of the run; navigation filters "
+                        f"output 1-200 Hz"))
+
+
+def _at_most(path: str, items, what: str) -> None:
+    if len(items) > MAX_COMPONENTS:
+        raise ScenarioError(path, f"at most {MAX_COMPONENTS} {what} (each is evaluated in every "
+                                  f"right-hand side), got {len(items)}")
 
 
 @dataclass(frozen=True)
@@ -72,6 +99,7 @@ class Current:
 
     def __post_init__(self):
         check_instance(self, "current")
+        _at_most("current.sin_amplitude", self.sin_amplitude, "sinusoids")
         if len(self.sin_amplitude) != len(self.sin_period_s):
             raise ScenarioError("current.sin_period_s",
                                 f"needs one period per sin_amplitude ({len(self.sin_amplitude)}), "
@@ -137,13 +165,15 @@ class Waves:
                           doc="JONSWAP peak enhancement.")
     gain: tuple = vector(3, (0.0, 0.0, 0.0), unit="N/m, N/m, N m/m",
                          doc="Force per metre of wave elevation (X, Y, N), spectrum only.")
-    n_components: int = integer(64, minimum=1, doc="Sinusoids the spectrum is sampled into.")
+    n_components: int = integer(64, minimum=1, maximum=MAX_COMPONENTS,
+                                doc="Sinusoids the spectrum is sampled into.")
     omega_range: tuple = vector(2, (0.5, 5.0), unit="× ω_p", rule=POSITIVE,
                                 doc="Sampled band as multiples of ω_p = 2π/Tp; increasing.")
     seed: int = integer(0, minimum=0, doc="Seed of the phases.")
 
     def __post_init__(self):
         check_instance(self, "waves")
+        _at_most("waves.amplitude", self.amplitude, "wave components")
         if len(self.amplitude) != len(self.frequency):
             raise ScenarioError("waves.frequency", f"needs one frequency per amplitude "
                                 f"({len(self.amplitude)}), got {len(self.frequency)}")
@@ -190,7 +220,7 @@ class NavigationNoise:
         Default 0.
     """
 
-    rate_hz: float = number(10.0, unit="Hz", rule=POSITIVE, doc="Navigation update rate f_s.")
+    rate_hz: float = number(10.0, unit="Hz", rule=_RATE, doc="Navigation update rate f_s.")
     sigma_eta: tuple = vector(3, (0.0, 0.0, 0.0), unit="m, m, rad", rule=NONNEGATIVE,
                               doc="Noise σ on the measured x, y, ψ.")
     sigma_nu: tuple = vector(3, (0.0, 0.0, 0.0), unit="m/s, m/s, rad/s", rule=NONNEGATIVE,
@@ -224,3 +254,78 @@ class NavigationNoise:
     def enabled(self) -> bool:
         """True when any channel carries noise or bias."""
         return bool(np.any(self.sigma) or np.any(self.bias))
+
+
+@dataclass(frozen=True)
+class WaveFilter:
+    """Wave filtering, so that W̄ learns F and not the waves (:mod:`formlearn_sym.sea.wave_filter`).
+
+    One of three variants at the filter frequencies ω_j (``frequency``, or those of
+    ``[waves]``), each a set of extra states per agent (docs/at_sea.md, "Wave filtering"):
+
+    ``harmonic``
+        A resonator per frequency driven by the training error z2 of (17),
+        q̇_j = −λ q_j − ω_j p_j + z2, ṗ_j = ω_j q_j − λ p_j, whose output
+        τ̂_w = g K2 Σ_j q_j is subtracted from the command (16) and (27): the harmonic
+        disturbance estimate (6 states per frequency).
+    ``measurement``
+        Notches (s² + 2ζ_z ω_j s + ω_j²)/(s² + 2ζ ω_j s + ω_j²) on the deviation of the
+        measured η, ν from the reference; (16) and z2 of (17) read the filtered values
+        (12 states per frequency).
+    ``training``
+        The same notches on the training error z2 of (17) only; (16) unchanged (6 states
+        per frequency).
+
+    Attributes
+    ----------
+    enabled : bool
+        Default false: the paper's controller.
+    variant : str
+        One of :data:`WAVE_FILTER_VARIANTS`; default ``harmonic``.
+    frequency : tuple of float
+        ω_j (rad/s); default empty: the frequencies of ``[waves]`` (its sinusoids, or the
+        peak 2π/T_p of its spectrum).
+    damping : float
+        ζ of the notches' poles (their width); default 0.1.
+    depth : float
+        ζ_z of the notches' zeros, 0 ≤ ζ_z < ζ; default 0 (the gain at ω_j is ζ_z/ζ).
+    gain : float
+        g of the resonators (1/s): each adapts at about g/2 1/s; default 0.3.
+    leakage : float
+        λ of the resonators (1/s), their σ-modification; default 0.
+    """
+
+    enabled: bool = boolean(False, doc="Filter the waves out of what (16)/(17) see (the variant below).")
+    variant: str = string("harmonic", choices=WAVE_FILTER_VARIANTS,
+                          doc="harmonic: resonators estimate τ_w for (16)/(27); measurement: notches "
+                              "on the measured η, ν; training: a notch on z2 of (17) only.")
+    frequency: tuple = numbers((), unit="rad/s", rule=POSITIVE,
+                               doc="Filter frequencies ω_j; empty: those of [waves] (the peak "
+                                   "2π/Tp of a spectrum).")
+    damping: float = number(0.1, rule=POSITIVE, doc="ζ of the notches' poles (their relative width).")
+    depth: float = number(0.0, rule=NONNEGATIVE,
+                          doc="ζ_z of the notches' zeros (gain ζ_z/ζ at ω_j); below damping.")
+    gain: float = number(0.3, unit="1/s", rule=POSITIVE,
+                         doc="Resonator gain g: τ̂_w = g K2 Σ q_j, each adapts at about g/2 (harmonic).")
+    leakage: float = number(0.0, unit="1/s", rule=NONNEGATIVE,
+                            doc="Resonator leakage λ, the σ-modification of its states (harmonic).")
+
+    def __post_init__(self):
+        check_instance(self, "wave_filter")
+        if not self.depth < self.damping:
+            raise ScenarioError("wave_filter.depth", f"must be below wave_filter.damping "
+                                f"({self.damping}), got {self.depth}")
+        if len(set(self.frequency)) != len(self.frequency):
+            raise ScenarioError("wave_filter.frequency", f"must be distinct, got {list(self.frequency)}")
+
+    def frequencies(self, waves: Waves) -> tuple[float, ...]:
+        """The filter frequencies ω_j (rad/s): ``frequency`` if given, else the distinct
+        frequencies of ``waves``' sinusoids with a non-zero amplitude (in increasing order),
+        or the peak 2π/T_p of its spectrum; empty when neither gives any."""
+        if self.frequency:
+            return tuple(float(w) for w in self.frequency)
+        if not waves.enabled:
+            return ()
+        if waves.spectrum is not None:
+            return (2.0 * np.pi / waves.Tp,)
+        return tuple(sorted({float(w) for w, a in zip(waves.frequency, waves.amplitude) if any(a)}))

@@ -1,4 +1,7 @@
-"""At sea, beyond the paper: thrust limits, ocean current, waves and navigation noise.
+"""At sea, beyond the paper: thrust limits, ocean current, waves, navigation noise, wave filtering.
+
+Holds the at-sea blocks and signal generators with their settings; may import scenario, lower
+and the base modules.
 
 Self-contained building blocks (named CasADi Functions and seeded signal generators) with
 their settings; every option is off by default. ``docs/at_sea.md`` gives the physics and
@@ -36,7 +39,20 @@ from .settings import (
     Current,
     NavigationNoise,
     SeaSettings,
+    WaveFilter,
     Waves,
+)
+from .wave_filter import (
+    filter_frequencies,
+    filter_numbers,
+    filter_state_count,
+    harmonic_output_function,
+    harmonic_rate_function,
+    notch_function,
+    notch_output_function,
+    notch_rate_function,
+    notch_response,
+    reference_frame_function,
 )
 from .waves import (
     WaveTrain,
@@ -58,7 +74,10 @@ __all__ = [
     "ar1_coefficient", "gauss_markov_sequence", "stream",
     "CHANNELS", "NoiseTable", "hold_index", "noise_table", "sampled_signal_function",
     "INTERPOLATIONS", "SPECTRA", "TOML_FIELDS", "Actuators", "Current", "NavigationNoise",
-    "SeaSettings", "Waves",
+    "SeaSettings", "Waves", "WaveFilter",
+    "filter_frequencies", "filter_numbers", "filter_state_count", "harmonic_output_function",
+    "harmonic_rate_function", "notch_function", "notch_output_function", "notch_rate_function",
+    "notch_response", "reference_frame_function",
     "EdgeMeasurement", "EdgeRow", "measure_edges", "measure_edges_agent", "leader_orbit",
     "WindupResult", "windup_run",
     "WaveTrain", "jonswap", "pierson_moskowitz", "pierson_moskowitz_variance", "wave_force",

@@ -200,13 +200,16 @@ def actuator_function(smooth: bool = False, name: str = "actuator") -> ca.Functi
 def anti_windup_rates(psi, xi1, xi2, delta_tau, M, K1, K2):
     """The auxiliary system's rates (module docstring): (ξ̇1, ξ̇2).
 
-    ξ̇1 = −K1 ξ1 + J(ψ) ξ2 and ξ̇2 = M⁻¹(−Jᵀ(ψ) ξ1 − K2 ξ2 + Δτ). M is solved, not
-    inverted (``solve``), so it can be an input.
+    ξ̇1 = −K1 ξ1 + J(ψ) ξ2 and ξ̇2 = M⁻¹(−Jᵀ(ψ) ξ1 − K2 ξ2 + Δτ). A symbolic M is solved,
+    not inverted (``solve``), so it can be an input; a numeric one is inverted once.
     """
     J = rotation(psi)
     xi1_dot = -ca.mtimes(K1, xi1) + ca.mtimes(J, xi2)
-    xi2_dot = ca.solve(M, -ca.mtimes(J.T, xi1) - ca.mtimes(K2, xi2) + delta_tau)
-    return xi1_dot, xi2_dot
+    rhs = -ca.mtimes(J.T, xi1) - ca.mtimes(K2, xi2) + delta_tau
+    if isinstance(M, (ca.DM, np.ndarray)):  # a known M (the firmware): its inverse, no solver
+        # node (an MX linear solve cannot be expanded to the firmware's scalar code)
+        return xi1_dot, ca.mtimes(ca.DM(np.linalg.inv(np.asarray(M, float))), rhs)
+    return xi1_dot, ca.solve(M, rhs)
 
 
 def anti_windup_function(name: str = "anti_windup") -> ca.Function:

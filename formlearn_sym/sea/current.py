@@ -60,7 +60,7 @@ from ..scenario import Agent
 from .gauss_markov import ar1_coefficient, gauss_markov_sequence, stream
 from .settings import Current
 
-__all__ = [
+__all__ = ["current_function", 
     "current_body",
     "current_body_rate",
     "relative_velocity",
@@ -98,7 +98,8 @@ def relative_velocity(psi, nu, v_c):
     return nu - current_body(psi, v_c)
 
 
-def plant_with_current_function(agent: Agent, name: str | None = None) -> ca.Function:
+def plant_with_current_function(agent: Agent, name: str | None = None,
+                                parametric: tuple | None = None) -> ca.Function:
     """The plant (1) of one AUV in an earth-frame current (module docstring).
 
     Built from :func:`~formlearn_sym.lower.plant.plant_function`: ν̇ is that plant's ν̇
@@ -110,6 +111,9 @@ def plant_with_current_function(agent: Agent, name: str | None = None) -> ca.Fun
     agent : Agent
     name : str, optional
         Default ``plant_current_<id>``.
+    parametric : tuple of str, optional
+        As in :func:`~formlearn_sym.lower.plant.plant_function`: the damping coefficients,
+        M and M⁻¹ are inputs (``hydro``, ``M``, ``Minv``, after ``v_c_dot``).
 
     Returns
     -------
@@ -120,22 +124,28 @@ def plant_with_current_function(agent: Agent, name: str | None = None) -> ca.Fun
         (= τ − M ν̇, but independent of τ), the unknown dynamics the controller's network
         faces.
     """
-    plant = plant_function(agent)
+    plant = plant_function(agent, parametric=parametric)
+    F = unknown_dynamics_function(agent, parametric=parametric)
     eta, nu, tau = ca.SX.sym("eta", 3), ca.SX.sym("nu", 3), ca.SX.sym("tau", 3)
     v_c, v_c_dot = ca.SX.sym("v_c", 2), ca.SX.sym("v_c_dot", 2)
+    if parametric is None:
+        coef, M = [], ca.DM(agent.hydro.mass_matrix())
+        extra, names = [], []
+    else:
+        hyd, M, Minv = ca.SX.sym("hydro", len(parametric)), ca.SX.sym("M", 3, 3), ca.SX.sym("Minv", 3, 3)
+        coef, extra, names = [hyd, M], [hyd, M, Minv], ["hydro", "M", "Minv"]
     psi, r = eta[2], nu[2]
     nu_r = relative_velocity(psi, nu, v_c)
-    _, nu_r_dot = plant(eta, nu_r, tau)
+    _, nu_r_dot = plant(eta, nu_r, tau, *extra)
     nu_c_dot = current_body_rate(psi, r, v_c, v_c_dot)
     nu_dot = nu_r_dot + nu_c_dot
     eta_dot = ca.mtimes(rotation(psi), nu)
     # F(η, ν_r) − M ν̇_c (= τ − M ν̇), formed without τ so that the oracle network can feed
     # it to the controller without an algebraic loop
-    M = ca.DM(agent.hydro.mass_matrix())
-    F_eff = unknown_dynamics_function(agent)(eta, nu_r) - ca.mtimes(M, nu_c_dot)
-    return ca.Function(name or f"plant_current_{agent.id}", [eta, nu, tau, v_c, v_c_dot],
+    F_eff = F(eta, nu_r, *coef) - ca.mtimes(M, nu_c_dot)
+    return ca.Function(name or f"plant_current_{agent.id}", [eta, nu, tau, v_c, v_c_dot, *extra],
                        [eta_dot, nu_dot, nu_r, F_eff],
-                       ["eta", "nu", "tau", "v_c", "v_c_dot"],
+                       ["eta", "nu", "tau", "v_c", "v_c_dot", *names],
                        ["eta_dot", "nu_dot", "nu_r", "F_eff"])
 
 
@@ -173,26 +183,57 @@ class CurrentSignal:
             vd += np.asarray(a)[None, :] * w * np.cos(arg)
         return v, vd
 
-    def function(self, name: str = "current") -> ca.Function:
+    def function(self, name: str = "current", parts: str = "all") -> ca.Function:
         """``current(t) -> (v_c[2], v_c_dot[2])``: the realisation as a CasADi Function.
 
         t is absolute time (s). The Gauss–Markov samples are baked in as a cubic
         ``bspline`` interpolant (C² in t; v̇_c by AD of it), the sinusoids as
         expressions; outside [0, duration] t is clamped for the spline part.
+        ``parts = "gm"``: the Gauss–Markov part alone (what :meth:`pieces` reads).
         """
         s = self.settings
         t = ca.MX.sym("t")
-        v = ca.DM(s.velocity)
+        v = ca.DM(s.velocity) if parts == "all" else ca.DM.zeros(2)
         if self.gm_values.size and np.any(self.gm_values):
             spline = ca.interpolant(f"{name}_gm", "bspline", [self.gm_time],
                                     self.gm_values.ravel(order="C"))
             tc = ca.fmin(ca.fmax(t, self.gm_time[0]), self.gm_time[-1])
             v = v + spline(tc)
         for a, T, ph in zip(s.sin_amplitude, s.sin_period_s, self.sin_phase):
-            v = v + ca.DM(a) * ca.sin(2 * np.pi / T * t + ca.DM(ph))
+            if parts == "all":
+                v = v + ca.DM(a) * ca.sin(2 * np.pi / T * t + ca.DM(ph))
         v = ca.MX(v) if isinstance(v, ca.DM) else v
         v_dot = ca.jacobian(v, t)
         return ca.Function(name, [t], [v, v_dot], ["t"], ["v_c", "v_c_dot"])
+
+    def pieces(self) -> tuple[np.ndarray, np.ndarray]:
+        """The Gauss–Markov part as cubic pieces: (knots t_k (n,), coefficients (n, 2, 4)).
+
+        On [t_k, t_k+1) the spline of :meth:`function` is the cubic
+        Σ_m c[k, axis, m] (t − t_k)^m; the last piece (from the last knot on) is the
+        clamped constant. The coefficients are read off the spline itself (four
+        evaluations per interval), so the pieces equal it to round-off.
+        """
+        f = self.function("gm_only", parts="gm")
+        tk = self.gm_time
+        n = tk.size
+        coef = np.zeros((n, 2, 4))
+        theta = np.array([0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
+        for k in range(n - 1):
+            h = tk[k + 1] - tk[k]
+            tau = theta * h
+            V = np.vander(tau, 4, increasing=True)
+            vals = np.array([np.asarray(f(tk[k] + s)[0]).ravel() for s in tau])  # (4, 2)
+            coef[k] = np.linalg.solve(V, vals).T
+        coef[n - 1, :, 0] = np.asarray(f(tk[-1])[0]).ravel()
+        return tk.copy(), coef
+
+    def piece_at(self, t: float, knots=None, coef=None) -> np.ndarray:
+        """The held block ``gm`` at time ``t``: [t_k, c_x0..c_x3, c_y0..c_y3] of its piece."""
+        if knots is None:
+            knots, coef = self.pieces()
+        k = int(np.clip(np.searchsorted(knots, t + 1e-9, side="right") - 1, 0, knots.size - 1))
+        return np.concatenate([[knots[k]], coef[k, 0], coef[k, 1]])
 
     def sample(self, t) -> np.ndarray:
         """v_c at times ``t`` (NumPy; the sinusoids exact, the Gauss–Markov part linear
@@ -203,6 +244,36 @@ class CurrentSignal:
             for k in range(2):
                 v[:, k] += np.interp(tt, self.gm_time, self.gm_values[:, k])
         return v + self._sines(tt)[0]
+
+
+def current_function(n_sines: int, gm: bool, name: str = "current") -> ca.Function:
+    """The current as a Function of its numbers: one compiled kernel for every value.
+
+    ``current(t, c[2 + 5K], gm[9]) -> (v_c[2], v_c_dot[2])`` with ``c`` = [velocity (2),
+    sinusoid amplitudes (2K, per sinusoid x then y), ω (K), phases (2K)] and ``gm`` =
+    [t_k, cubic coefficients of x (4), of y (4)] of the Gauss–Markov piece that holds at t
+    (:meth:`CurrentSignal.piece_at`; only with ``gm``). v̇_c by AD in t, as in
+    :meth:`CurrentSignal.function`.
+    """
+    t = ca.MX.sym("t")
+    c = ca.MX.sym("c", 2 + 5 * n_sines)
+    ins, names = [t, c], ["t", "c"]
+    v = c[0:2]
+    if gm:
+        g = ca.MX.sym("gm", 9)
+        tau = t - g[0]
+        for axis in range(2):
+            cf = g[1 + 4 * axis: 5 + 4 * axis]
+            piece = cf[0] + tau * (cf[1] + tau * (cf[2] + tau * cf[3]))
+            v = v + ca.vertcat(piece, 0) if axis == 0 else v + ca.vertcat(0, piece)
+        ins, names = ins + [g], names + ["gm"]
+    amp = c[2: 2 + 2 * n_sines]
+    om = c[2 + 2 * n_sines: 2 + 3 * n_sines]
+    ph = c[2 + 3 * n_sines: 2 + 5 * n_sines]
+    for j in range(n_sines):
+        v = v + amp[2 * j: 2 * j + 2] * ca.sin(om[j] * t + ph[2 * j: 2 * j + 2])
+    v_dot = ca.jacobian(v, t)
+    return ca.Function(name, ins, [v, v_dot], names, ["v_c", "v_c_dot"])
 
 
 def current_signal(settings: Current, duration: float) -> CurrentSignal:

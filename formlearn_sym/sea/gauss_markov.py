@@ -75,7 +75,8 @@ def gauss_markov_sequence(rng: np.random.Generator, n: int, sigma: Sequence[floa
         Stationary standard deviation of each channel (its unit is the signal's); one
         channel per entry.
     phi : float
-        AR(1) coefficient in [0, 1) (:func:`ar1_coefficient`).
+        AR(1) coefficient in [0, 1] (:func:`ar1_coefficient`); 1, the limit of a correlation
+        time far beyond the sample spacing (exp(−Δt/T_c) rounds to 1), holds x_0.
 
     Returns
     -------
@@ -83,8 +84,8 @@ def gauss_markov_sequence(rng: np.random.Generator, n: int, sigma: Sequence[floa
         Row k is x_k; every entry has mean 0 and variance σ², lag-j correlation φ^j.
     """
     s = np.atleast_1d(np.asarray(sigma, float))
-    if not 0.0 <= phi < 1.0:
-        raise ValueError(f"phi must be in [0, 1), got {phi}")
+    if not 0.0 <= phi <= 1.0:
+        raise ValueError(f"phi must be in [0, 1], got {phi}")
     w = rng.standard_normal((n, s.size))
     x = np.empty_like(w)
     x[0] = w[0]

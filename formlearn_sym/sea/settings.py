@@ -2,8 +2,8 @@
 
 Each option is declared once, as a section of the scenario schema: ``[actuators]``
 (:class:`~formlearn_sym.scenario.ActuatorSettings`, with the per-agent
-``[[agents]] tau_max``) in :mod:`formlearn_sym.scenario.model`, ``[current]``,
-``[waves]`` and ``[navigation]`` in :mod:`formlearn_sym.scenario.sea`. This module
+``[[agents]] tau_max``) in :mod:`formlearn_sym.scenario.sections`, ``[current]``,
+``[waves]``, ``[navigation]`` and ``[wave_filter]`` in :mod:`formlearn_sym.scenario.sea`. This module
 re-exports them under the names the building blocks use and derives :data:`TOML_FIELDS`
 from the same declarations; a broken rule raises
 :class:`~formlearn_sym.errors.ScenarioError` naming the TOML path.
@@ -13,13 +13,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
-from ..scenario.model import ActuatorSettings as Actuators
-from ..scenario.model import Agent
+from ..scenario.sections import ActuatorSettings as Actuators
+from ..scenario.sections import Agent
 from ..scenario.schema import field_rows, specs
-from ..scenario.sea import INTERPOLATIONS, SPECTRA, Current, NavigationNoise, Waves
+from ..scenario.sea import INTERPOLATIONS, SPECTRA, Current, NavigationNoise, WaveFilter, Waves
 
-__all__ = ["Actuators", "Current", "Waves", "NavigationNoise", "SeaSettings", "TOML_FIELDS",
-           "SPECTRA", "INTERPOLATIONS"]
+__all__ = ["Actuators", "Current", "Waves", "NavigationNoise", "WaveFilter", "SeaSettings",
+           "TOML_FIELDS", "SPECTRA", "INTERPOLATIONS"]
 
 
 @dataclass(frozen=True)
@@ -30,6 +30,7 @@ class SeaSettings:
     current: Current = field(default_factory=Current)
     waves: Waves = field(default_factory=Waves)
     navigation: NavigationNoise = field(default_factory=NavigationNoise)
+    wave_filter: WaveFilter = field(default_factory=WaveFilter)
 
     @property
     def enabled(self) -> bool:
@@ -50,4 +51,5 @@ TOML_FIELDS: dict[str, list[tuple[str, str, str, str, str]]] = {
     "current": _rows(Current),
     "waves": _rows(Waves),
     "navigation": _rows(NavigationNoise),
+    "wave_filter": _rows(WaveFilter),
 }

@@ -36,6 +36,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..scenario.spectra import (jonswap, pierson_moskowitz, pierson_moskowitz_variance,
+                              spectrum_bins)
 from .gauss_markov import stream
 from .settings import Waves
 
@@ -89,28 +91,6 @@ def wave_force_function(n_components: int, name: str = "wave_force") -> ca.Funct
     A, w, ph = ca.SX.sym("amplitude", 3, K), ca.SX.sym("omega", K), ca.SX.sym("phase", 3, K)
     return ca.Function(name, [t, A, w, ph], [wave_force(t, A, w, ph)],
                        ["t", "amplitude", "omega", "phase"], ["tau_w"])
-
-
-def pierson_moskowitz(omega, Hs: float, Tp: float):
-    """Pierson–Moskowitz elevation spectrum S(ω) (m²·s/rad) on H_s (m), T_p (s)."""
-    w = np.asarray(omega, float)
-    wp = 2 * np.pi / Tp
-    return 5.0 / 16.0 * Hs**2 * wp**4 * w**-5.0 * np.exp(-1.25 * (wp / w) ** 4)
-
-
-def pierson_moskowitz_variance(a: float, b: float, Hs: float, Tp: float) -> float:
-    """Exact ∫_a^b S_PM(ω) dω (m²), for checking a sampled spectrum."""
-    wp = 2 * np.pi / Tp
-    return Hs**2 / 16.0 * (np.exp(-1.25 * (wp / b) ** 4) - np.exp(-1.25 * (wp / a) ** 4))
-
-
-def jonswap(omega, Hs: float, Tp: float, gamma: float = 3.3):
-    """JONSWAP elevation spectrum (m²·s/rad): S_PM times the peak enhancement γ^r."""
-    w = np.asarray(omega, float)
-    wp = 2 * np.pi / Tp
-    s = np.where(w <= wp, 0.07, 0.09)
-    r = np.exp(-((w - wp) ** 2) / (2 * s**2 * wp**2))
-    return (1 - 0.287 * np.log(gamma)) * pierson_moskowitz(w, Hs, Tp) * gamma**r
 
 
 @dataclass(frozen=True)
@@ -170,25 +150,22 @@ def wave_train(settings: Waves) -> WaveTrain:
     Returns
     -------
     WaveTrain
-        Empty (K = 0) when the option is off.
+        Empty (K = 0) when the option is off. Absurd ``Hs``, ``Tp`` or ``gain`` give
+        non-finite amplitudes here (no exception); the scenario rule
+        ``wave_force_is_finite`` refuses them at load.
     """
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        return _wave_train(settings)
+
+
+def _wave_train(settings: Waves) -> WaveTrain:
     rng = stream(settings.seed, 0)
     if settings.spectrum is None:
         A = np.asarray(settings.amplitude, float).reshape(-1, 3).T
         w = np.asarray(settings.frequency, float)
         ph = rng.uniform(0, 2 * np.pi, A.shape)
         return WaveTrain(A, w, ph)
-    wp = 2 * np.pi / settings.Tp
-    lo, hi = settings.omega_range
-    K = settings.n_components
-    edges = np.linspace(lo * wp, hi * wp, K + 1)
-    w = 0.5 * (edges[:-1] + edges[1:])
-    dw = np.diff(edges)
-    if settings.spectrum == "pierson-moskowitz":
-        S = pierson_moskowitz(w, settings.Hs, settings.Tp)
-    else:
-        S = jonswap(w, settings.Hs, settings.Tp, settings.gamma)
-    elev = np.sqrt(2 * S * dw)
-    ph1 = rng.uniform(0, 2 * np.pi, K)
+    w, elev = spectrum_bins(settings)
+    ph1 = rng.uniform(0, 2 * np.pi, w.size)
     A = np.asarray(settings.gain, float)[:, None] * elev[None, :]
     return WaveTrain(A, w, np.tile(ph1, (3, 1)), elev)

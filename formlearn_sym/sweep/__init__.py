@@ -1,5 +1,9 @@
 """Sweeps: many formlearn runs over grids, seeded samples and digraphs, on Dask.
 
+Holds the spec, the points, the runner and the sweep's outputs; may import run, results,
+comms, network and solver (the estimate reads a point's structure), scenario and the base
+modules.
+
 A sweep spec (TOML) names a base scenario and the axes to vary:
 
 * ``[[grid]]`` — values of any scenario field given by its dotted TOML path

@@ -67,7 +67,7 @@ def dry_run(spec: SweepSpec, workers: int, serial: bool, out=None) -> None:
 
 
 def _bad(msg: str) -> int:
-    print(f"formlearn: {msg}", file=sys.stderr)
+    print(f"formlearn sweep: error: {msg}", file=sys.stderr)
     return ExitCode.BAD_INPUT
 
 
@@ -115,7 +115,7 @@ def sweep_command(args: argparse.Namespace) -> int:
                         serial=args.serial, force=args.force, progress=not args.no_progress,
                         plots=not args.no_plots)
     except SweepInterrupted as exc:
-        print(f"formlearn: sweep {exc}; complete points are kept, run the same command "
+        print(f"formlearn sweep: {exc}; complete points are kept, run the same command "
               "to resume", file=sys.stderr)
         return exc.exit_code
     except OSError as exc:

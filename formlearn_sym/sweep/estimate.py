@@ -1,86 +1,210 @@
-"""How long a sweep will take, estimated before it runs from a documented cost model.
+"""How long a sweep will take, estimated before it runs from a measured cost model.
 
-The model charges each phase of a point (learning, experience (27), its W̄ = 0 baseline)
-a setup and a cost per simulated second that grows with the agents × neurons of the
-scenario. Its constants were measured on the development machine (2 cores, 2026-12-15,
-the ``scaled`` preset with 4×4×4 and 8×8×8 lattices, BDF, compiled right-hand side):
+Every point is charged from its own options. The constants are CPU seconds of one worker,
+measured by ``python benchmarks/sweep_costs.py`` (each case in a fresh process; docs/sweep.md
+gives the measured values and the machine):
 
-- simulating: :data:`SIM_COST` = (5 ms + 5.2 µs × N × N_n) per simulated second, N agents
-  and N_n neurons (6.8 ms for 5 × 64, 18.4 ms for 5 × 512); the CasADi VM
-  (``solver.compile = false``) is :data:`VM_FACTOR` times slower;
-- setup: :data:`SETUP_S` — 7 s to compile a right-hand side the compile cache does not
-  hold yet, 0.3 s to create the integrator otherwise. Whether a point finds its library in
-  the cache is only known once its C code exists, so the estimate is a range: every
-  library cached (low) to every phase network compiled anew (high). The baseline runs on
-  the experience network and needs no setup of its own;
-- acoustic links (a ``[comms]`` section that is not ideal, e.g. a broadcast period, TDMA
-  or a sampled leader): the hybrid simulation restarts CVODES at every delivery, :data:`COMMS_FACTOR`
-  times the continuous cost per simulated second (low, high), by hold; measured on
-  ``scaled``, 300 s, periods 0.25–8 s (docs/comms.md's study): the propagating hold
-  1.0–2.2×, the zero-order hold 4.0–6.8× (its error keeps the steps short).
+- **simulating**: per simulated second, :data:`SIM_COST` ``[network] = (a, b)`` gives
+  a + b · N · N_n for N agents and N_n neurons, for the learning network (16)(17), the
+  experience network (27) with the learned W̄ and with W̄ = 0 (the baseline), on the
+  default integrator (``lowrank``); CVODES costs :data:`METHOD_FACTOR` times that;
+- **options** multiply that cost, per network (:func:`option_factor`): a current (with or
+  without a Gauss–Markov part), waves, navigation noise (per update per second), thrust
+  limits, rate limits, and
+  sampled links by hold (per restart per second, :func:`restart_rate`): the factors of
+  :data:`OPTION_FACTOR`, measured one option at a time on ``scaled``; their extra costs add
+  up: for ``examples/at_sea_acoustic.toml`` (every option at once) their sum gives 3.5× still
+  water's cost on learning and 10.6× on (27), where 2.9× and 10.0× were measured;
+- **setup**: :data:`SETUP_S` per point (building the networks, loading their libraries from
+  the compile cache, the pipeline's own work: metrics and files);
+- **compiling**: a library is keyed by the structure of a scenario, not by its numbers
+  (:func:`structure_key`), so a sweep compiles once per distinct structure, whichever point
+  comes first. The estimate is a range: every structure's libraries cached (low) to every
+  distinct structure compiled once (high; :data:`COMPILE_S` per network).
 
-The estimate is of the wall time of the workers; it says nothing of a loaded machine.
+The estimate is of the workers' CPU time; on a loaded machine a point takes longer.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
 from .spec import PIPELINE_STEPS, RunOptions
 
-__all__ = ["SIM_COST", "VM_FACTOR", "SETUP_S", "COMMS_FACTOR", "CLUSTER_START_S", "Estimate", "point_seconds",
-           "estimate_sweep"]
+__all__ = ["SIM_COST", "METHOD_FACTOR", "OPTION_FACTOR", "SETUP_S", "COMPILE_S", "CLUSTER_START_S",
+           "PointCost", "Estimate", "point_cost", "point_seconds", "option_factor", "restart_rate",
+           "structure_key", "estimate_costs", "estimate_sweep"]
 
-#: (seconds, seconds per agent·neuron) of worker time per simulated second.
-SIM_COST: tuple[float, float] = (5.0e-3, 5.2e-6)
+#: (a s, b s per agent·neuron) of CPU per simulated second on lowrank, by network: learning
+#: (16)(17), experience (27) with the learned W̄, and (27) with W̄ = 0 (the baseline).
+SIM_COST: dict[str, tuple[float, float]] = {
+    "learning": (4.4e-4, 7.39e-7), "experience": (4.1e-4, 1.90e-7), "baseline": (2.4e-4, 1.37e-7)}
 
-#: How much slower the CasADi VM is than the compiled right-hand side.
-VM_FACTOR = 4.0
+#: (learning, experience) CPU per simulated second of the other integrators relative to
+#: lowrank, in still water (compiled, or ``_vm``: on CasADi's virtual machine).
+METHOD_FACTOR: dict[str, tuple[float, float]] = {
+    "lowrank": (1.0, 1.0), "bdf": (17.3, 7.4), "adams": (14.8, 5.2), "bdf_vm": (114.0, 12.2),
+    "adams_vm": (24.4, 25.9)}
 
-#: Setup of one phase network (s): compiling it, or only creating its integrator.
-SETUP_S: dict[str, float] = {"compile": 7.0, "create": 0.3}
+#: (learning, experience) factors on the cost per simulated second (:func:`option_factor`).
+OPTION_FACTOR: dict[str, tuple[float, float]] = {
+    "current": (1.06, 2.58),            # a current, constant or tidal
+    "current_gm": (1.62, 2.08),         # a current with a Gauss–Markov part (held samples)
+    "waves": (1.41, 2.53),              # waves (3 and 16 components cost alike)
+    "navigation": (1.13, 2.75),         # navigation noise at f_s updates per second: c + k f_s
+    "navigation_per_hz": (0.051, 0.146),
+    "thrust": (1.04, 0.91),             # thrust limits
+    "rate": (1.03, 1.53),               # rate limits (with or without anti-windup)
+    "zoh": (2.39, 4.02),                # sampled links, zero-order hold: c + k r, r restarts/s
+    "zoh_per_hz": (0.25, 1.64),
+    "propagate": (1.24, 2.42),          # ... propagating hold
+    "propagate_per_hz": (0.58, 1.80),
+}
 
-#: (low, high) factor on the cost per simulated second of a point over sampled links, by hold.
-COMMS_FACTOR: dict[str, tuple[float, float]] = {"propagate": (1.0, 2.2), "zoh": (4.0, 6.8)}
+#: CPU per point outside the simulation (s): building its networks and loading their
+#: libraries from the cache, the pipeline's metrics and files.
+SETUP_S = 2.5
+
+#: CPU of compiling the libraries of a new structure (s), by integrator and network.
+COMPILE_S: dict[str, dict[str, float]] = {
+    "lowrank": {"learning": 4.3, "experience": 2.9},
+    "bdf": {"learning": 16.9, "experience": 16.3},
+    "adams": {"learning": 19.8, "experience": 17.1},
+    "bdf_vm": {"learning": 0.0, "experience": 0.0},  # nothing is compiled
+    "adams_vm": {"learning": 0.0, "experience": 0.0},
+}
 
 #: Starting a LocalCluster and importing formlearn_sym in its workers (s).
 CLUSTER_START_S = 3.0
 
 
-def _comms_factor(scenario: Mapping) -> tuple[float, float]:
-    """:data:`COMMS_FACTOR` of the point's hold when it takes the hybrid path (its
-    ``[comms]`` is not ideal, :func:`~formlearn_sym.comms.setup.comms_active`), else (1, 1)."""
-    if not scenario.get("comms"):  # an ideal section is omitted from the dict
-        return (1.0, 1.0)
-    import warnings
-
-    from ..comms.setup import comms_active, comms_setup
+def _scenario(data: Mapping):
     from ..scenario.load import scenario_from_dict
 
     with warnings.catch_warnings():  # the point was validated (and warned about) already
         warnings.simplefilter("ignore")
-        sc = scenario_from_dict(dict(scenario))
-    return COMMS_FACTOR[comms_setup(sc).hold] if comms_active(sc) else (1.0, 1.0)
+        return scenario_from_dict(dict(data))
+
+
+def _method(sc) -> str:
+    """The integrator the point runs on: ``lowrank``, ``bdf``, ``adams``, or ``bdf_vm`` and
+    ``adams_vm`` (CVODES on CasADi's virtual machine: ``solver.compile = false``, or no C
+    compiler)."""
+    from ..solver.choice import resolve_method
+    from ..solver.compile import compiler_available
+
+    m = resolve_method(sc)
+    if m != "lowrank" and not (sc.solver.compile and compiler_available()):
+        return f"{m}_vm"
+    return m
+
+
+def restart_rate(sc) -> float:
+    """Restarts per second that the sampled links cause: every distinct broadcast schedule
+    (period, first send) of a sampled sender contributes 1/period (simultaneous deliveries
+    are one restart)."""
+    from ..network.links import link_structure
+
+    links = link_structure(sc)
+    if links is None or not links.sampled:
+        return 0.0
+    model, n = links.setup.link_model, sc.n_agents
+    schedules = {(model.period(j, n), model.offset(j, n)) for j in model.senders(n)}
+    return sum(1.0 / T for T, _ in schedules)
+
+
+def _link_factor(sc, net: int) -> float:
+    """:data:`OPTION_FACTOR` of the sampled links: c + k × :func:`restart_rate`, by hold."""
+    rate = restart_rate(sc)
+    if rate == 0.0:
+        return 1.0
+    from ..network.links import link_structure
+
+    hold = link_structure(sc).hold
+    return max(1.0, OPTION_FACTOR[hold][net] + OPTION_FACTOR[f"{hold}_per_hz"][net] * rate)
+
+
+def option_factor(sc) -> tuple[float, float]:
+    """(learning, experience): 1 plus the extra cost (factor − 1) of every option ``sc`` has
+    on. The extras add up rather than multiply: their restarts and short steps overlap (the
+    product overcharges every option at once 2.4× on learning)."""
+    f = OPTION_FACTOR
+    out = []
+    for net in (0, 1):
+        extra = []
+        if sc.current.enabled:
+            extra.append(f["current_gm" if any(g > 0 for g in sc.current.gm_sigma) else "current"][net])
+        if sc.waves.enabled:
+            extra.append(f["waves"][net])
+        if sc.navigation.enabled:
+            extra.append(f["navigation"][net] + f["navigation_per_hz"][net] * sc.navigation.rate_hz)
+        if sc.rate_limited:
+            extra.append(f["rate"][net])
+        elif sc.thrust_limited:
+            extra.append(f["thrust"][net])
+        extra.append(_link_factor(sc, net))
+        out.append(1.0 + sum(x - 1.0 for x in extra))
+    return out[0], out[1]
+
+
+def structure_key(sc) -> tuple:
+    """What the libraries of ``sc`` are keyed by, as far as the estimate can tell: the agent
+    count, the lattice, the Δ expressions, the links, the parameter blocks (which options
+    are on, how many wave and current components) and the integrator."""
+    from ..network.links import link_structure
+    from ..network.params import param_layout
+
+    links = link_structure(sc)
+    lat = sc.lattice
+    return (sc.n_agents, tuple(lat.nodes), tuple(lat.lower), tuple(lat.upper), tuple(lat.widths),
+            tuple(tuple(a.delta) for a in sc.agents), tuple((j, i) for j, i, _ in sc.edges),
+            param_layout(sc, "learning", links).blocks, links.key() if links else None,
+            sc.actuators.smooth, bool(sc.actuators.anti_windup), _method(sc))
+
+
+@dataclass(frozen=True)
+class PointCost:
+    """What one point costs (CPU seconds of a worker).
+
+    Attributes
+    ----------
+    run_s : float
+        Its phases and setup, every library cached.
+    compile_s : float
+        Compiling its networks' libraries, if no earlier point of the same structure did.
+    structure : tuple
+        :func:`structure_key`.
+    """
+
+    run_s: float
+    compile_s: float
+    structure: tuple
+
+
+def point_cost(scenario: Mapping, run: RunOptions) -> PointCost:
+    """The :class:`PointCost` of one point (a resolved scenario dict) run with ``run``."""
+    sc = _scenario(scenario)
+    n = sc.n_agents * math.prod(sc.lattice.nodes)
+    steps = PIPELINE_STEPS[run.steps]
+    t_learn = run.duration if run.duration is not None else sc.phases.learning_s
+    t_exp = run.experience_duration if run.experience_duration is not None else sc.phases.experience_s
+    exp_runs = ("reuse" in steps) + ("baseline" in steps)
+    method = _method(sc)
+    per = {k: a + b * n for k, (a, b) in SIM_COST.items()}
+    f_learn, f_exp = (m * o for m, o in zip(METHOD_FACTOR[method], option_factor(sc)))
+    sim = t_learn * per["learning"] * f_learn
+    sim += t_exp * f_exp * (("reuse" in steps) * per["experience"] + ("baseline" in steps) * per["baseline"])
+    compile_s = COMPILE_S[method]["learning"] + (exp_runs > 0) * COMPILE_S[method]["experience"]
+    return PointCost(SETUP_S + sim, compile_s, structure_key(sc))
 
 
 def point_seconds(scenario: Mapping, run: RunOptions) -> tuple[float, float]:
-    """(low, high) worker seconds of one point (see the module docstring for the model)."""
-    n_agents = len(scenario["agents"])
-    n_neurons = math.prod(scenario["rbf"]["nodes"])
-    compiled = bool(scenario["solver"].get("compile", False))
-    per_s = (SIM_COST[0] + SIM_COST[1] * n_agents * n_neurons) * (1.0 if compiled else VM_FACTOR)
-    steps = PIPELINE_STEPS[run.steps]
-    t_learn = run.duration if run.duration is not None else scenario["phases"]["learning_s"]
-    t_exp = (run.experience_duration if run.experience_duration is not None
-             else scenario["phases"]["experience_s"])
-    simulated = t_learn + t_exp * (("reuse" in steps) + ("baseline" in steps))
-    networks = 1 + ("reuse" in steps)
-    high_setup = SETUP_S["compile"] if compiled else SETUP_S["create"]
-    lo_f, hi_f = _comms_factor(scenario)
-    return (networks * SETUP_S["create"] + simulated * per_s * lo_f,
-            networks * high_setup + simulated * per_s * hi_f)
+    """(low, high) CPU seconds of one point alone: its libraries cached / compiled by it."""
+    c = point_cost(scenario, run)
+    return c.run_s, c.run_s + c.compile_s
 
 
 @dataclass(frozen=True)
@@ -92,11 +216,14 @@ class Estimate:
     n_points : int
         Points that will run.
     low_s, high_s : float
-        Worker seconds of those points, all compiled libraries cached / none cached.
+        Worker seconds of those points: every library cached / every distinct structure
+        compiled once.
     workers : int
         Processes running them at once (1 for ``--serial``).
     cluster : bool
         Whether a LocalCluster is started (adds :data:`CLUSTER_START_S`).
+    n_structures : int
+        Distinct structures among the points (each compiles once at most).
     """
 
     n_points: int
@@ -104,6 +231,7 @@ class Estimate:
     high_s: float
     workers: int
     cluster: bool
+    n_structures: int = 0
 
     def wall_s(self) -> tuple[float, float]:
         """(low, high) wall seconds: the points' time shared by the workers, plus the start."""
@@ -112,22 +240,29 @@ class Estimate:
         return self.low_s / w + start, self.high_s / w + start
 
     def describe(self) -> str:
-        """One line, e.g. ``about 1.2-4.5 min on 2 workers for 8 points (cost model of docs/sweep.md)``."""
+        """One line, e.g. ``about 1.2-4.5 min on 2 workers for 8 points (...)``."""
         lo, hi = self.wall_s()
         unit, div = ("min", 60.0) if hi >= 120 else ("s", 1.0)
         if hi >= 7200:
             unit, div = "h", 3600.0
         who = "in this process" if not self.cluster else f"on {self.workers} worker{'s' * (self.workers > 1)}"
+        s = "s" * (self.n_structures != 1)
         return (f"about {lo / div:.2g}-{hi / div:.2g} {unit} {who} for {self.n_points} points "
-                f"(cost model of docs/sweep.md; the high end if every point compiles its own "
-                f"right-hand side)")
+                f"(cost model of docs/sweep.md, free cores; the high end if the libraries of "
+                f"the {self.n_structures} structure{s} are not in the compile cache yet)")
+
+
+def estimate_costs(costs: Iterable[PointCost], workers: int, cluster: bool = True) -> Estimate:
+    """The :class:`Estimate` of points whose :class:`PointCost` are ``costs``."""
+    n, low, compile_by_structure = 0, 0.0, {}
+    for c in costs:
+        n, low = n + 1, low + c.run_s
+        compile_by_structure[c.structure] = max(c.compile_s, compile_by_structure.get(c.structure, 0.0))
+    return Estimate(n, low, low + sum(compile_by_structure.values()), workers, cluster,
+                    len(compile_by_structure))
 
 
 def estimate_sweep(scenarios: Iterable[Mapping], run: RunOptions, workers: int,
                    cluster: bool = True) -> Estimate:
     """Estimate the sweep that runs ``scenarios`` (resolved scenario dicts) with ``run``."""
-    n, low, high = 0, 0.0, 0.0
-    for sc in scenarios:
-        lo, hi = point_seconds(sc, run)
-        n, low, high = n + 1, low + lo, high + hi
-    return Estimate(n, low, high, workers, cluster)
+    return estimate_costs((point_cost(sc, run) for sc in scenarios), workers, cluster)

@@ -11,7 +11,7 @@ import copy
 from typing import Any
 
 from ..errors import ScenarioError
-from ..tomlio import did_you_mean
+from ..scenario.tomlio import did_you_mean
 
 __all__ = ["resolve_path", "set_path"]
 

@@ -4,7 +4,8 @@ Numeric axes are drawn on their values (on a log scale when they are positive an
 more than a decade), with a tick at each value when there are few of them, so a
 ``geomspace`` reads as its values and no two labels overlap. Seeds, digraphs and any
 non-numeric axis are categories: one tick per value, labelled with it. The dots are the
-``ok`` points; the line joins the mean over the other axes.
+``ok`` points; the line joins the mean over the other axes (in a one-axis sweep, the points
+themselves, or their mean where a value repeats), and its legend says which.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..metrics import FIGURES_OF_MERIT
+from ..results.metrics import FIGURES_OF_MERIT
 
 __all__ = ["FIGURES_OF_MERIT", "CATEGORICAL_AXES", "axis_label", "sweep_figure", "plot_sweep"]
 
@@ -95,7 +96,15 @@ def _format_x(a, xs: list[float], cats: list[str] | None) -> None:
     a.tick_params(axis="x", labelsize=8)
 
 
-def _panel(a, rows, xs, col: str, title: str, ax_name: str, categorical: bool) -> None:
+def _line_label(x: np.ndarray, ux: np.ndarray, other_axes: bool) -> str:
+    """What the line through the points is: a mean only where values share an x."""
+    if all(np.sum(x == u) == 1 for u in ux):
+        return "the points, joined" if not other_axes else "mean over the other axes (one point each)"
+    return "mean over the other axes" if other_axes else "mean of the points at each value"
+
+
+def _panel(a, rows, xs, col: str, title: str, ax_name: str, categorical: bool,
+           other_axes: bool = True) -> None:
     pts = [(x, r.get(col)) for x, r in zip(xs, rows)
            if r.get("status") == "ok" and isinstance(r.get(col), float)]
     if pts:
@@ -104,7 +113,7 @@ def _panel(a, rows, xs, col: str, title: str, ax_name: str, categorical: bool) -
         ux = np.unique(x)
         # categories have no order between them: a mark per category, not a line
         a.plot(ux, [y[x == u].mean() for u in ux], "_" if categorical else "-", ms=18, mew=2,
-               lw=1.2, label="mean over the other axes")
+               lw=1.2, label=_line_label(x, ux, other_axes))
     bad = sum(1 for r in rows if r.get("status") != "ok")
     a.set_title(title + (f"  ({bad} not ok)" if bad else ""), fontsize=9)
     a.set_xlabel(axis_label(ax_name), fontsize=9)
@@ -114,8 +123,12 @@ def _panel(a, rows, xs, col: str, title: str, ax_name: str, categorical: bool) -
     a.grid(alpha=0.3)
 
 
-def sweep_figure(rows: Sequence[Mapping], ax_name: str, foms: Sequence[tuple[str, str]] | None = None):
+def sweep_figure(rows: Sequence[Mapping], ax_name: str, foms: Sequence[tuple[str, str]] | None = None,
+                 other_axes: bool = True):
     """The figure of ``ax_name``: one panel per figure of merit present in ``rows``.
+
+    ``other_axes``: the sweep varies more than ``ax_name`` (the line is then the mean over
+    them; in a one-axis sweep it joins the points, or averages repeated values).
 
     Returns
     -------
@@ -134,7 +147,7 @@ def sweep_figure(rows: Sequence[Mapping], ax_name: str, foms: Sequence[tuple[str
     fig, axs = plt.subplots(nrow, ncol, figsize=(5.4 * ncol, 3.3 * nrow), squeeze=False)
     for k, (col, title) in enumerate(foms):
         a = axs[k // ncol][k % ncol]
-        _panel(a, rows, xs, col, title, ax_name, cats is not None)
+        _panel(a, rows, xs, col, title, ax_name, cats is not None, other_axes)
         _format_x(a, xs, cats)
     for k in range(len(foms), nrow * ncol):
         axs[k // ncol][k % ncol].axis("off")
@@ -160,7 +173,7 @@ def plot_sweep(rows: Sequence[Mapping], axes: Sequence[str], folder: str | Path)
     folder = Path(folder)
     files = []
     for ax_name in axes:
-        fig = sweep_figure(rows, ax_name)
+        fig = sweep_figure(rows, ax_name, other_axes=len(axes) > 1)
         if fig is None:
             return []
         buf = io.BytesIO()

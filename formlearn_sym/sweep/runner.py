@@ -1,7 +1,7 @@
 """Running a sweep: each point through the pipeline, on Dask or in this process, resumable.
 
 :func:`run_point` is what a worker executes (and what the serial mode calls): it rebuilds
-the scenario from a plain dict and runs :func:`~formlearn_sym.pipeline.run_pipeline` with
+the scenario from a plain dict and runs :func:`~formlearn_sym.run.pipeline.run_pipeline` with
 the steps of the spec. :func:`run_sweep` skips the points whose ``point.json`` holds a
 final status (:data:`COMPLETE`) and whose ``summary.json`` agrees with it, sends the others
 to a ``LocalCluster`` (or the scheduler named), writes each record as it arrives and the
@@ -34,7 +34,7 @@ from ..errors import DivergenceError, Interrupted, ScenarioError
 from ..interrupts import signal_name, signal_of
 from ..io import atomic_write_json
 from ..scenario import scenario_from_dict
-from .estimate import estimate_sweep
+from .estimate import estimate_costs, point_cost
 from .points import SweepPoint, expand_points
 from .spec import PIPELINE_STEPS, RunOptions, SweepSpec, load_sweep_spec
 from .table import table_row, write_table
@@ -109,7 +109,7 @@ def _stop_signals() -> Iterator[list[int]]:
 
 def _run_steps(payload: Mapping[str, Any], out: Path) -> None:
     """The pipeline on one point; raises what it raises."""
-    from ..pipeline import run_pipeline
+    from ..run.pipeline import run_pipeline
 
     run = RunOptions(**payload["run"])
     steps = PIPELINE_STEPS[run.steps]
@@ -256,40 +256,80 @@ def _connect(scheduler, workers, log) -> tuple[Any, list]:
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=n, **LOCAL_CLUSTER_OPTIONS)
     client = Client(cluster)
+    # a Ctrl-C reaches the whole process group: our own workers leave it to this process,
+    # which cancels their points and closes them (instead of each printing a traceback)
+    client.run(_worker_setup)
     log(f"[sweep] LocalCluster: {n} worker processes, 1 thread each")
     return client, [client, cluster]
 
 
-def _running_keys(client, futures: Mapping) -> list[str]:
-    """Point keys of the futures a worker holds right now (best effort)."""
+def _worker_setup() -> None:
+    """In a worker of our LocalCluster: SIGINT is the sweep's to handle, not the worker's;
+    the tasks the sweep cancels then are not the worker's to warn about."""
+    import logging
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logging.getLogger("distributed.worker.state_machine").setLevel(logging.ERROR)
+
+
+@contextlib.contextmanager
+def _quiet_dask(names: tuple[str, ...] = ("distributed", "tornado", "asyncio")) -> Iterator[None]:
+    """Dask's and tornado's loggers silent while a cluster shuts down under an interrupt
+    (cancelled tasks, closed comms, killed workers: expected, and not the user's to read)."""
+    import logging
+
+    old = {n: logging.getLogger(n).level for n in names}
+    for n in names:
+        logging.getLogger(n).setLevel(logging.CRITICAL + 1)
     try:
-        held = {k for keys in client.processing().values() for k in keys}
-    except Exception:  # noqa: BLE001 - the scheduler may already be gone
-        return []
-    return [pk for fut, pk in futures.items() if fut.key in held and not fut.done()]
+        yield
+    finally:
+        for n, level in old.items():
+            logging.getLogger(n).setLevel(level)
+
+
+def _started(payload: Mapping[str, Any], since: float) -> bool:
+    """The point's folder changed after ``since`` (a run began there): it was running."""
+    try:
+        with os.scandir(payload["out_dir"]) as it:
+            return any(e.stat(follow_symlinks=False).st_mtime >= since for e in it)
+    except OSError:
+        return False
+
+
+def _collect(completed, futures: Mapping, on_result, done: set) -> None:
+    for fut in completed:
+        try:
+            rec = fut.result()
+        except Exception as exc:  # noqa: BLE001 - KilledWorker, lost scheduler, ...
+            rec = _failed_record(futures[fut], exc)
+        on_result(rec)
+        done.add(futures[fut])
 
 
 def _gather(client, payloads, on_result) -> None:
     from distributed import as_completed
 
-    futures = {}
+    futures, by_key = {}, {p["key"]: p for p in payloads}
+    since = time.time() - 1.0  # file times are coarse on some file systems
     for p in payloads:
         fut = client.submit(run_point, p, key=f"formlearn-point-{p['key']}-{uuid.uuid4().hex[:8]}",
                             pure=False)
         futures[fut] = p["key"]
+    done: set[str] = set()
     try:
-        for fut in as_completed(list(futures)):
-            try:
-                rec = fut.result()
-            except Exception as exc:  # noqa: BLE001 - KilledWorker, lost scheduler, ...
-                rec = _failed_record(futures[fut], exc)
-            on_result(rec)
+        # tornado logs the wait interrupted by Ctrl-C as an error of its own callback
+        with _quiet_dask(("tornado.application",)):
+            _collect(as_completed(list(futures)), futures, on_result, done)
     except BaseException:
-        running = _running_keys(client, futures)
-        for fut in futures:
-            fut.cancel()
-        for key in running:
-            on_result(_failed_record(key, None, "interrupted"))
+        with _quiet_dask():
+            for fut in futures:
+                fut.cancel()
+        # a point that began is recorded interrupted (it runs again on resume); one still
+        # waiting for a worker stays pending: it never started
+        for key in futures.values():
+            if key not in done and _started(by_key[key], since):
+                on_result(_failed_record(key, None, "interrupted"))
         raise
 
 
@@ -302,9 +342,10 @@ def _run_dask(payloads, progress: "_Progress", scheduler, workers, client, log) 
         _gather(client, payloads, progress)
     finally:
         progress.close()  # before the cluster closes and its workers log their exit
-        for obj in own:
-            with contextlib.suppress(Exception):
-                obj.close()
+        with _quiet_dask():
+            for obj in own:
+                with contextlib.suppress(Exception):
+                    obj.close()
 
 
 # ----------------------------------------------------------------------------- the sweep
@@ -362,11 +403,16 @@ def _plan(spec: SweepSpec, points: list[SweepPoint], out: Path, force: bool,
 
 
 class _Progress:
-    """The records as they arrive: ``point.json``, the bar (on a terminal) or a log line."""
+    """The records as they arrive: ``point.json``, and the bar (on a terminal) or, when the
+    output is not a terminal, one log line per finished point with its estimate. With
+    ``progress`` off only the points that did not end ``ok`` are logged."""
 
-    def __init__(self, spec, out, todo, records, show_bar, log):
+    def __init__(self, spec, out, todo, records, progress, log, estimates=None):
         self.spec, self.out, self.todo, self.records, self.log = spec, out, todo, records, log
-        self.show_bar = show_bar and bool(todo) and sys.stderr.isatty()
+        self.show_bar = progress and bool(todo) and sys.stderr.isatty()
+        self.lines = progress and not self.show_bar
+        self.estimates = estimates or {}
+        self.done = 0
         self.bar = None
 
     def start(self) -> None:
@@ -381,11 +427,27 @@ class _Progress:
         rec["warnings"] = p.warnings
         atomic_write_json(self.out / "points" / p.key / "point.json", rec)
         self.records[p.key] = rec
+        self.done += 1
         if self.bar is not None:
             self.bar.update(1)
             self.bar.set_postfix_str(f"last: {rec['status']}")
+        elif self.lines:
+            self.log(self._line(p, rec))
         elif rec["status"] != "ok":
             self.log(f"[sweep] point {p.index} {p.values}: {rec['status']}: {rec.get('message', '')}")
+
+    def _line(self, p, rec) -> str:
+        """``[sweep] 3/9 point 2 {...}: ok, 41.2 s (CPU 40.1 s, estimated 38 s)``."""
+        took = [f"{rec['wall_s']:.1f} s"] if rec.get("wall_s") is not None else []
+        cpu = [f"CPU {rec['cpu_s']:.1f} s"] if rec.get("cpu_s") is not None else []
+        est = self.estimates.get(p.key)
+        cpu += [f"estimated {est.run_s:.2g}-{est.run_s + est.compile_s:.2g} s"] if est else []
+        line = (f"[sweep] {self.done}/{len(self.todo)} point {p.index} "
+                f"{json.dumps(p.values, default=str)}: {rec['status']}")
+        line += (", " + took[0] if took else "") + (f" ({', '.join(cpu)})" if cpu else "")
+        if rec["status"] != "ok" and rec.get("message"):
+            line += f": {rec['message']}"
+        return line
 
     def close(self) -> None:
         if self.bar is not None:
@@ -427,7 +489,8 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path | None = None, *
     force : bool
         Run complete points again.
     progress : bool
-        A progress bar over points, when stderr is a terminal.
+        A progress bar over points when stderr is a terminal, else one ``log`` line per
+        finished point (its status, wall and CPU time, and its estimate).
     plots : bool
         Write ``plots/*.png``.
     log : callable
@@ -459,14 +522,15 @@ def _sweep(spec, out, scheduler, workers, client, serial, force, progress, plots
     records, todo = _plan(spec, points, out, force, log)
     n_skipped = len({p.key for p in points}) - len(todo)
     n_workers = 1 if serial else (workers or os.cpu_count() or 1)
-    est = estimate_sweep((p.scenario for p in todo.values()), spec.run, n_workers,
+    costs = {k: point_cost(p.scenario, spec.run) for k, p in todo.items()}
+    est = estimate_costs(costs.values(), n_workers,
                          cluster=not serial and client is None and not scheduler)
     log(f"[sweep] {spec.name}: {len(points)} points, {len(todo)} to run, "
         f"{n_skipped} already complete or invalid; output in {out}/"
         + (f"; {est.describe()}" if todo else ""))
     payloads = [{"key": k, "scenario": p.scenario, "run": dataclasses.asdict(spec.run),
                  "out_dir": str((out / "points" / k).resolve())} for k, p in todo.items()]
-    prog = _Progress(spec, out, todo, records, progress, log)
+    prog = _Progress(spec, out, todo, records, progress, log, costs)
     rows: list[dict] = []
     try:
         if payloads and serial:
@@ -488,7 +552,7 @@ def _sweep(spec, out, scheduler, workers, client, serial, force, progress, plots
 
         files = plot_sweep(rows, spec.axes, out / "plots")
     if rows:
-        from ..report import write_sweep_report
+        from ..results.report import write_sweep_report
 
         files.append(write_sweep_report(out))
     log(f"[sweep] {spec.name}: " + ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import ScenarioError
 from ..scenario import (PRESETS, Hydrodynamics, load_preset, load_scenario, scenario_from_dict,
                         scenario_to_dict)
-from ..tomlio import (check_keys, did_you_mean, load_toml_file, read_bool, read_integer, read_number,
+from ..scenario.tomlio import (check_keys, did_you_mean, load_toml_file, read_bool, read_integer, read_number,
                       read_string)
 from .paths import resolve_path, set_path
 from .table import RECORD_COLUMNS, SUMMARY_TABLES, is_reserved_column
@@ -33,7 +33,7 @@ __all__ = ["STEPS", "PIPELINE_STEPS", "DEFAULT_MAX_POINTS", "HYDRO_FIELDS", "Axi
 #: W̄ = 0 baseline (``"all"``, what ``formlearn run`` does).
 STEPS: tuple[str, ...] = ("learn", "learn+reuse", "all")
 
-#: The ``steps`` of :func:`~formlearn_sym.pipeline.run_pipeline` each of :data:`STEPS` runs.
+#: The ``steps`` of :func:`~formlearn_sym.run.pipeline.run_pipeline` each of :data:`STEPS` runs.
 PIPELINE_STEPS: dict[str, tuple[str, ...]] = {
     "learn": ("learn",), "learn+reuse": ("learn", "reuse"), "all": ("learn", "reuse", "baseline"),
 }

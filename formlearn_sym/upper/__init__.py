@@ -1,4 +1,8 @@
-"""Upper layer of the scheme: the leader, the digraph and the distributed adaptive observer."""
+"""Upper layer of the scheme: the leader, the digraph and the distributed adaptive observer.
+
+Holds the leader (2), the digraph and the observer (3)(4) as named CasADi Functions; may
+import only the base modules.
+"""
 
 from .graph import Digraph
 from .leader import leader_function, leader_state

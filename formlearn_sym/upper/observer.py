@@ -40,9 +40,11 @@ def message_layout() -> dict[str, slice]:
     return {"chi_hat": slice(0, 6), "A_hat": slice(6, 42), "chi_hat_dot": slice(42, 48)}
 
 
-def leader_message(A0: np.ndarray, chi0):
-    """The leader's broadcast m_0 = [χ0, vec(A0), A0 χ0] (works on numbers and CasADi symbols)."""
-    A0 = ca.DM(np.asarray(A0, float))
+def leader_message(A0, chi0):
+    """The leader's broadcast m_0 = [χ0, vec(A0), A0 χ0] (works on numbers and CasADi symbols;
+    A0 a 6×6 array or a CasADi 6×6 matrix, e.g. a parameter)."""
+    if not isinstance(A0, (ca.MX, ca.SX)):
+        A0 = ca.DM(np.asarray(A0, float))
     return ca.vertcat(chi0, ca.vec(A0), ca.mtimes(A0, chi0))
 
 
@@ -77,13 +79,14 @@ def observer_state_second_derivative(chi_hat, A_hat, chi_hat_dot, A_hat_dot, nbr
             + beta1 * (nbr_chi_dot_sum - deg * chi_hat_dot))
 
 
-def observer_function(beta1: float, beta2: float, name: str = "observer") -> ca.Function:
+def observer_function(beta1: float | None, beta2: float | None, name: str = "observer") -> ca.Function:
     """The DA observer (3)(4) of one agent as a CasADi Function.
 
     Parameters
     ----------
-    beta1, beta2 : float
-        Observer gains of eqs. (3) and (4).
+    beta1, beta2 : float or None
+        Observer gains of eqs. (3) and (4), compiled in; both None: they are the last two
+        inputs ``beta1``, ``beta2`` (one kernel for every value: the simulation's).
     name : str
         Function name.
 
@@ -100,6 +103,10 @@ def observer_function(beta1: float, beta2: float, name: str = "observer") -> ca.
     A_hat = ca.SX.sym("A_hat", 6, 6)
     nbr = ca.SX.sym("nbr_sum", MESSAGE_SIZE)
     deg = ca.SX.sym("deg")
+    gains, gain_names = [], []
+    if beta1 is None and beta2 is None:
+        beta1, beta2 = ca.SX.sym("beta1"), ca.SX.sym("beta2")
+        gains, gain_names = [beta1, beta2], ["beta1", "beta2"]
     lay = message_layout()
     chi_dot = observer_state_rhs(chi_hat, A_hat, nbr[lay["chi_hat"]], deg, beta1)
     A_dot = observer_matrix_rhs(A_hat, ca.reshape(nbr[lay["A_hat"]], 6, 6), deg, beta2)
@@ -109,8 +116,8 @@ def observer_function(beta1: float, beta2: float, name: str = "observer") -> ca.
     msg = ca.vertcat(chi_hat, ca.vec(A_hat), chi_dot)
     return ca.Function(
         name,
-        [chi_hat, A_hat, nbr, deg],
+        [chi_hat, A_hat, nbr, deg, *gains],
         [chi_dot, A_dot, chi_ddot, msg],
-        ["chi_hat", "A_hat", "nbr_sum", "deg"],
+        ["chi_hat", "A_hat", "nbr_sum", "deg", *gain_names],
         ["chi_hat_dot", "A_hat_dot", "chi_hat_ddot", "msg"],
     )

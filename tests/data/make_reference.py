@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from formlearn_sym.network import build_network
+from formlearn_sym.network.assembly import build_network
 from formlearn_sym.scenario import load_preset
-from formlearn_sym.simulate import simulate
+from formlearn_sym.solver.engine import simulate
 
 TIMES = (1.0, 5.0, 10.0, 20.0)
 
