@@ -7,8 +7,8 @@ others left behind (CPU = the child's user + system time, imports included):
    (``solver.method = "auto"``: lowrank) for ``scaled`` and for
    ``examples/at_sea_acoustic.toml`` (thrust and rate limits with anti-windup, a current,
    16-component JONSWAP waves, 10 Hz navigation noise, a 1 s, 0.5 s-delay, 20 %-loss int16
-   link with the propagating hold and a sampled leader), warm libraries; medians of
-   ``repeats``; the ratio of their CPU times.
+   link with the propagating hold and a sampled leader), warm libraries; medians (and the
+   fastest) of at least 5 interleaved repeats; the ratio of their CPU times.
 2. **Numbers are parameters.** The at-sea scenario, then the same with only numbers changed
    (the current's velocity 0.10 → 0.15 m/s, K1, a wave height, the link's loss): the
    libraries in the compile cache are counted before and after the second run.
@@ -63,8 +63,14 @@ def all_options_vs_still_water(horizon: float = 1000.0, repeats: int = 3) -> dic
         for name, path in (("ideal", ""), ("at_sea_acoustic", str(AT_SEA))):
             runs[name].append(_child(_LEARN.format(root=str(ROOT), path=path, horizon=horizon)))
     med = {k: statistics.median(r["cpu_s"] for r in v) for k, v in runs.items()}
-    return {"horizon_s": horizon, "runs": runs, "cpu_s": med,
+    # the shared machine only ever adds time: the fastest repeat of each is the least
+    # disturbed one (timeit's rule), reported beside the medians
+    best = {k: min(r["cpu_s"] for r in v) for k, v in runs.items()}
+    return {"horizon_s": horizon, "runs": runs, "cpu_s": med, "cpu_s_min": best,
             "ratio": med["at_sea_acoustic"] / med["ideal"],
+            "ratio_min": best["at_sea_acoustic"] / best["ideal"],
+            "spread_s": {k: [min(r["cpu_s"] for r in v), max(r["cpu_s"] for r in v)]
+                         for k, v in runs.items()},
             "methods": {k: v[0]["method"] for k, v in runs.items()}}
 
 
@@ -109,10 +115,16 @@ def new_structure_first_run() -> dict:
 def run_all(repeats: int = 3, horizon: float = 1000.0, log=print) -> dict:
     """Every case; one line each through ``log``."""
     out = {"load_start": os.getloadavg()}
-    out["all_options"] = a = all_options_vs_still_water(horizon, repeats)
+    # at least 5 repeats: single runs of the every-option case spread by a fifth here
+    n = max(repeats, 5)
+    out["all_options"] = a = all_options_vs_still_water(horizon, n)
+    sp = a["spread_s"]
     log(f"(g) {horizon:g} s of learning on the default path: still water {a['cpu_s']['ideal']:.2f} s "
         f"CPU, every option at once {a['cpu_s']['at_sea_acoustic']:.2f} s CPU: "
-        f"{a['ratio']:.2f}x ({a['methods']['at_sea_acoustic']}; medians of {repeats})")
+        f"{a['ratio']:.2f}x ({a['methods']['at_sea_acoustic']}; medians of {n}); fastest "
+        f"{a['cpu_s_min']['ideal']:.2f} / {a['cpu_s_min']['at_sea_acoustic']:.2f} s: "
+        f"{a['ratio_min']:.2f}x; ranges {sp['ideal'][0]:.2f}-{sp['ideal'][1]:.2f} / "
+        f"{sp['at_sea_acoustic'][0]:.2f}-{sp['at_sea_acoustic'][1]:.2f} s")
     out["numbers"] = n = numbers_build_nothing()
     log(f"(h) a scenario that differs only in numbers: {len(n['new_libraries'])} new libraries "
         f"(the first built {n['libraries_first']})")

@@ -291,6 +291,10 @@ def _down_at(intervals, a: float) -> bool:
     return k >= 0 and intervals[1][k] > a
 
 
+# the message's blocks, looked up once (a delivery reads them for every held message)
+_CHI_HAT, _A_HAT, _CHI_HAT_DOT = (message_layout()[k] for k in ("chi_hat", "A_hat", "chi_hat_dot"))
+
+
 class ReceiverBuffers:
     """What each receiver holds from each sender: the delivered message with the latest send time.
 
@@ -333,17 +337,16 @@ class ReceiverBuffers:
             return m.copy()
         if hold != "propagate":
             raise ValueError(f"hold must be 'zoh' or 'propagate', got {hold!r}")
-        lay = message_layout()
-        A = m[lay["A_hat"]].reshape(6, 6, order="F")
+        A = m[_A_HAT]
         key = (A.tobytes(), float(t - stamp))
         E = self._expm.get(key)
         if E is None:
             if len(self._expm) > 256:
                 self._expm.clear()
-            E = self._expm[key] = expm(A * (t - stamp))
+            E = self._expm[key] = expm(A.reshape(6, 6, order="F") * (t - stamp))
         out = m.copy()
-        out[lay["chi_hat"]] = E @ m[lay["chi_hat"]]
-        out[lay["chi_hat_dot"]] = E @ m[lay["chi_hat_dot"]]
+        out[_CHI_HAT] = E @ m[_CHI_HAT]
+        out[_CHI_HAT_DOT] = E @ m[_CHI_HAT_DOT]
         return out
 
 

@@ -24,6 +24,7 @@ scenario has, and their values, come from :mod:`formlearn_sym.network.params`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -65,12 +66,14 @@ class StateLayout:
     extra_fields: tuple = ()
     n_hold: int = 0
 
-    @property
+    # the sizes and slices are cached (the layout is frozen): the engine reads them at
+    # every event of a run
+    @cached_property
     def n_extra(self) -> int:
         """Extra lower-layer states per agent (``extra_fields``: τ_act, ξ1, ξ2; 0 by default)."""
         return sum(n for _, n in self.extra_fields)
 
-    @property
+    @cached_property
     def agents_stop(self) -> int:
         """End of the agents' 48-state blocks (the extra blocks, then χ0, follow)."""
         return self.n_weights + self.n_agents * AGENT_BLOCK
@@ -86,22 +89,22 @@ class StateLayout:
             s += n
         raise KeyError(name)
 
-    @property
+    @cached_property
     def n_weights(self) -> int:
         """Weight states (0 without weights)."""
         return self.n_agents * self.n_neurons * 3 if self.with_weights else 0
 
-    @property
+    @cached_property
     def base_size(self) -> int:
         """States up to and including χ0 (the network without the hold states)."""
         return self.n_weights + self.n_agents * (AGENT_BLOCK + self.n_extra) + 6
 
-    @property
+    @cached_property
     def size(self) -> int:
         """Total number of states."""
         return self.base_size + self.n_hold
 
-    @property
+    @cached_property
     def hold(self) -> slice:
         """The propagating hold's states (12 per sampled link: held χ̂, then χ̂̇)."""
         return slice(self.base_size, self.size)
@@ -127,7 +130,7 @@ class StateLayout:
             off += n
         raise KeyError(name)
 
-    @property
+    @cached_property
     def leader(self) -> slice:
         """χ0."""
         return slice(self.base_size - 6, self.base_size)
@@ -182,23 +185,29 @@ class ParamLayout:
 
     blocks: tuple[tuple[str, int], ...]
 
-    @property
+    @cached_property
     def size(self) -> int:
         """len(p)."""
         return sum(n for _, n in self.blocks)
 
+    @cached_property
+    def _slices(self) -> dict[str, slice]:
+        out, off = {}, 0
+        for bname, n in self.blocks:
+            out.setdefault(bname, slice(off, off + n))
+            off += n
+        return out
+
     def has(self, name: str) -> bool:
         """True when p holds the block ``name``."""
-        return any(b == name for b, _ in self.blocks)
+        return name in self._slices
 
     def slice(self, name: str) -> slice:
         """Where the block ``name`` sits in p."""
-        off = 0
-        for bname, n in self.blocks:
-            if bname == name:
-                return slice(off, off + n)
-            off += n
-        raise KeyError(name)
+        try:
+            return self._slices[name]
+        except KeyError:
+            raise KeyError(name) from None
 
     @property
     def n_weights(self) -> int:

@@ -138,6 +138,12 @@ class LinkEvents:
         self._obs_rows = np.concatenate([np.arange(lay.agent(i).start + 6, lay.agent(i).stop)
                                          for i in range(1, N + 1)])
         self._pw = network.param_layout.n_weights
+        # where a delivery writes: looked up once, not at each of the run's deliveries
+        pl = network.param_layout
+        self._sampled_links = [self.links.links[e] for e in self.links.sampled]
+        self._held_start = pl.slice("held").start if pl.has("held") else None
+        self._hold_start = lay.hold.start if lay.n_hold else None
+        self._leader = lay.leader
         self._upper = BufferedCall(_messages_function(network, self._obs_rows))
 
     def _q(self, m: np.ndarray) -> np.ndarray:
@@ -175,7 +181,6 @@ class LinkEvents:
 
     def record_sends(self, ts: np.ndarray, X: np.ndarray, p: np.ndarray) -> None:
         """Form the messages sent at the instants ``ts`` (columns of X, parameters p)."""
-        lay = self.net.layout
         s = self._all_sends
         if not s.size:
             return
@@ -189,7 +194,7 @@ class LinkEvents:
             if senders[-1] > 0:  # sorted: an agent sends
                 M[:] = self._messages(X[:, c], p)[:, [max(j - 1, 0) for j in senders]]
             if senders[0] == 0:
-                chi0 = X[lay.leader, c]
+                chi0 = X[self._leader, c]
                 M[:, 0] = self._m0
                 M[0:6, 0] = chi0
                 M[42:48, 0] = self._A0 @ chi0
@@ -217,16 +222,14 @@ class LinkEvents:
         if not changed:
             return p, x
         p, x = p.copy(), x.copy()
-        pl, lay = self.net.param_layout, self.net.layout
-        held = pl.slice("held")
-        for k, e in enumerate(self.links.sampled):
-            j, i = self.links.links[e]
+        held0, hold0 = self._held_start, self._hold_start
+        for k, (j, i) in enumerate(self._sampled_links):
             if (j, i) not in changed:
                 continue
             v = self.buffers.value(i, j, t, self.setup.hold)
-            p[held.start + 48 * k: held.start + 48 * (k + 1)] = v
-            if lay.n_hold:
-                off = lay.hold.start + 12 * k
+            p[held0 + 48 * k: held0 + 48 * (k + 1)] = v
+            if hold0 is not None:
+                off = hold0 + 12 * k
                 x[off: off + 6] = v[0:6]
                 x[off + 6: off + 12] = v[42:48]
         return p, x
