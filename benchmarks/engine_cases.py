@@ -56,7 +56,7 @@ def _child(code: str, env: dict | None = None) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def all_options_vs_still_water(horizon: float = 1000.0, repeats: int = 3) -> dict:
+def all_options_vs_still_water(horizon: float = 1000.0, repeats: int = 5) -> dict:
     """Case 1 of the module docstring."""
     runs = {"ideal": [], "at_sea_acoustic": []}
     for _ in range(repeats):  # interleaved: a change of load hits both alike

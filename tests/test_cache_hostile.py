@@ -20,6 +20,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from timing import HANG_S
+
 from formlearn_sym.solver import compile as flc
 from formlearn_sym.solver.compile import (CacheWarning, cache_info, clear_cache, compile_functions,
                                    compiler_available, index_put, install_library)
@@ -67,7 +69,7 @@ def test_cache_clear_never_follows_a_link_out_of_the_cache(cache, tmp_path, sub)
     assert cache_info().n_libraries == 0
     # as a user runs it: FORMLEARN_CACHE=$PWD/cc formlearn cache clear
     r = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", "cache", "clear"], cwd=REPO,
-                       capture_output=True, text=True, timeout=120)
+                       capture_output=True, text=True, timeout=HANG_S)
     assert r.returncode == 0, r.stderr
     assert {p: p.read_bytes() for p in precious if p.exists()} == before
     assert (cache / sub).is_symlink()
@@ -187,9 +189,8 @@ def test_a_cache_clear_between_build_and_load_rebuilds_the_lowrank_libraries(cac
     assert lb.built_libraries(net)  # built, loaded and kept
 
 
+@needs_cc
 def test_library_holds_compares_values_not_only_names(cache):
-    if not compiler_available():
-        pytest.skip("no C compiler")
     _, two = compile_functions([_square(k=2.0)], "sq", with_forward=False)
     assert flc.library_holds(two.library, [_square(k=2.0)])
     assert not flc.library_holds(two.library, [_square(k=2.0 + 1e-3)])

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from timing import HANG_S
+
 from formlearn_sym.cli.main import COMMANDS, build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +39,7 @@ def test_version_and_help_import_neither_numpy_nor_casadi(argv):
             "    pass\nprint('MODULES', sorted({m.split('.')[0] for m in sys.modules} & "
             "{'numpy', 'casadi', 'scipy', 'matplotlib'}))" % argv)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                       timeout=120)
+                       timeout=HANG_S)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "MODULES []"
     assert ("formlearn_sym 0" if argv == ["--version"] else "usage: formlearn") in r.stdout

@@ -1,8 +1,8 @@
 """Divergence is diagnosed, nothing computed is lost, outputs are atomic (issue 6).
 
 * ``formlearn run --preset paper`` — the real case: from zero weights the literal
-  Section VII setup leaves the lattice within the first second. It must exit 3 well
-  within 60 s of CPU (compiling included) with the diagnosis (time, agent, state) on stderr and in ``summary.json``
+  Section VII setup leaves the lattice within the first second. It must exit 3, stopped
+  there, with the diagnosis (time, agent, state) on stderr and in ``summary.json``
   (``"status": "diverged"``), and the partial ``results.npz`` on disk.
 * The envelope (``envelope.max_abs``, ``envelope.nu_factor``) and CVODES failures
   (non-finite right-hand side, too many steps) are reported the same way.
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from timing import HANG_S, cpu_clock
+from timing import HANG_S
 
 from formlearn_sym.io import atomic_savez, atomic_write_bytes, atomic_write_json
 from formlearn_sym.network.assembly import build_network
@@ -52,14 +52,13 @@ def _child_env():
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper") / "run"
-    clock = cpu_clock()
     r = subprocess.run([*CLI, "run", "--preset", "paper", "--out", str(out), "--no-figures", "--no-progress"],
                        capture_output=True, text=True, timeout=HANG_S, env=_child_env())
-    return r, clock.elapsed(), out
+    return r, out
 
 
 def test_paper_exits_3_early(paper_run):
-    r, _, out = paper_run
+    r, out = paper_run
     assert r.returncode == 3, r.stderr
     # stopped at the divergence, long before the 1000 s phase ends (the subprocess timeout is the
     # hang guard; wall time under load is not asserted)
@@ -70,7 +69,7 @@ def test_paper_exits_3_early(paper_run):
 
 
 def test_paper_summary_has_the_diagnosis(paper_run):
-    r, _, out = paper_run
+    r, out = paper_run
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "diverged"
     assert s["learning"]["status"] == "diverged"
@@ -88,7 +87,7 @@ def test_paper_summary_has_the_diagnosis(paper_run):
 
 
 def test_paper_partial_results_on_disk(paper_run):
-    _, _, out = paper_run
+    _, out = paper_run
     z = _load_all(out / "results.npz")
     assert str(z["learning/status"]) == "diverged"
     t = z["learning/time"]

@@ -16,7 +16,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,9 +27,8 @@ from formlearn_sym.comms.setup import comms_setup
 from formlearn_sym.comms.topology import Mode, connectivity_report, union_graph
 from formlearn_sym.errors import ExitCode, ScenarioError
 from formlearn_sym.solver.resources import ResourceLimitError, check_resources, estimate_resources
-from formlearn_sym.scenario import load_preset
 from formlearn_sym.upper.graph import Digraph
-from timing import deadline
+from timing import HANG_S, cpu_clock, deadline
 
 # what issue 24 added is imported where it is used, so that each test fails on the code
 # before it for its own reason (a hang, a traceback, a wrong answer), not at collection
@@ -46,20 +44,19 @@ window_periods = 0.01
 SHORT = ["--duration", "2", "--experience-duration", "2", "--no-figures", "--no-progress"]
 
 
-@pytest.fixture(scope="module")
-def scaled():
-    return load_preset("scaled")
-
-
-def _cli(*argv, cwd, env=None, timeout=60):
-    t0 = time.monotonic()
+def _cli(*argv, cwd, env=None, cpu_s=60):
+    """``formlearn *argv`` in a child process; it must answer within ``cpu_s`` CPU seconds
+    (a refusal takes well under one; the wall clock only guards against a hang)."""
+    clock = cpu_clock()
     try:
         r = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", *argv], cwd=cwd,
-                           capture_output=True, text=True, timeout=timeout,
+                           capture_output=True, text=True, timeout=HANG_S,
                            env={**os.environ, **(env or {})})
     except subprocess.TimeoutExpired:
-        pytest.fail(f"formlearn {' '.join(argv[:1])} did not answer within {timeout} s")
-    return r, time.monotonic() - t0
+        pytest.fail(f"formlearn {' '.join(argv[:1])} did not answer within {HANG_S:.0f} s")
+    cpu = clock.elapsed()
+    assert cpu < cpu_s, f"formlearn {' '.join(argv[:1])} took {cpu:.1f} CPU s (limit {cpu_s} s)"
+    return r
 
 
 # ----------------------------------------------------------------------------- the counts
@@ -156,10 +153,10 @@ def test_the_estimate_costs_nothing_whatever_the_counts(scaled):
 
     sc = scaled.with_updates({"comms.periods": 0.001, "comms.outages.mean_up": 0.001,
                               "comms.outages.mean_down": 0.001})
-    t0 = time.perf_counter()
+    clock = cpu_clock()
     est = estimate_events(sc, 1e12)
     # enumerating 1e15 events would never finish: the guard only catches that, not slowness
-    assert time.perf_counter() - t0 < 60.0 and est.total > 1e15
+    assert clock.elapsed() < 60.0 and est.total > 1e15
 
 
 # ----------------------------------------------------------------------------- refusals
@@ -213,7 +210,7 @@ def test_unbounded_inputs_are_refused_in_seconds(tmp_path, case, command):
     name = _scenario(tmp_path, extra)
     argv = ["run", "--scenario", name, "--out", "R", *SHORT] if command == "run" else \
         ["check", "--scenario", name]
-    r, wall = _cli(*argv, cwd=tmp_path, timeout=90)
+    r = _cli(*argv, cwd=tmp_path, cpu_s=90)
     assert r.returncode == ExitCode.BAD_INPUT, r.stderr
     assert field in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert "output_dt" not in r.stderr, r.stderr  # the field that is the cause is named
@@ -234,8 +231,8 @@ def test_runs_beyond_the_event_limits_are_refused_before_anything_is_written(tmp
     (tmp_path / "R").mkdir()
     (tmp_path / "R" / "notes.txt").write_text("mine")
     # without --duration the scenario's own 1000 s learning phase
-    r, wall = _cli("run", "--scenario", name, "--out", "R", "--no-figures", "--no-progress",
-                   *argv, cwd=tmp_path, timeout=90)
+    r = _cli("run", "--scenario", name, "--out", "R", "--no-figures", "--no-progress",
+             *argv, cwd=tmp_path, cpu_s=90)
     assert r.returncode == ExitCode.BAD_INPUT, r.stderr
     assert r.stderr.startswith(f"formlearn run: error: invalid scenario: {field}: "), r.stderr
     assert count in r.stderr, r.stderr
@@ -247,7 +244,7 @@ def test_check_of_outages_at_the_smallest_mean_time_is_bounded(tmp_path):
     ones and says so, in seconds (the code before issue 24 never finished)."""
     name = _scenario(tmp_path, "[comms]\nperiods = 1.0\n[comms.outages]\nmean_up = 0.001\n"
                                "mean_down = 0.001\n")
-    r, wall = _cli("check", "--scenario", name, "--json", cwd=tmp_path, timeout=120)
+    r = _cli("check", "--scenario", name, "--json", cwd=tmp_path, cpu_s=120)
     assert r.returncode in (ExitCode.OK, ExitCode.FAILS), r.stderr
     rep = json.loads(r.stdout)
     assert any("joint connectivity is checked over the first" in c for c in rep["comms"]["caveats"])
@@ -267,7 +264,7 @@ def test_the_thrust_check_at_sea_is_bounded(tmp_path, sea):
     from formlearn_sym.check.lower_layer import MAX_SEA_SAMPLES
 
     name = _scenario(tmp_path, sea)
-    r, _ = _cli("check", "--scenario", name, "--json", cwd=tmp_path, timeout=180)
+    r = _cli("check", "--scenario", name, "--json", cwd=tmp_path, cpu_s=180)
     assert r.returncode in (ExitCode.OK, ExitCode.FAILS), r.stderr
     notes = [w for w in json.loads(r.stdout)["warnings"] if w["condition"] == "thrust.sea"]
     assert notes and f"at {MAX_SEA_SAMPLES} samples" in notes[0]["message"]
@@ -295,14 +292,14 @@ def test_absurd_sea_states_exit_2_naming_the_field(tmp_path, waves, field, comma
     name = _scenario(tmp_path, f'[waves]\nspectrum = "pierson-moskowitz"\n{waves}\n')
     argv = ["run", "--scenario", name, "--out", "R", *SHORT] if command == "run" else \
         ["check", "--scenario", name]
-    r, _ = _cli(*argv, cwd=tmp_path)
+    r = _cli(*argv, cwd=tmp_path)
     assert r.returncode == ExitCode.BAD_INPUT, r.stderr
     assert field in r.stderr and "internal error" not in r.stderr, r.stderr
 
 
 def test_check_with_a_period_of_1e308_is_a_clean_failure(tmp_path):
     name = _scenario(tmp_path, "[comms]\nperiods = 1e308\n")
-    r, _ = _cli("check", "--scenario", name, "--json", cwd=tmp_path, timeout=120)
+    r = _cli("check", "--scenario", name, "--json", cwd=tmp_path, cpu_s=120)
     assert r.returncode == ExitCode.FAILS, r.stderr
     assert "internal error" not in r.stderr and "Traceback" not in r.stderr
     rep = json.loads(r.stdout)
@@ -327,7 +324,7 @@ def test_a_correlation_time_far_beyond_the_sample_spacing_is_a_constant(scaled):
 @pytest.mark.parametrize("value", ["nan", "-1", "0", "8GB", "inf", "1e999", "  "])
 def test_the_memory_limit_variable_is_checked(tmp_path, value):
     name = _scenario(tmp_path, "")
-    r, _ = _cli("run", "--scenario", name, "--out", "R", *SHORT, cwd=tmp_path,
+    r = _cli("run", "--scenario", name, "--out", "R", *SHORT, cwd=tmp_path,
                 env={"FORMLEARN_MAX_MEMORY_GB": value})
     if not value.strip():  # unset in effect: the default limit
         assert r.returncode == 0, r.stderr
@@ -377,7 +374,7 @@ def test_an_out_of_memory_error_does_not_blame_output_dt(tmp_path):
         "def oom(*a, **k):\n    raise MemoryError\n"
         "p.run_pipeline = oom\n")
     name = _scenario(tmp_path, "")
-    r, _ = _cli("run", "--scenario", name, "--out", "R", *SHORT, cwd=tmp_path,
+    r = _cli("run", "--scenario", name, "--out", "R", *SHORT, cwd=tmp_path,
                 env={"PYTHONPATH": f"{shim}{os.pathsep}{REPO}"})
     assert r.returncode == ExitCode.BAD_INPUT
     assert "out of memory" in r.stderr and "output_dt" not in r.stderr
@@ -398,7 +395,7 @@ def test_a_schedule_never_jointly_connected_is_refused_at_load(tmp_path, scaled)
         {"start": 0.0, "edges": [[0, 1], [1, 2], [1, 3]]},
         {"start": 10.0, "edges": [[0, 1], [3, 4], [4, 5], [2, 5]]}]})
     name = _scenario(tmp_path, "[[comms.topology]]\nstart = 0\nedges = [[1, 2], [1, 3]]\n")
-    r, _ = _cli("run", "--scenario", name, "--out", "R", *SHORT, cwd=tmp_path)
+    r = _cli("run", "--scenario", name, "--out", "R", *SHORT, cwd=tmp_path)
     assert r.returncode == ExitCode.BAD_INPUT and "comms.topology" in r.stderr, r.stderr
     assert not (tmp_path / "R").exists()
 

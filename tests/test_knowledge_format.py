@@ -18,16 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from timing import HANG_S
+
 from formlearn_sym.errors import ExitCode, KnowledgeError
 from formlearn_sym.learning.phases import Knowledge, plant_hash
-from formlearn_sym.scenario import load_preset
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def scaled():
-    return load_preset("scaled")
 
 
 def _npy(a: np.ndarray) -> bytes:
@@ -96,7 +92,7 @@ def test_codegen_with_a_blanked_plant_hash_exits_2_naming_both(tmp_path, scaled)
     r = subprocess.run([sys.executable, "-m", "formlearn_sym.cli", "codegen", "--scenario",
                         str(tmp_path / "other.toml"), "--weights", str(blank), "--out",
                         str(tmp_path / "gen")], cwd=REPO, capture_output=True, text=True,
-                       timeout=300)
+                       timeout=HANG_S)
     assert r.returncode == ExitCode.BAD_INPUT, r.stderr
     assert "format 2" in r.stderr and "plant_hash" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "gen").exists()

@@ -22,6 +22,8 @@ from pathlib import Path
 
 import pytest
 
+from timing import HANG_S
+
 from formlearn_sym.errors import ExitCode
 from formlearn_sym.outdir import commit_run_set, new_staging_dir
 
@@ -38,7 +40,7 @@ BAD = GOOD + "[envelope]\nmax_abs = 1e-3\n"
 SHORT = ["--duration", "2", "--experience-duration", "2", "--no-figures", "--no-progress"]
 
 
-def _cli(*argv, cwd, env=None, timeout=240, **kw):
+def _cli(*argv, cwd, env=None, timeout=HANG_S, **kw):
     return subprocess.run([sys.executable, "-m", "formlearn_sym.cli", *argv], cwd=cwd,
                           capture_output=True, text=True, timeout=timeout,
                           env={**os.environ, **(env or {})}, **kw)
@@ -100,10 +102,10 @@ def _failed_rerun(kind: str, folder: Path) -> None:
                              cwd=folder, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         t0 = time.monotonic()
         while not any((s / "summary.json").exists() for s in (folder / "R").glob(".formlearn-staging-*")):
-            assert time.monotonic() - t0 < 120 and p.poll() is None, "the run never staged"
+            assert time.monotonic() - t0 < HANG_S and p.poll() is None, "the run never staged"
             time.sleep(0.05)
         p.send_signal(signal.SIGTERM)
-        _, err = p.communicate(timeout=120)
+        _, err = p.communicate(timeout=HANG_S)
         assert p.returncode == 128 + signal.SIGTERM, err
     assert json.loads((folder / "R" / "summary.json").read_text())["status"] != "ok"
 

@@ -9,6 +9,8 @@ import time
 
 import pytest
 
+from timing import HANG_S
+
 from formlearn_sym.sweep import runner
 from formlearn_sym.sweep.plots import sweep_figure
 
@@ -68,7 +70,7 @@ def test_worker_setup_leaves_sigint_to_the_sweep():
 
     code = ("import signal\nfrom formlearn_sym.sweep.runner import _worker_setup\n_worker_setup()\n"
             "print(signal.getsignal(signal.SIGINT) is signal.SIG_IGN)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
     assert r.stdout.strip() == "True", r.stderr
     assert signal.getsignal(signal.SIGINT) is not signal.SIG_IGN  # not in this process
 

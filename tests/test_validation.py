@@ -20,7 +20,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +28,7 @@ from typing import Any, Callable
 import numpy as np
 import pytest
 
-from timing import HANG_S, deadline
+from timing import HANG_S, cpu_clock, deadline
 
 from formlearn_sym import cli
 from formlearn_sym.errors import KnowledgeError, ScenarioError
@@ -814,9 +813,9 @@ def test_knowledge_case(case, tmp_path):
 @pytest.mark.parametrize("case", LIMIT_CASES, ids=lambda c: c.id)
 def test_limit_case(case, monkeypatch):
     monkeypatch.delenv("FORMLEARN_MAX_MEMORY_GB", raising=False)
-    t0 = time.perf_counter()
+    clock = cpu_clock()
     _check(run_limit_case(case), case)
-    assert time.perf_counter() - t0 < 5.0  # counted, not generated
+    assert clock.elapsed() < 5.0  # counted, not generated
 
 
 @pytest.mark.parametrize("value", MEMORY_LIMIT_VALUES)
