@@ -41,8 +41,6 @@ def signal_of(exc: BaseException) -> int:
     return int(getattr(exc, "signum", signal.SIGINT))
 
 
-
-
 #: Delay before a signal that arrived inside CasADi's Python wrappers is sent again (s).
 RESEND_DELAY_S = 0.02
 

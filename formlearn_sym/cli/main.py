@@ -26,8 +26,7 @@ from ..errors import ExitCode
 
 __all__ = ["main", "build_parser", "load_from_args", "add_scenario_arguments", "COMMANDS"]
 
-EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_DIVERGED = (ExitCode.OK, ExitCode.FAILS, ExitCode.BAD_INPUT,
-                                                 ExitCode.DIVERGED)
+EXIT_OK, EXIT_INPUT, EXIT_DIVERGED = ExitCode.OK, ExitCode.BAD_INPUT, ExitCode.DIVERGED
 
 #: The subcommands and their one-line help, in the order ``formlearn --help`` lists them.
 COMMANDS: dict[str, str] = {

@@ -31,6 +31,7 @@ statements, and the direct formula evaluated only where the recurrence is not sa
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -271,6 +272,7 @@ def kernel_operations(lattice: Lattice, kind: str) -> tuple[int, int]:
     return output + rows * 3 * (1 + 3 * n3), 0
 
 
+@functools.lru_cache(maxsize=1)  # one environment, one compiled template: every kernel of every unit
 def _template():
     import jinja2
 

@@ -115,11 +115,6 @@ class Network:
         """True when p changes during a run (held inputs): outputs take one p per sample."""
         return bool(self.param_layout.held_names)
 
-    @property
-    def hold_period(self) -> float | None:
-        """1/f_s of the held navigation noise, or None."""
-        return 1.0 / self.scenario.navigation.rate_hz if self.has_block("nav") else None
-
     def numbers(self) -> np.ndarray:
         """The number blocks of p (:func:`~formlearn_sym.network.params.number_values`)."""
         vals = number_values(self.scenario)

@@ -121,12 +121,3 @@ class HeldInputs:
             return t
         return t[np.concatenate([[True], np.diff(t) > _TOL])]
 
-    def count(self, duration: float) -> int:
-        """How many changes a run of ``duration`` s has (for the resource estimate)."""
-        n = 0
-        sc, pl = self.scenario, self.params
-        if pl.has("nav"):
-            n += int(np.ceil(duration * sc.navigation.rate_hz))
-        if pl.has("gm"):
-            n += int(np.ceil(duration / sc.current.sample_s))
-        return n

@@ -60,14 +60,8 @@ from ..scenario import Agent
 from .gauss_markov import ar1_coefficient, gauss_markov_sequence, stream
 from .settings import Current
 
-__all__ = ["current_function", 
-    "current_body",
-    "current_body_rate",
-    "relative_velocity",
-    "plant_with_current_function",
-    "CurrentSignal",
-    "current_signal",
-]
+__all__ = ["current_function", "current_body", "current_body_rate", "relative_velocity",
+           "plant_with_current_function", "CurrentSignal", "current_signal"]
 
 
 def _planar(v_c):
@@ -228,13 +222,6 @@ class CurrentSignal:
         coef[n - 1, :, 0] = np.asarray(f(tk[-1])[0]).ravel()
         return tk.copy(), coef
 
-    def piece_at(self, t: float, knots=None, coef=None) -> np.ndarray:
-        """The held block ``gm`` at time ``t``: [t_k, c_x0..c_x3, c_y0..c_y3] of its piece."""
-        if knots is None:
-            knots, coef = self.pieces()
-        k = int(np.clip(np.searchsorted(knots, t + 1e-9, side="right") - 1, 0, knots.size - 1))
-        return np.concatenate([[knots[k]], coef[k, 0], coef[k, 1]])
-
     def sample(self, t) -> np.ndarray:
         """v_c at times ``t`` (NumPy; the sinusoids exact, the Gauss–Markov part linear
         between samples — for plots and statistics, not for integration)."""
@@ -252,7 +239,7 @@ def current_function(n_sines: int, gm: bool, name: str = "current") -> ca.Functi
     ``current(t, c[2 + 5K], gm[9]) -> (v_c[2], v_c_dot[2])`` with ``c`` = [velocity (2),
     sinusoid amplitudes (2K, per sinusoid x then y), ω (K), phases (2K)] and ``gm`` =
     [t_k, cubic coefficients of x (4), of y (4)] of the Gauss–Markov piece that holds at t
-    (:meth:`CurrentSignal.piece_at`; only with ``gm``). v̇_c by AD in t, as in
+    (:meth:`formlearn_sym.network.inputs.HeldInputs.gm_at`; only with ``gm``). v̇_c by AD in t, as in
     :meth:`CurrentSignal.function`.
     """
     t = ca.MX.sym("t")

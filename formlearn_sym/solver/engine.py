@@ -34,7 +34,7 @@ from .backend import rhs_backend
 from .choice import AUTO, resolve_settings
 from .envelope import EnvelopeCheck, diagnose_failure
 from .event_estimate import check_events, estimate_events
-from .events import TOL, LinkEvents, merge_times
+from .events import TOL, LinkEvents, merge_times, times_within
 from .recorder import Recorder, one_blas_thread
 from .resources import ChunkPlan, check_resources, estimate_resources
 from .result import SimulationResult
@@ -307,14 +307,9 @@ class _Batch:
         return np.searchsorted(self.ends, ts + (TOL if right else -TOL), side=side)
 
 
-def _within(v: np.ndarray, a: float, b: float) -> np.ndarray:
-    """The times of sorted ``v`` in (a, b] (each end widened by :data:`TOL`): a slice."""
-    return v[np.searchsorted(v, a + TOL, "right"): np.searchsorted(v, b + TOL, "right")]
-
-
 def _grid(a: float, b: float, outs: np.ndarray, sends: np.ndarray):
     """(points, output mask, send mask) of the interval (a, b]: its outputs, sends and b."""
-    o, s = _within(outs, a, b), _within(sends, a, b)
+    o, s = times_within(outs, a, b), times_within(sends, a, b)
     if o.size and abs(o[-1] - b) <= TOL:  # the common cases: outputs only, or sends on them
         is_send = np.zeros(o.size, bool)
         if not s.size:

@@ -19,34 +19,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
 from ..comms.quantize import quantize
 from .buffered import BufferedCall
-from ..comms.schedule import DELIVERED, EventSchedule, ReceiverBuffers
+from ..comms.schedule import DELIVERED, LOST, OUTAGE, EventSchedule, ReceiverBuffers
 from ..network.assembly import Network, boot_messages
 from ..upper.observer import leader_message_np
 
-__all__ = ["TOL", "merge_times", "LinkStats", "LinkEvents"]
+__all__ = ["TOL", "merge_times", "times_within", "LinkStats", "LinkEvents"]
 
 #: Two event times closer than this are one instant (s).
 TOL = 1e-9
 
 
-def _messages_function(network: Network, obs_rows: np.ndarray) -> ca.Function:
-    """Every agent's broadcast (48×N) from the whole state and parameters: the upper block's
-    ``msgs`` output alone, expanded, with the state's rows picked inside the graph (a send
-    needs nothing else of the block, and passes two arrays as they are)."""
-    f = network.upper.expand()
-    lay, N = network.layout, network.scenario.n_agents
-    x = ca.SX.sym("x", lay.size)
-    p = ca.SX.sym("p", network.param_layout.size)
-    rows = lambda r: x[ca.DM(np.asarray(r, float))] if len(r) else ca.SX(0, 1)  # noqa: E731
-    pw = network.param_layout.n_weights
-    msgs = f(obs=ca.reshape(rows(obs_rows), 42, N), chi0=rows(np.arange(lay.size)[lay.leader]),
-             hold=rows(np.arange(lay.size)[lay.hold]), pn=p[pw:])["msgs"]
-    return ca.Function("network_msgs", [x, p], [msgs], ["x", "p"], ["msgs"])
+def times_within(v: np.ndarray, a: float, b: float) -> np.ndarray:
+    """The times of sorted ``v`` in (a, b] (each end widened by :data:`TOL`): a slice."""
+    return v[np.searchsorted(v, a + TOL, "right"): np.searchsorted(v, b + TOL, "right")]
 
 
 def merge_times(*arrays: np.ndarray) -> np.ndarray:
@@ -109,8 +98,8 @@ class LinkEvents:
         self.buffers = ReceiverBuffers(self._boot)
         self._A0 = np.asarray(network.scenario.leader.A0, float)
         ev = EventSchedule(setup.link_model, setup.topology, duration, setup.outages).all()
-        self.stats.lost = int(np.sum(ev.outcome == 1))
-        self.stats.outage = int(np.sum(ev.outcome == 2))
+        self.stats.lost = int(np.sum(ev.outcome == LOST))
+        self.stats.outage = int(np.sum(ev.outcome == OUTAGE))
         dl = ev.outcome == DELIVERED
         d_time = ev.deliver[dl]
         if setup.tick > 0:
@@ -130,21 +119,17 @@ class LinkEvents:
             for k, t in zip(idx, times):
                 self._who[int(k)].append((j, float(t)))
         self._sent: dict[tuple[int, float], np.ndarray] = {}
-        # the upper layer only, on the observer states, expanded and called zero-copy: a send
-        # costs microseconds
         # the leader's broadcast [χ0, vec A0, A0 χ0]: vec A0 is the same in every one
         self._m0 = leader_message_np(self._A0, np.zeros(6))
         lay = network.layout
-        self._obs_rows = np.concatenate([np.arange(lay.agent(i).start + 6, lay.agent(i).stop)
-                                         for i in range(1, N + 1)])
-        self._pw = network.param_layout.n_weights
         # where a delivery writes: looked up once, not at each of the run's deliveries
         pl = network.param_layout
         self._sampled_links = [self.links.links[e] for e in self.links.sampled]
         self._held_start = pl.slice("held").start if pl.has("held") else None
         self._hold_start = lay.hold.start if lay.n_hold else None
         self._leader = lay.leader
-        self._upper = BufferedCall(_messages_function(network, self._obs_rows))
+        # the network's broadcasts alone, expanded and called zero-copy: a send costs microseconds
+        self._upper = BufferedCall(network.messages.expand())
 
     def _q(self, m: np.ndarray) -> np.ndarray:
         """The message (48,) or messages (48, k) as the receivers see them."""
@@ -169,13 +154,12 @@ class LinkEvents:
 
     def restarts(self, t0: float, t1: float) -> np.ndarray:
         """Delivery instants in (t0, t1]."""
-        d = self.d_time  # sorted: the instants of (t0, t1] by search, not by a mask of the run
-        return merge_times(d[np.searchsorted(d, t0 + TOL, "right"): np.searchsorted(d, t1 + TOL, "right")])
+        # sorted: the instants of (t0, t1] by search, not by a mask of the run
+        return merge_times(times_within(self.d_time, t0, t1))
 
     def samples(self, t0: float, t1: float) -> np.ndarray:
         """Send instants in (t0, t1] (the state is needed there)."""
-        s = self._all_sends
-        return s[np.searchsorted(s, t0 + TOL, "right"): np.searchsorted(s, t1 + TOL, "right")]
+        return times_within(self._all_sends, t0, t1)
 
     # ------------------------------------------------------------------ state
 
