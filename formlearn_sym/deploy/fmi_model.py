@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..export.firmware import slot_table
 from ..scenario import Scenario
-from ..upper.graph import Digraph
 from ..upper.observer import MESSAGE_SIZE
 
 __all__ = ["Block", "FmuModel", "agent_model", "plant_model", "DEFAULT_SAMPLE_PERIOD",
@@ -197,13 +197,6 @@ def _real(name, shape, causality, variability, start, description) -> Block:
     return Block(name, shape, causality, variability, "Real", st, description)
 
 
-def _slot_table(scenario: Scenario, agent_id: int) -> tuple[list[int], list[float]]:
-    """Node heard in each slot (-1 unused) and its weight a_ij, as the SIL builds them."""
-    K = Digraph(scenario.n_agents, scenario.edges).max_in_neighbours
-    nb = Digraph(scenario.n_agents, scenario.edges).neighbours(agent_id)
-    return [j for j, _ in nb] + [-1] * (K - len(nb)), [w for _, w in nb] + [0.0] * (K - len(nb))
-
-
 def agent_model(scenario: Scenario, agent_id: int, manifest: dict, h: float = DEFAULT_SAMPLE_PERIOD) -> FmuModel:
     """The FMU of agent ``agent_id``'s firmware step (``agent_<id>``).
 
@@ -229,7 +222,7 @@ def agent_model(scenario: Scenario, agent_id: int, manifest: dict, h: float = DE
     if learn not in fns:
         raise KeyError(f"the generation has no {learn}")
     exp = f"fl_step_experience_{agent_id}"
-    nodes, weights = _slot_table(scenario, agent_id)
+    nodes, weights = slot_table(scenario, agent_id)
     K = len(nodes)
     conv = scenario.leader.estimates0 == "converged"
     chi0 = np.asarray(scenario.leader.chi0, float) if conv else np.zeros(6)

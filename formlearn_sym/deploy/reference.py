@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..export.firmware import slot_table
+from ..export.sil.agents import slot_matrix
 from ..linalg import expm
 from ..scenario import Scenario
-from ..upper.graph import Digraph
-from ..upper.observer import MESSAGE_SIZE, leader_message_np
+from ..upper.observer import leader_message_np
 
 __all__ = ["LeaderReference", "slot_nodes", "slot_matrix"]
 
@@ -46,15 +47,4 @@ class LeaderReference:
 
 def slot_nodes(scenario: Scenario, agent_id: int) -> list[int]:
     """The node each message slot of agent ``agent_id`` hears (0 the leader, -1 unused)."""
-    g = Digraph(scenario.n_agents, scenario.edges)
-    nb = [j for j, _ in g.neighbours(agent_id)]
-    return nb + [-1] * (g.max_in_neighbours - len(nb))
-
-
-def slot_matrix(nodes: list[int], messages: dict[int, np.ndarray]) -> np.ndarray:
-    """The 48×K slot matrix (unused slots zero) from the messages by node."""
-    m = np.zeros((MESSAGE_SIZE, len(nodes)))
-    for s, j in enumerate(nodes):
-        if j >= 0:
-            m[:, s] = messages[j]
-    return m
+    return slot_table(scenario, agent_id)[0]

@@ -44,7 +44,6 @@ from ..learning.knowledge import file_sha256, load_knowledge
 from ..outdir import OutputLock, member, new_staging_dir, prepare_output_dir, remove_stale_staging
 from ..scenario import Scenario, load_preset, load_scenario
 from ..scenario.select import add_scenario_arguments, load_from_args
-from ..upper.graph import Digraph
 from ..upper.observer import MESSAGE_SIZE, message_layout
 from .firmware import (
     DISCRETIZATION,
@@ -52,6 +51,7 @@ from .firmware import (
     firmware_functions,
     make_kernels,
     n_slots,
+    slot_table,
 )
 from .render import render
 from .wire import wire_manifest, wire_sources
@@ -175,15 +175,12 @@ def _literals(values, real: str) -> list[str]:
 def _api_header(scenario: Scenario, prefix: str, unit: str, sizes: dict, names: Sequence[str],
                 source: dict, weights_sha: str | None) -> str:
     """``formlearn_fw.h`` (``prefix`` ``fl``) or ``formlearn_fw_f32.h`` (``fl32``) of ``unit``."""
-    graph = Digraph(scenario.n_agents, scenario.edges)
     K = n_slots(scenario)
     real = "float" if prefix == "fl32" else "double"
     agents = []
     for a in scenario.agents:
-        nb = graph.neighbours(a.id)
-        agents.append({"id": a.id,
-                       "slot_nodes": [j for j, _ in nb] + [-1] * (K - len(nb)),
-                       "slot_weights": _literals([w for _, w in nb] + [0.0] * (K - len(nb)), real),
+        nodes, weights = slot_table(scenario, a.id)
+        agents.append({"id": a.id, "slot_nodes": nodes, "slot_weights": _literals(weights, real),
                        "eta0": _literals(a.eta0, real), "nu0": _literals(a.nu0, real)})
     return render(
         "formlearn_fw.h.j2", P=prefix.upper(), prefix=prefix, unit=unit, real=real,

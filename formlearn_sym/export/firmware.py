@@ -72,6 +72,7 @@ __all__ = [
     "make_kernels",
     "observer_step_function",
     "n_slots",
+    "slot_table",
     "controller_block_function",
     "experience_controller_function",
     "firmware_step_function",
@@ -200,6 +201,15 @@ def observer_step_function(observer: ca.Function, beta2: float, slots: int,
 def n_slots(scenario: Scenario) -> int:
     """Number of message slots of the firmware: the digraph's largest in-degree."""
     return Digraph(scenario.n_agents, scenario.edges).max_in_neighbours
+
+
+def slot_table(scenario: Scenario, agent_id: int) -> tuple[list[int], list[float]]:
+    """The node each of agent ``agent_id``'s :func:`n_slots` message slots hears (0 the
+    leader, -1 unused) and its weight a_ij (0 unused): the one order the header, the SIL,
+    the FMI units and the fleet share."""
+    g = Digraph(scenario.n_agents, scenario.edges)
+    nb, K = g.neighbours(agent_id), g.max_in_neighbours
+    return [j for j, _ in nb] + [-1] * (K - len(nb)), [w for _, w in nb] + [0.0] * (K - len(nb))
 
 
 def _agent(scenario: Scenario, agent_id: int) -> Agent:

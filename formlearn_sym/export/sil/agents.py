@@ -13,13 +13,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...scenario import Scenario
-from ...upper.graph import Digraph
 from ...upper.observer import MESSAGE_SIZE, leader_message_np
-from ..firmware import n_slots
+from ..firmware import slot_table
 from .library import CFunction, FirmwareLibrary
 from .plants import plant_integrator
 
-__all__ = ["FirmwareAgent", "Fleet", "build_fleet", "boot_messages"]
+__all__ = ["FirmwareAgent", "Fleet", "build_fleet", "boot_messages", "slot_matrix"]
+
+
+def slot_matrix(nodes: list[int], messages: dict[int, np.ndarray]) -> np.ndarray:
+    """The 48×K slot matrix (unused slots zero) from the messages by node."""
+    m = np.zeros((MESSAGE_SIZE, len(nodes)))
+    for s, j in enumerate(nodes):
+        if j >= 0:
+            m[:, s] = messages[j]
+    return m
 
 
 @dataclass
@@ -59,11 +67,7 @@ class FirmwareAgent:
 
     def slots(self, bus: dict[int, np.ndarray]) -> np.ndarray:
         """The 48×K slot matrix from the bus (unused slots: zeros)."""
-        m = np.zeros((MESSAGE_SIZE, len(self.slot_nodes)))
-        for s, j in enumerate(self.slot_nodes):
-            if j >= 0:
-                m[:, s] = bus[j]
-        return m
+        return slot_matrix(self.slot_nodes, bus)
 
     def __call__(self, h: float, bus: dict[int, np.ndarray], eta: np.ndarray, nu: np.ndarray,
                  tau_applied: np.ndarray | None = None, weights: np.ndarray | None = None):
@@ -131,8 +135,6 @@ def build_fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial
     -------
     Fleet
     """
-    K = n_slots(scenario)
-    graph = Digraph(scenario.n_agents, scenario.edges)
     real, nn = library.real, scenario.lattice.size
     agents: list[FirmwareAgent] = []
     plants = []
@@ -142,9 +144,8 @@ def build_fleet(scenario: Scenario, library: FirmwareLibrary, mode: str, initial
     chi_hat0 = np.asarray(scenario.leader.chi0, float) if conv else np.zeros(6)
     A_hat0 = np.asarray(scenario.leader.A0, float) if conv else np.zeros((6, 6))
     for a in scenario.agents:
-        nb = graph.neighbours(a.id)
-        nodes = [j for j, _ in nb] + [-1] * (K - len(nb))
-        weights = np.array([w for _, w in nb] + [0.0] * (K - len(nb)))
+        nodes, weights = slot_table(scenario, a.id)
+        weights = np.array(weights)
         st = (initial or {}).get(a.id, {})
         windup = mode == "learning" and scenario.actuators.anti_windup
         agents.append(FirmwareAgent(
