@@ -250,8 +250,8 @@ def _mark_failed(stage: Path, why: str, prefix: str = "could not write the outpu
 def _check_memory(sc: Scenario, duration, experience_duration, steps) -> None:
     """Refuse (ScenarioError) before anything is written when a phase would exceed the memory
     limit (:mod:`formlearn_sym.solver.resources`) or the event limit (:mod:`formlearn_sym.solver.event_estimate`)."""
-    from ..solver.event_estimate import check_events, estimate_events
-    from ..solver.resources import check_resources, estimate_resources, memory_limit_gb
+    from ..solver.engine import check_phase_limits
+    from ..solver.resources import memory_limit_gb
 
     memory_limit_gb()  # a malformed $FORMLEARN_MAX_MEMORY_GB is refused whatever the run
     phases = [("learning", float(duration if duration is not None else sc.phases.learning_s))]
@@ -259,8 +259,7 @@ def _check_memory(sc: Scenario, duration, experience_duration, steps) -> None:
         phases.append(("experience", float(experience_duration if experience_duration is not None
                                            else sc.phases.experience_s)))
     for mode, t in phases:
-        check_events(estimate_events(sc, t, mode=mode), phase=f"{mode} phase")
-        check_resources(estimate_resources(sc, t, sc.solver, mode))
+        check_phase_limits(sc, t, mode)
 
 
 #: Largest ``summary.json`` whose status is read when deciding what to keep (a summary is

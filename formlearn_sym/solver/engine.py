@@ -40,7 +40,7 @@ from .resources import ChunkPlan, check_resources, estimate_resources
 from .result import SimulationResult
 from .steppers import make_stepper
 
-__all__ = ["simulate"]
+__all__ = ["simulate", "check_phase_limits"]
 
 _COUNTERS = ("nsteps", "nfevals", "nlinsetups", "netfails", "nncfails", "nniters")
 
@@ -150,16 +150,24 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
 def _checked_settings(network: Network, duration: float, settings, rhs, max_memory_gb):
     """The run's solver settings and chunk plan, after its duration, event count and memory
     were checked (nothing is built or allocated before)."""
-    sc = network.scenario
-    so = resolve_settings(sc, settings, rhs)
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration must be positive and finite, got {duration}")
+    so = check_phase_limits(network.scenario, duration, network.mode, settings, rhs, max_memory_gb)
+    return so, ChunkPlan.of(duration, so)
+
+
+def check_phase_limits(scenario, duration: float, mode: str, settings=None, rhs=None,
+                       max_memory_gb: float | None = None):
+    """The resolved solver settings of a ``mode`` phase of ``duration`` s, after its event
+    count and its memory were checked against their limits (EventLimitError,
+    ResourceLimitError); nothing is built. :func:`simulate` calls it, and the run pipeline
+    before it stages anything, so that both refuse the same runs."""
+    so = resolve_settings(scenario, settings, rhs)
     # counted before anything is built: a hostile rate or period refuses in microseconds
-    check_events(estimate_events(sc, duration, mode=network.mode, method=so.method),
-                 phase=f"{network.mode} phase")
-    plan = ChunkPlan.of(duration, so)
-    check_resources(estimate_resources(sc, duration, so, network.mode), max_memory_gb)
-    return so, plan
+    check_events(estimate_events(scenario, duration, mode=mode, method=so.method),
+                 phase=f"{mode} phase")
+    check_resources(estimate_resources(scenario, duration, so, mode), max_memory_gb)
+    return so
 
 
 def _full_state(network: Network, x0) -> np.ndarray:
