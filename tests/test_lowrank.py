@@ -297,3 +297,55 @@ def test_divergence_is_diagnosed(paper):
     net = build_network(paper, "learning")  # leaves every envelope at t ≈ 0.011 s
     r = simulate(net, 1.0, settings=dataclasses.replace(paper.solver, method="lowrank"))
     assert r.status == "diverged" and r.diagnosis["time"] < 0.02
+
+
+def _segment_inputs(net, n_seg=3):
+    """Three segments with different Γ columns, a grid with points inside them."""
+    P = np.asfortranarray(np.repeat(net.params()[:, None], n_seg, axis=1))
+    ends = np.array([0.04, 0.1, 0.15])[:n_seg]
+    grid = np.array([0.02, 0.04, 0.07, 0.1, 0.12, 0.15])
+    grid = grid[grid <= ends[-1] + 1e-12]
+    return P, ends, grid
+
+
+@pytest.mark.parametrize("n_seg", [1, 3])
+def test_run_segments_is_run_into_the_given_block(scaled, nets, n_seg):
+    """The engine's path: the same C call as run (the same bits), written into ``out``."""
+    net = nets["learning"]
+    x0 = net.initial_state(_random_weights(scaled))
+    P, ends, grid = _segment_inputs(net, n_seg)
+    integ = LowRankIntegrator(net, build_lowrank(net), None, scaled.solver)
+    ref = integ.run(x0, P if n_seg > 1 else P[:, 0], grid, ends=ends if n_seg > 1 else None)
+    block = np.full((net.layout.size, grid.size + 2), np.nan, order="F")
+    out = block[:, 1:1 + grid.size]
+    got = integ.run_segments(x0, P, ends, grid, out=out)
+    assert got is out
+    np.testing.assert_array_equal(out, ref)
+    assert np.isnan(block[:, 0]).all() and np.isnan(block[:, -1]).all()  # only its columns
+
+
+@pytest.mark.parametrize("bad", ["decreasing_grid", "ends_short_of_grid", "c_order_p"])
+def test_run_segments_refuses_what_run_refuses(scaled, nets, bad):
+    net = nets["learning"]
+    x0 = net.initial_state()
+    P, ends, grid = _segment_inputs(net)
+    integ = LowRankIntegrator(net, build_lowrank(net), None, scaled.solver)
+    if bad == "decreasing_grid":
+        grid = grid[::-1].copy()
+    elif bad == "ends_short_of_grid":
+        ends = ends * 0.5
+    else:  # not the engine's layout: run() takes it (and copies it) with the same result
+        np.testing.assert_array_equal(integ.run_segments(x0, np.ascontiguousarray(P), ends, grid),
+                                      integ.run(x0, P, grid, ends=ends))
+        return
+    with pytest.raises(ValueError, match="grid|ends"):
+        integ.run_segments(x0, P, ends, grid)
+
+
+def test_out_block_must_fit(scaled, nets):
+    net = nets["learning"]
+    integ = LowRankIntegrator(net, build_lowrank(net), None, scaled.solver)
+    grid = np.array([0.01, 0.02])
+    for out in (np.empty((net.layout.size, 3), order="F"), np.empty((net.layout.size, 2))):
+        with pytest.raises(ValueError, match="out must be"):
+            integ.run(net.initial_state(), None, grid, out=out)

@@ -359,7 +359,8 @@ def _batches(run: _Run, t_start: float, t_end: float, outs: np.ndarray):
         e, k0, k1 = ends[n], offsets[n], offsets[n + 1]
         # column 0 the parameters at a (after its deliveries), column k + 1 those from the
         # k-th end on: every held block is set at every end
-        P = np.repeat(run.p[:, None], e.size + 1, axis=1)
+        P = np.empty((run.p.size, e.size + 1), order="F")  # the stepper takes it as it is
+        P[:] = run.p[:, None]
         for where, v in held:
             P[where, 1:] = v[k0:k1].T
         pts, is_out, is_send = _grid(float(a), float(b), outs, sends)
@@ -370,20 +371,21 @@ def _batches(run: _Run, t_start: float, t_end: float, outs: np.ndarray):
 def _chunk(run: _Run, stop: StopSignals, t_start: float, length: float, grid: np.ndarray) -> None:
     """One chunk: its batches integrated, counted, checked against the envelope, recorded."""
     totals = run.totals
-    cols, times, params = [], [], []
+    samples = _ChunkSamples(run, grid.size)
     c0 = time.process_time()
     for bt in _batches(run, t_start, t_start + length, t_start + grid):
         if stop.received is not None:
             break
         try:
             # a batch at a delivery continues the integration; a chunk starts afresh
-            X = run.stepper.integrate(run.x, bt.P, bt.ends, bt.pts - bt.a, continued=bt.continued)
+            X = run.stepper.integrate(run.x, bt.P, bt.ends, bt.pts - bt.a, continued=bt.continued,
+                                      out=samples.target(bt))
         except RuntimeError as exc:
             # a second signal inside the RHS, or a KeyboardInterrupt from a handler this run
             # could not take over: CasADi reports CV_RHSFUNC_FAIL
             if stop.received is not None or "KeyboardInterrupt" in str(exc):
                 raise SignalInterrupt(stop.received or signal.SIGINT) from None
-            _flush(run, cols, times, params)
+            samples.flush()
             if run.status == "ok":
                 _failed(run, run.stepper.stats(), str(exc), bt.a, bt.b - bt.a, bt.P[:, 0])
             return
@@ -400,29 +402,62 @@ def _chunk(run: _Run, stop: StopSignals, t_start: float, length: float, grid: np
         run.p = bt.p_after
         if run.links is not None:
             run.p, run.x = run.links.deliver(bt.b, run.p, run.x)
-        if bt.is_out.any():
-            ts = bt.pts[bt.is_out]
-            cols.append(X[:, bt.is_out])
-            times.append(ts)
-            if run.network.p_per_sample:
-                # right-continuous held inputs: an output at a segment's end sees the new ones
-                seg = bt.segment_of(ts - bt.a, right=True)
-                params.append(np.where(seg[None, :] < bt.ends.size,
-                                       bt.P[:, np.minimum(seg, bt.ends.size - 1)], run.p[:, None]))
+        samples.take(bt, X, run.p)
     run.n_done += 1
     run.segment_cpu_s += time.process_time() - c0
-    _flush(run, cols, times, params)
+    samples.flush()
 
 
-def _flush(run: _Run, cols: list, times: list, params: list) -> None:
-    """Record the output samples collected so far in this chunk."""
-    if not cols:
-        return
-    X = cols[0] if len(cols) == 1 else np.concatenate(cols, axis=1)
-    ts = np.concatenate(times)
-    P = np.concatenate(params, axis=1) if params else None
-    cols.clear(), times.clear(), params.clear()
-    _record(run, ts, np.asfortranarray(X), P)
+class _ChunkSamples:
+    """The output samples of one chunk, in one column-major block the steppers write into.
+
+    A batch whose points are all output times (but perhaps its end, a delivery) is
+    integrated straight into the block's next columns; only one whose sends fall between
+    output times is copied. The block goes to :func:`_record` without another copy.
+    """
+
+    def __init__(self, run: _Run, n_out: int):
+        self.run = run
+        # one column more: a batch's end that is not an output is written, then overwritten
+        self.X = np.empty((run.network.layout.size, n_out + 1), order="F")
+        self.P = np.empty((run.network.n_params, n_out), order="F") \
+            if run.network.p_per_sample else None
+        self.times: list[np.ndarray] = []
+        self.j = 0
+        self._view = None
+
+    def target(self, bt: _Batch) -> np.ndarray | None:
+        """The columns ``bt`` is integrated into, or None (it returns its own)."""
+        m = bt.pts.size
+        self._view = self.X[:, self.j: self.j + m] if bt.is_out[: m - 1].all() else None
+        return self._view
+
+    def take(self, bt: _Batch, X: np.ndarray, p_after: np.ndarray) -> None:
+        """Keep the output samples of ``bt`` (X: its states at ``bt.pts``); ``p_after`` the
+        parameters from its end on (after the deliveries there)."""
+        if not bt.is_out.any():
+            return
+        ts = bt.pts[bt.is_out]
+        j, k = self.j, ts.size
+        if X is not self._view:
+            self.X[:, j: j + k] = X[:, bt.is_out]
+        if self.P is not None:
+            # right-continuous held inputs: an output at a segment's end sees the new ones
+            seg = bt.segment_of(ts - bt.a, right=True)
+            self.P[:, j: j + k] = np.where(seg[None, :] < bt.ends.size,
+                                           bt.P[:, np.minimum(seg, bt.ends.size - 1)],
+                                           p_after[:, None])
+        self.times.append(ts)
+        self.j = j + k
+
+    def flush(self) -> None:
+        """Record the samples kept so far (once)."""
+        if not self.j:
+            return
+        j, self.j = self.j, 0
+        ts = np.concatenate(self.times)
+        self.times = []
+        _record(self.run, ts, self.X[:, :j], None if self.P is None else self.P[:, :j])
 
 
 def _record(run: _Run, ts: np.ndarray, X: np.ndarray, P: np.ndarray | None,

@@ -1,11 +1,13 @@
 """Segment steppers: every integrator behind the one interface the engine calls.
 
-``stepper.integrate(x0, P, ends, grid, continued) -> X`` integrates the network from ``x0``
-through consecutive segments: segment k has the parameters ``P[:, k]`` (its held inputs
-constant, its time from its own start) and ends at ``ends[k]``; the state is returned at
-every point of ``grid`` (times relative to the start of the first segment, increasing, the
-last one the last end) as an (n_states, len(grid)) column-major array. ``continued`` says
-the first segment continues the last call across an event (not a fresh start).
+``stepper.integrate(x0, P, ends, grid, continued, out) -> X`` integrates the network from
+``x0`` through consecutive segments: segment k has the parameters ``P[:, k]`` (its held
+inputs constant, its time from its own start) and ends at ``ends[k]``; the state is returned
+at every point of ``grid`` (times relative to the start of the first segment, increasing,
+the last one the last end) as an (n_states, len(grid)) column-major array, written into
+``out`` when it is given (such an array, e.g. columns of the engine's chunk block).
+``continued`` says the first segment continues the last call across an event (not a fresh
+start).
 
 :class:`GridStepper`
     Any method of the integrator registry (:mod:`formlearn_sym.solver.integrators`: CVODES
@@ -36,7 +38,7 @@ class Stepper(Protocol):
     """What the engine calls (see the module docstring)."""
 
     def integrate(self, x0: np.ndarray, P: np.ndarray, ends: np.ndarray, grid: np.ndarray,
-                  continued: bool = False) -> np.ndarray: ...
+                  continued: bool = False, out: np.ndarray | None = None) -> np.ndarray: ...
 
     def stats(self) -> dict: ...
 
@@ -75,9 +77,15 @@ class GridStepper:
         return integ
 
     def integrate(self, x0: np.ndarray, P: np.ndarray, ends: np.ndarray, grid: np.ndarray,
-                  continued: bool = False) -> np.ndarray:
+                  continued: bool = False, out: np.ndarray | None = None) -> np.ndarray:
         """One integrator call per segment (CVODES restarts at each one)."""
-        ends, grid = np.asarray(ends, float), np.asarray(grid, float)
+        X = self._segments(x0, P, np.asarray(ends, float), np.asarray(grid, float))
+        if out is None:
+            return X
+        out[...] = X
+        return out
+
+    def _segments(self, x0, P, ends, grid) -> np.ndarray:
         self._stats = None  # a failed call reports its integrator's own statistics
         if ends.size == 1:
             self._stats = self._one(x0, P[:, 0], grid)
@@ -126,14 +134,13 @@ class LowRankStepper:
         self._h = 0.0
 
     def integrate(self, x0: np.ndarray, P: np.ndarray, ends: np.ndarray, grid: np.ndarray,
-                  continued: bool = False) -> np.ndarray:
+                  continued: bool = False, out: np.ndarray | None = None) -> np.ndarray:
         """Every segment in one call of the C loop (it lands on each end and goes on)."""
         grid = np.asarray(grid, float)
         # continued at an event: the last segment's step, capped by the first segment's
         # length (no starting-step estimate); else the standard estimate
         h = min(self._h, float(ends[0])) if continued else 0.0
-        X = self.integ.run(x0, P if P.shape[1] > 1 else P[:, 0], grid, first_step=h,
-                           ends=ends if P.shape[1] > 1 else None)
+        X = self.integ.run_segments(x0, P, ends, grid, first_step=h, out=out)
         st = self.integ.stats()
         # the last step of a segment is cut to land on its end: carry the one before it
         self._h = max(st["h_last"], st.get("h_free", 0.0))

@@ -167,7 +167,7 @@ class LowRankIntegrator:
         return {"xf": self.run(x0, p, self.grid)}
 
     def run(self, x0, p, grid: np.ndarray, first_step: float = 0.0,
-            ends: np.ndarray | None = None) -> np.ndarray:
+            ends: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """Integrate from ``x0`` with parameters ``p`` over ``grid`` (relative to the start).
 
         Parameters
@@ -183,6 +183,8 @@ class LowRankIntegrator:
             Where each segment of ``p`` ends (increasing, the last one ``grid[-1]``): the
             loop lands on each end, takes the next column of ``p`` and goes on with its step
             size (held inputs that change at known times, in one call).
+        out : (n, n_out) float array, column-major contiguous, optional
+            Where to write the result (returned); default a new array.
 
         Returns
         -------
@@ -204,14 +206,44 @@ class LowRankIntegrator:
         else:
             x, P = self._inputs(x0, P)
             e = g[-1:].copy()
-        X = np.empty((self.n, g.size), order="F")
+        X = np.empty((self.n, g.size), order="F") if out is None else _checked_out(out, self.n, g.size)
+        return self._call(x, P, e, g, first_step, X)
+
+    def run_segments(self, x0: np.ndarray, P: np.ndarray, ends: np.ndarray, grid: np.ndarray,
+                     first_step: float = 0.0, out: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`run` for the arrays the engine builds, with cheaper checks (a batch of a
+        run with a lossy link lasts about a second of simulated time: the checks of
+        :meth:`run` cost a tenth of what its loop does).
+
+        ``x0`` (n,) and ``ends``, ``grid`` contiguous float64, both increasing, ``ends``
+        ending at ``grid[-1]``; ``P`` (n_params, len(ends)) column-major float64; ``out``
+        as in :meth:`run`. Anything else goes through :meth:`run` (and its errors).
+        """
+        if not (isinstance(x0, np.ndarray) and isinstance(P, np.ndarray)
+                and isinstance(ends, np.ndarray) and isinstance(grid, np.ndarray)
+                and x0.dtype == np.float64 and x0.shape == (self.n,) and x0.flags.c_contiguous
+                and P.dtype == np.float64 and P.ndim == 2 and P.shape == (self.n_params, ends.size)
+                and P.flags.f_contiguous and ends.dtype == np.float64 and ends.ndim == 1
+                and ends.flags.c_contiguous and grid.dtype == np.float64 and grid.ndim == 1
+                and grid.flags.c_contiguous and grid.size and ends.size and grid[0] > 0
+                and abs(ends[-1] - grid[-1]) <= 1e-12 * (1 + grid[-1])
+                and (grid[1:] > grid[:-1]).all() and (ends[1:] > ends[:-1]).all()):
+            return self.run(x0, P if P.shape[1] > 1 else P[:, 0], grid, first_step,
+                            ends if P.shape[1] > 1 else None, out)
+        X = np.empty((self.n, grid.size), order="F") if out is None else _checked_out(out, self.n, grid.size)
+        if P.shape[1] == 1:  # one segment: it ends where the grid does
+            return self._call(x0, P[:, 0], grid[-1:], grid, first_step, X)
+        return self._call(x0, P, ends, grid, first_step, X)
+
+    def _call(self, x, P, e, g, first_step: float, X: np.ndarray) -> np.ndarray:
         opts = self._opts
         opts[6:8] = P[self._adapt] if P.ndim == 1 else P[self._adapt, 0]
         opts[5] = first_step if first_step > 0 else self.settings.first_step
         t0 = time.perf_counter()
-        rc = self.library.loop.lr_run(self._context(), _ptr(x), _ptr(P), P.shape[0], e.size,
-                                      _ptr(e), _ptr(g), g.size, _ptr(X), _ptr(opts),
-                                      _ptr(self._stats), self._msg, len(self._msg))
+        rc = self.library.loop.lr_run(self._context(), x.ctypes.data, P.ctypes.data, P.shape[0],
+                                      e.size, e.ctypes.data, g.ctypes.data, g.size, X.ctypes.data,
+                                      opts.ctypes.data, self._stats.ctypes.data, self._msg,
+                                      len(self._msg))
         self.total_wall_s += time.perf_counter() - t0
         if rc:
             raise RuntimeError(f"{self._msg.value.decode()} [{_FAILURES.get(rc, rc)}]")
@@ -251,6 +283,13 @@ def _checked_grid(grid) -> np.ndarray:
     if g.ndim != 1 or g.size == 0 or not g[0] > 0 or np.any(np.diff(g) <= 0):
         raise ValueError("grid must be increasing output times > 0 (relative to the start)")
     return g
+
+
+def _checked_out(out: np.ndarray, n: int, m: int) -> np.ndarray:
+    if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (n, m)
+            and out.flags.f_contiguous and out.flags.writeable):
+        raise ValueError(f"out must be a writeable column-major float64 array of shape ({n}, {m})")
+    return out
 
 
 _LIVE: "weakref.WeakSet[LowRankIntegrator]" = weakref.WeakSet()
