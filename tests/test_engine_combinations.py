@@ -152,7 +152,9 @@ def test_every_pair_agrees(pair):
 REFERENCE = Path(__file__).parent / "data" / "single_options.npz"
 REF_OPTIONS = {
     # what the engine of the project before the options composed ran for each option
-    # (tests/data/make_single_options.py: CVODES BDF on the virtual machine, 3 s)
+    # (tests/data/make_single_options.py: CVODES BDF on the virtual machine, 3 s); the
+    # waves entry is this tree's since the wave sum took its quadrature form (the script
+    # says by how much the old form's run differs)
     "ideal": {}, "thrust": OPTIONS["thrust"], "rate_aw": OPTIONS["rate_aw"],
     "waves": OPTIONS["waves"], "nav": OPTIONS["nav"],
     "zoh": {**CONVERGED, "comms.periods": 1.0, "comms.delay": 0.5, "comms.loss": {"p": 0.2},

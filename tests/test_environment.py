@@ -49,9 +49,9 @@ def test_the_wave_force_is_what_the_network_was_given(at_sea):
     sea = sea_signals(net, t)
     v = number_values(sc)["waves"]
     K = v.size // 7
-    amp, om, ph = v[:3 * K].reshape(3, K, order="F"), v[3 * K:4 * K], v[4 * K:].reshape(3, K, order="F")
+    a_cos, om, a_sin = v[:3 * K].reshape(3, K, order="F"), v[3 * K:4 * K], v[4 * K:].reshape(3, K, order="F")
     f = net.kernels["wave_force"]  # the kernel the network evaluates, with its numbers
-    want = np.array([np.asarray(f(x, amp, om, ph)).ravel() for x in t])
+    want = np.array([np.asarray(f(x, a_cos, om, a_sin)).ravel() for x in t])
     np.testing.assert_allclose(sea.wave_force, want, rtol=0, atol=1e-12)  # N; the same sums
     # over many periods the RMS is the amplitudes' sqrt(sum a^2 / 2) (sinusoids, distinct w)
     long = sea_signals(net, np.linspace(0.0, 2000.0, 40001)).summary()["wave_force"]["rms"]

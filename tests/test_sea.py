@@ -33,7 +33,9 @@ from formlearn_sym.sea import (
     sampled_signal_function,
     saturation_fraction,
     saturation_function,
+    wave_force,
     wave_force_function,
+    wave_quadratures,
     wave_train,
 )
 from formlearn_sym.sea.edges import measure_edges, measure_edges_agent
@@ -277,7 +279,12 @@ def test_gauss_markov_recursion_by_hand():
 
 class TestWaves:
     def test_sum_by_hand(self):
-        f = wave_force_function(2)
+        g = wave_force_function(2)  # the quadrature form: coefficients a cos φ, a sin φ
+
+        def f(t, A, w, ph):
+            a_cos, a_sin = wave_quadratures(A, ph)
+            return g(t, a_cos, w, a_sin)
+
         A = np.array([[1.0, 0.5], [2.0, 0.0], [3.0, 1.0]])
         w = np.array([1.0, 2.0])
         ph = np.zeros((3, 2))
@@ -285,11 +292,22 @@ class TestWaves:
         assert_allclose(_np(f(0.0, A, w, ph)), [1.5, 2.0, 4.0], rtol=RT)
         assert_allclose(_np(f(math.pi / 2, A, w, ph)), [-0.5, 0.0, -1.0], rtol=RT, atol=1e-15)
         ph[:, 1] = math.pi / 2   # sin-phase second component: -a2 sin(2t)
+        # atol: cos(π/2) = 6e-17 in double, times a2 ≤ 1
         assert_allclose(_np(f(math.pi / 4, A, w, ph)), A[:, 0] * math.cos(math.pi / 4) - A[:, 1],
                         rtol=RT, atol=1e-15)
         train = WaveTrain(A, w, ph)
         assert_allclose(train.force(0.3)[0], _np(f(0.3, A, w, ph)), rtol=RT)
         assert_allclose(_np(train.function()(0.3)), _np(f(0.3, A, w, ph)), rtol=RT)
+
+    @pytest.mark.parametrize("t", [0.0, 1.7, 250.0, 1999.9])
+    def test_quadrature_form_is_the_sum_of_cosines(self, t):
+        rng = np.random.default_rng(3)
+        A, w, ph = rng.uniform(0, 20, (3, 16)), rng.uniform(0.3, 3.0, 16), rng.uniform(0, 2 * np.pi, (3, 16))
+        a_cos, a_sin = wave_quadratures(A, ph)
+        got = _np(wave_force_function(16)(t, a_cos, w, a_sin))
+        # angle addition vs cos(ωt + φ): the rounding of ωt + φ (≤ 2000·3 rad: ~1e-12 rad)
+        # and of the products, times Σ|a| ≈ 500 N
+        assert_allclose(got, wave_force(t, A, w, ph), rtol=0, atol=1e-9)
 
     def test_pierson_moskowitz_variance(self):
         # midpoint rule: error O(dw^2) — measured 3.5e-7 at K = 64, 8.4e-8 at K = 128

@@ -55,7 +55,7 @@ def kernel_functions(scenario: Scenario, alpha_dot: str = "formula") -> dict[str
     (9)(10)(13)(16), ``plant_<id>`` (1) and ``F_<id>`` (14) with the damping coefficients,
     M and M⁻¹ as inputs (Δ_i compiled in: it is the plant's structure); with ``[current]``
     also ``plant_current_<id>`` and ``current(t, c[, gm]) -> (v_c, v_c_dot)``, with
-    ``[waves]`` ``wave_force(t, amplitude, omega, phase) -> (tau_w)``, with ``[wave_filter]``
+    ``[waves]`` ``wave_force(t, a_cos, omega, a_sin) -> (tau_w)``, with ``[wave_filter]``
     the kernels of its variant (:mod:`formlearn_sym.sea.wave_filter`). These are what
     :mod:`formlearn_sym.solver.compile` turns into C; everything between them (sums over
     neighbours, ŴᵀS, the adaptation law 17) stays as MX matrix operations.

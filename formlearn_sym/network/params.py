@@ -99,9 +99,9 @@ def number_values(sc: Scenario) -> dict[str, np.ndarray]:
             np.array([2 * np.pi / T for T in c.sin_period_s], float),
             np.asarray(sig.sin_phase, float).ravel()])
     if sc.waves.enabled:
-        w = wave_train(sc.waves)
-        vals["waves"] = np.concatenate([_col(w.amplitude), np.asarray(w.omega, float),
-                                        _col(w.phase)])
+        q = wave_train(sc.waves).params()  # the quadrature coefficients: one cos, sin per ω_j
+        vals["waves"] = np.concatenate([_col(q["a_cos"]), np.asarray(q["omega"], float),
+                                        _col(q["a_sin"])])
     if sc.wave_filtered:
         from ..sea.wave_filter import filter_numbers
 

@@ -61,6 +61,8 @@ from .waves import (
     pierson_moskowitz_variance,
     wave_force,
     wave_force_function,
+    wave_force_quadrature,
+    wave_quadratures,
     wave_train,
 )
 from .windup import WindupResult, windup_run
@@ -81,5 +83,5 @@ __all__ = [
     "EdgeMeasurement", "EdgeRow", "measure_edges", "measure_edges_agent", "leader_orbit",
     "WindupResult", "windup_run",
     "WaveTrain", "jonswap", "pierson_moskowitz", "pierson_moskowitz_variance", "wave_force",
-    "wave_force_function", "wave_train",
+    "wave_force_function", "wave_force_quadrature", "wave_quadratures", "wave_train",
 ]

@@ -43,6 +43,8 @@ from .settings import Waves
 
 __all__ = [
     "wave_force",
+    "wave_quadratures",
+    "wave_force_quadrature",
     "wave_force_function",
     "pierson_moskowitz",
     "jonswap",
@@ -65,17 +67,42 @@ def wave_force(t, amplitude, omega, phase):
         Angular frequencies ω_j (rad/s).
     phase : (3, K)
         Phases φ_kj (rad).
+
+    Notes
+    -----
+    NumPy inputs evaluate the definition; CasADi inputs the quadrature form of
+    :func:`wave_force_quadrature` (with numeric amplitudes and phases its coefficients
+    are numbers, e.g. :meth:`WaveTrain.function`).
     """
     if isinstance(amplitude, np.ndarray):
         om = np.asarray(omega, float).reshape(1, -1)
         return np.sum(amplitude * np.cos(om * t + phase), axis=1)
-    om = ca.reshape(omega, 1, omega.numel())
-    arg = ca.repmat(om * t, 3, 1) + phase
-    return ca.sum2(amplitude * ca.cos(arg))
+    return wave_force_quadrature(t, amplitude * ca.cos(phase), omega, amplitude * ca.sin(phase))
+
+
+def wave_quadratures(amplitude: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(a_kj cos φ_kj, a_kj sin φ_kj): the coefficients of :func:`wave_force_quadrature`."""
+    a, ph = np.asarray(amplitude, float), np.asarray(phase, float)
+    return a * np.cos(ph), a * np.sin(ph)
+
+
+def wave_force_quadrature(t, a_cos, omega, a_sin):
+    """τ_w,k(t) = Σ_j (a_cos,kj cos ω_j t − a_sin,kj sin ω_j t) (CasADi): the wave sum of
+    :func:`wave_force` by the angle-addition formula, with a_cos = a cos φ, a_sin = a sin φ
+    (:func:`wave_quadratures`).
+
+    One cosine and one sine per component serve the three axes (the direct form takes a
+    cosine per axis and component): the network evaluates it at every stage of the
+    integrator. The two forms agree to the rounding of the products (a few ulp of |a|).
+    """
+    wt = ca.reshape(omega, 1, omega.numel()) * t
+    c, s = ca.repmat(ca.cos(wt), 3, 1), ca.repmat(ca.sin(wt), 3, 1)
+    return ca.sum2(a_cos * c - a_sin * s)
 
 
 def wave_force_function(n_components: int, name: str = "wave_force") -> ca.Function:
-    """``wave_force(t, amplitude[3×K], omega[K], phase[3×K]) -> (tau_w[3])``.
+    """``wave_force(t, a_cos[3×K], omega[K], a_sin[3×K]) -> (tau_w[3])``: the quadrature
+    form :func:`wave_force_quadrature`, its coefficients from :func:`wave_quadratures`.
 
     Parameters as inputs keep one integrator reusable across chunks and sea states.
 
@@ -88,9 +115,9 @@ def wave_force_function(n_components: int, name: str = "wave_force") -> ca.Funct
     """
     K = int(n_components)
     t = ca.SX.sym("t")
-    A, w, ph = ca.SX.sym("amplitude", 3, K), ca.SX.sym("omega", K), ca.SX.sym("phase", 3, K)
-    return ca.Function(name, [t, A, w, ph], [wave_force(t, A, w, ph)],
-                       ["t", "amplitude", "omega", "phase"], ["tau_w"])
+    ac, w, as_ = ca.SX.sym("a_cos", 3, K), ca.SX.sym("omega", K), ca.SX.sym("a_sin", 3, K)
+    return ca.Function(name, [t, ac, w, as_], [wave_force_quadrature(t, ac, w, as_)],
+                       ["t", "a_cos", "omega", "a_sin"], ["tau_w"])
 
 
 @dataclass(frozen=True)
@@ -130,12 +157,15 @@ class WaveTrain:
 
     def params(self) -> dict[str, np.ndarray]:
         """Keyword inputs for the Function of :func:`wave_force_function`."""
-        return {"amplitude": self.amplitude, "omega": self.omega, "phase": self.phase}
+        a_cos, a_sin = wave_quadratures(self.amplitude, self.phase)
+        return {"a_cos": a_cos, "omega": self.omega, "a_sin": a_sin}
 
     def function(self, name: str = "wave_force") -> ca.Function:
-        """``wave_force(t) -> (tau_w[3])`` with this realisation baked in (SIL, plots)."""
+        """``wave_force(t) -> (tau_w[3])`` with this realisation baked in (SIL, plots): the
+        network's quadrature form with the same coefficients."""
         t = ca.SX.sym("t")
-        expr = wave_force(t, ca.DM(self.amplitude), ca.DM(self.omega), ca.DM(self.phase))
+        q = self.params()
+        expr = wave_force_quadrature(t, ca.DM(q["a_cos"]), ca.DM(self.omega), ca.DM(q["a_sin"]))
         return ca.Function(name, [t], [expr], ["t"], ["tau_w"])
 
 

@@ -9,13 +9,21 @@ regenerate, check it out beside it and run this script with it on the path::
 
     git worktree add /tmp/fl-8a48a3a 8a48a3a
     PYTHONPATH=/tmp/fl-8a48a3a python tests/data/make_single_options.py
+
+One entry is this tree's: ``waves``. The wave sum moved to its quadrature form (one cosine
+and one sine per component instead of a cosine per axis and component: the same sum to a
+few ulp), and the stored run of the old form agrees with this tree's within BDF's own
+error (1.2e-3 m over the 3 s; both within 1.9e-3 m of an rtol = 1e-10 run), not to the
+bit. ``python tests/data/make_single_options.py --waves`` rewrites that entry alone with
+this tree's engine and leaves the others as 8a48a3a computed them.
 """
+
+import sys
 
 import numpy as np
 
 from formlearn_sym.network import build_network
 from formlearn_sym.scenario import load_preset
-from formlearn_sym.simulate import simulate  # the module of the code at 8a48a3a
 
 CONVERGED = {"leader.estimates0": "converged"}
 OPTIONS = {
@@ -33,11 +41,27 @@ OPTIONS = {
     "leader": {**CONVERGED, "comms.periods": 1.0, "comms.leader_period": 0.5},
 }
 
-if __name__ == "__main__":
+
+def _run(simulate, name, W):
+    sc = load_preset("scaled").with_updates({**OPTIONS[name], "solver.method": "bdf",
+                                             "solver.compile": False})
+    r = simulate(build_network(sc, "experience"), 3.0, weights=W)
+    return {f"{name}/eta": r.eta, f"{name}/chi_hat": r.chi_hat, f"{name}/final": r.final_state}
+
+
+if __name__ == "__main__" and "--waves" in sys.argv:
+    from formlearn_sym.solver.engine import simulate
+
+    W = 0.05 * np.random.default_rng(42).normal(size=(5, 512, 3))
+    with np.load("tests/data/single_options.npz") as f:
+        out = dict(f)
+    out.update(_run(simulate, "waves", W))
+    np.savez_compressed("tests/data/single_options.npz", **out)
+elif __name__ == "__main__":
+    from formlearn_sym.simulate import simulate  # the module of the code at 8a48a3a
+
     W = 0.05 * np.random.default_rng(42).normal(size=(5, 512, 3))
     out = {}
-    for name, upd in OPTIONS.items():
-        sc = load_preset("scaled").with_updates({**upd, "solver.method": "bdf", "solver.compile": False})
-        r = simulate(build_network(sc, "experience"), 3.0, weights=W)
-        out.update({f"{name}/eta": r.eta, f"{name}/chi_hat": r.chi_hat, f"{name}/final": r.final_state})
+    for name in OPTIONS:
+        out.update(_run(simulate, name, W))
     np.savez_compressed("tests/data/single_options.npz", **out)
