@@ -46,6 +46,7 @@ c0, w0 = time.process_time(), time.perf_counter()
 r = simulate(net, {horizon})
 print(json.dumps({{"cpu_s": time.process_time() - c0, "wall_s": time.perf_counter() - w0,
                   "status": r.status, "method": r.stats["method"], "steps": r.stats["nsteps"],
+                  "rejected": r.stats["netfails"], "stages": r.stats["nfevals"],
                   "segments": r.stats["n_segments"]}}))
 """
 
@@ -71,7 +72,10 @@ def all_options_vs_still_water(horizon: float = 1000.0, repeats: int = 5) -> dic
             "ratio_min": best["at_sea_acoustic"] / best["ideal"],
             "spread_s": {k: [min(r["cpu_s"] for r in v), max(r["cpu_s"] for r in v)]
                          for k, v in runs.items()},
-            "methods": {k: v[0]["method"] for k, v in runs.items()}}
+            "methods": {k: v[0]["method"] for k, v in runs.items()},
+            # what the machine does not move: the integrator's work (stage evaluations)
+            "stages": {k: v[0]["stages"] for k, v in runs.items()},
+            "stage_ratio": runs["at_sea_acoustic"][0]["stages"] / runs["ideal"][0]["stages"]}
 
 
 def _libraries(cache: Path) -> set[str]:
@@ -124,7 +128,8 @@ def run_all(repeats: int = 3, horizon: float = 1000.0, log=print) -> dict:
         f"{a['ratio']:.2f}x ({a['methods']['at_sea_acoustic']}; medians of {n}); fastest "
         f"{a['cpu_s_min']['ideal']:.2f} / {a['cpu_s_min']['at_sea_acoustic']:.2f} s: "
         f"{a['ratio_min']:.2f}x; ranges {sp['ideal'][0]:.2f}-{sp['ideal'][1]:.2f} / "
-        f"{sp['at_sea_acoustic'][0]:.2f}-{sp['at_sea_acoustic'][1]:.2f} s")
+        f"{sp['at_sea_acoustic'][0]:.2f}-{sp['at_sea_acoustic'][1]:.2f} s; stage evaluations "
+        f"{a['stages']['ideal']:,} / {a['stages']['at_sea_acoustic']:,} ({a['stage_ratio']:.2f}x)")
     out["numbers"] = n = numbers_build_nothing()
     log(f"(h) a scenario that differs only in numbers: {len(n['new_libraries'])} new libraries "
         f"(the first built {n['libraries_first']})")
