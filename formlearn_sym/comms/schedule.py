@@ -101,6 +101,20 @@ class EventChunk:
     def __len__(self) -> int:
         return len(self.send)
 
+    def deliveries(self, tick: float = 0.0, until: float | None = None) -> tuple[np.ndarray, ...]:
+        """The delivered packets in the order a receiver applies them: (delivery time, send
+        time, sender, receiver), sorted by those keys in that order; delivery times rounded
+        up to ``tick`` (s) when it is > 0, and only those up to ``until`` (s) when given.
+        The engine's link events and the SIL's links both take them from here."""
+        dl = self.outcome == DELIVERED
+        d_time = self.deliver[dl]
+        if tick > 0:
+            d_time = np.ceil(d_time / tick - 1e-9) * tick
+        keep = slice(None) if until is None else d_time <= until + 1e-9
+        cols = [d_time[keep], self.send[dl][keep], self.sender[dl][keep], self.receiver[dl][keep]]
+        order = np.lexsort((cols[3], cols[2], cols[1], cols[0]))
+        return tuple(c[order] for c in cols)
+
     @property
     def key(self) -> np.ndarray:
         """Sort key: the delivery time, or the send time of an undelivered packet."""

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..comms.quantize import quantize
 from .buffered import BufferedCall
-from ..comms.schedule import DELIVERED, LOST, OUTAGE, EventSchedule, ReceiverBuffers
+from ..comms.schedule import LOST, OUTAGE, EventSchedule, ReceiverBuffers
 from ..network.assembly import Network, boot_messages
 from ..upper.observer import leader_message_np
 
@@ -100,14 +100,7 @@ class LinkEvents:
         ev = EventSchedule(setup.link_model, setup.topology, duration, setup.outages).all()
         self.stats.lost = int(np.sum(ev.outcome == LOST))
         self.stats.outage = int(np.sum(ev.outcome == OUTAGE))
-        dl = ev.outcome == DELIVERED
-        d_time = ev.deliver[dl]
-        if setup.tick > 0:
-            d_time = np.ceil(d_time / setup.tick - 1e-9) * setup.tick
-        keep = d_time <= duration + TOL
-        cols = [d_time[keep], ev.send[dl][keep], ev.sender[dl][keep], ev.receiver[dl][keep]]
-        order = np.lexsort((cols[3], cols[2], cols[1], cols[0]))
-        self.d_time, self.d_send, self.d_sender, self.d_recv = (c[order] for c in cols)
+        self.d_time, self.d_send, self.d_sender, self.d_recv = ev.deliveries(setup.tick, duration)
         self._kd = 0
         self.send_times = {j: setup.link_model.broadcast_times(j, N, 0.0, duration)
                            for j in setup.link_model.senders(N)}

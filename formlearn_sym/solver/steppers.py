@@ -98,8 +98,10 @@ class GridStepper:
             for key, v in st.items():
                 if isinstance(v, (int, float)) and not isinstance(v, bool):
                     totals[key] = totals.get(key, 0) + v
-            want = np.abs(grid[:, None] - (a + rel)[None, :]).min(axis=0) <= 1e-9
-            cols.append(self._X[:, want])
+            # the inside points are grid points; the segment's end is one if a grid point is there
+            ends_on_grid = np.abs(grid - (a + rel[-1])).min() <= 1e-9
+            # a copy: an integrator may hand out the same output buffer at its next call
+            cols.append(np.array(self._X if ends_on_grid else self._X[:, :-1]))
             x, a = np.asarray(self._X[:, -1]), float(b)
         self._stats = totals
         return np.asfortranarray(np.concatenate(cols, axis=1))

@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from ...comms.quantize import decode, encode, message_bytes, quantize
-from ...comms.schedule import DELIVERED, LOST, OUTAGE, EventSchedule, ReceiverBuffers, SteppedHold
+from ...comms.schedule import LOST, OUTAGE, EventSchedule, ReceiverBuffers, SteppedHold
 from ...comms.setup import comms_setup
 from ...linalg import expm
 from ...scenario import Scenario
@@ -131,13 +131,7 @@ class LinkBus(IdealBus):
         """The deliveries in the order the engine applies them (ticks rounded up)."""
         self._lost = int(np.sum(ev.outcome == LOST))
         self._outage = int(np.sum(ev.outcome == OUTAGE))
-        dl = ev.outcome == DELIVERED
-        d_time = ev.deliver[dl]
-        if self.setup.tick > 0:
-            d_time = np.ceil(d_time / self.setup.tick - _TOL) * self.setup.tick
-        cols = (d_time, ev.send[dl], ev.sender[dl], ev.receiver[dl])
-        order = np.lexsort((cols[3], cols[2], cols[1], cols[0]))
-        self._d_time, self._d_send, self._d_sender, self._d_recv = (c[order] for c in cols)
+        self._d_time, self._d_send, self._d_sender, self._d_recv = ev.deliveries(self.setup.tick)
         self._kd = 0
         self._deliveries = 0
 
