@@ -269,9 +269,15 @@ def _per_network(network: Network) -> dict[str, RhsBackend]:
     return _BACKENDS[key]
 
 
+def _jacobian(network: Network, kept: dict[str, RhsBackend]) -> NewtonJacobian:
+    """The network's Newton-matrix Jacobian: the one its backends share (built on first use),
+    or a new one."""
+    return next((v.jacobian for v in kept.values()), None) or NewtonJacobian(network)
+
+
 def _vm(network: Network, kept: dict[str, RhsBackend]) -> RhsBackend:
     if "vm" not in kept:
-        nj = kept["compiled"].jacobian if "compiled" in kept else NewtonJacobian(network)
+        nj = _jacobian(network, kept)
         kept["vm"] = RhsBackend("vm", nj.rhs_with_jacobian(network.rhs), nj)
     return kept["vm"]
 
@@ -284,8 +290,7 @@ def _plain(network: Network, kept: dict[str, RhsBackend]) -> RhsBackend:
     ``jacobian`` is there, built on first use.
     """
     if "plain" not in kept:
-        nj = next((v.jacobian for v in kept.values()), None) or NewtonJacobian(network)
-        kept["plain"] = RhsBackend("plain", network.rhs, nj)
+        kept["plain"] = RhsBackend("plain", network.rhs, _jacobian(network, kept))
     return kept["plain"]
 
 
@@ -294,7 +299,7 @@ def _fused(network: Network, kept: dict[str, RhsBackend]) -> RhsBackend | None:
     network's graph is not one it reproduces or its library cannot be built."""
     from .fused import FusedUnsupported, build_fused_rhs
 
-    nj = next((v.jacobian for v in kept.values()), None) or NewtonJacobian(network)
+    nj = _jacobian(network, kept)
     try:
         f, info = build_fused_rhs(network, jacobian=nj)
     except (FusedUnsupported, CompileError) as exc:
@@ -328,8 +333,7 @@ def rhs_backend(network: Network, settings, rhs: ca.Function | None = None) -> R
     if rhs is not None:
         b = kept.get("given")
         if b is None or b.rhs is not rhs:
-            nj = next((v.jacobian for v in kept.values()), None) or NewtonJacobian(network)
-            b = kept["given"] = RhsBackend("given", rhs, nj)
+            b = kept["given"] = RhsBackend("given", rhs, _jacobian(network, kept))
         return b
     if getattr(settings, "method", None) == "lowrank":
         return _plain(network, kept)
@@ -349,7 +353,7 @@ def rhs_backend(network: Network, settings, rhs: ca.Function | None = None) -> R
 def _compiled(network: Network, kept: dict[str, RhsBackend]) -> RhsBackend:
     """The ``compiled`` backend (the VM one, warned, if the library cannot be built)."""
     if "compiled" not in kept:
-        nj = kept["vm"].jacobian if "vm" in kept else NewtonJacobian(network)
+        nj = _jacobian(network, kept)
         try:
             f, info = compile_network_rhs(network, jacobian=nj)
         except CompileError as exc:
