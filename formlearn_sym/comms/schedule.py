@@ -108,7 +108,7 @@ class EventChunk:
         The engine's link events and the SIL's links both take them from here."""
         dl = self.outcome == DELIVERED
         d_time = self.deliver[dl]
-        if tick > 0:
+        if tick > 0:  # 1e-9: instants closer than a nanosecond are one (the engine's rule)
             d_time = np.ceil(d_time / tick - 1e-9) * tick
         keep = slice(None) if until is None else d_time <= until + 1e-9
         cols = [d_time[keep], self.send[dl][keep], self.sender[dl][keep], self.receiver[dl][keep]]

@@ -93,7 +93,8 @@ def wave_force_quadrature(t, a_cos, omega, a_sin):
 
     One cosine and one sine per component serve the three axes (the direct form takes a
     cosine per axis and component): the network evaluates it at every stage of the
-    integrator. The two forms agree to the rounding of the products (a few ulp of |a|).
+    integrator. The two forms differ by the rounding of ω_j t + φ_kj in the direct one (a
+    few ulp of ω_j t) and of the products: 4e-14 of Σ|a| at t = 2000 s (measured).
     """
     wt = ca.reshape(omega, 1, omega.numel()) * t
     c, s = ca.repmat(ca.cos(wt), 3, 1), ca.repmat(ca.sin(wt), 3, 1)
