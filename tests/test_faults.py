@@ -484,6 +484,24 @@ def test_run_over_the_memory_limit_is_refused_before_anything_is_written(tmp_pat
     assert clock.elapsed() < 60 and not out.exists()  # CPU: refused before simulating
 
 
+def test_max_memory_gb_holds_for_its_own_run_only(tmp_path, monkeypatch, capsys):
+    """--max-memory-gb is an argument of the run, not a change of the process' environment:
+    a second run in the same process (a notebook, a test) has the default limit again."""
+    from formlearn_sym.cli.main import main
+    from formlearn_sym.errors import ScenarioError
+    from formlearn_sym.run.pipeline import run_pipeline
+
+    monkeypatch.delenv("FORMLEARN_MAX_MEMORY_GB", raising=False)
+    small = ["run", "--no-figures", "--no-progress", "--duration", "200"]
+    assert main([*small, "--out", str(tmp_path / "a"), "--max-memory-gb", "0.001"]) == ExitCode.BAD_INPUT
+    assert "GB" in capsys.readouterr().err and not (tmp_path / "a").exists()
+    assert "FORMLEARN_MAX_MEMORY_GB" not in os.environ
+    with pytest.raises(ScenarioError, match="GB"):
+        run_pipeline(load_preset("scaled"), tmp_path / "b", duration=200, max_memory_gb=0.001,
+                     progress=False, log=lambda *a: None)
+    assert not (tmp_path / "b").exists()
+
+
 def test_file_error_after_results_keeps_them(tmp_path, monkeypatch):
     """A file error late in a run (here: writing the figures) keeps what was computed."""
     import formlearn_sym.results.plots as plots

@@ -89,8 +89,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if problem:
         _say("error", problem)
         return EXIT_INPUT
-    if args.max_memory_gb is not None:
-        os.environ["FORMLEARN_MAX_MEMORY_GB"] = repr(args.max_memory_gb)
     if args.method is not None:
         sc = dataclasses.replace(sc, solver=dataclasses.replace(sc.solver, method=args.method))
     out = args.out or Path("runs") / sc.name
@@ -99,7 +97,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         with compile_notices("formlearn run", live=live):  # a first run compiles: say what
             res = run_pipeline(sc, out, duration=args.duration,
                                experience_duration=args.experience_duration, progress=live,
-                               figures=not args.no_figures)
+                               figures=not args.no_figures, max_memory_gb=args.max_memory_gb)
     except DivergenceError as exc:
         _say("DIVERGED", str(exc))
         _say("note", f"partial results written to {out}/ (summary.json has the diagnosis, "

@@ -97,7 +97,8 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
                  experience_duration: float | None = None, progress: bool = True,
                  figures: bool = True, baseline: bool = True, log=print,
                  steps: Sequence[str] | None = None,
-                 networks: Mapping[str, Network] | None = None) -> RunOutput:
+                 networks: Mapping[str, Network] | None = None,
+                 max_memory_gb: float | None = None) -> RunOutput:
     """Learn, store and reuse; write all outputs into ``out_dir``.
 
     Parameters
@@ -124,6 +125,9 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     networks : mapping, optional
         Prebuilt networks by mode (``"learning"``, ``"experience"``) to run the phases on
         instead of building them; the experience network serves (27) and its baseline.
+    max_memory_gb : float, optional
+        The memory limit of every phase (default ``$FORMLEARN_MAX_MEMORY_GB``, else 8 GB;
+        :mod:`formlearn_sym.solver.resources`).
 
     Returns
     -------
@@ -151,7 +155,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
     is refused.
     """
     steps = _select_steps(steps, baseline)
-    _check_memory(scenario, duration, experience_duration, steps)
+    _check_memory(scenario, duration, experience_duration, steps, max_memory_gb)
     _warn_headings(scenario)
     out = prepare_output_dir(out_dir)
     _refuse_sweep_folder(out)
@@ -161,7 +165,7 @@ def run_pipeline(scenario: Scenario, out_dir: str | Path, duration: float | None
         stage = new_staging_dir(out)
         result = _in_stage(out, stage, lambda st: _staged(
             scenario, st, duration, experience_duration, progress, figures, steps,
-            networks or {}, log))
+            networks or {}, log, max_memory_gb))
     result.out_dir = out
     result.files = run_files(out)
     return result
@@ -247,19 +251,20 @@ def _mark_failed(stage: Path, why: str, prefix: str = "could not write the outpu
         pass
 
 
-def _check_memory(sc: Scenario, duration, experience_duration, steps) -> None:
+def _check_memory(sc: Scenario, duration, experience_duration, steps, max_memory_gb) -> None:
     """Refuse (ScenarioError) before anything is written when a phase would exceed the memory
     limit (:mod:`formlearn_sym.solver.resources`) or the event limit (:mod:`formlearn_sym.solver.event_estimate`)."""
     from ..solver.engine import check_phase_limits
     from ..solver.resources import memory_limit_gb
 
-    memory_limit_gb()  # a malformed $FORMLEARN_MAX_MEMORY_GB is refused whatever the run
+    if max_memory_gb is None:
+        memory_limit_gb()  # a malformed $FORMLEARN_MAX_MEMORY_GB is refused whatever the run
     phases = [("learning", float(duration if duration is not None else sc.phases.learning_s))]
     if "reuse" in steps:
         phases.append(("experience", float(experience_duration if experience_duration is not None
                                            else sc.phases.experience_s)))
     for mode, t in phases:
-        check_phase_limits(sc, t, mode)
+        check_phase_limits(sc, t, mode, max_memory_gb=max_memory_gb)
 
 
 #: Largest ``summary.json`` whose status is read when deciding what to keep (a summary is
@@ -318,6 +323,7 @@ class _Ctx:
     summary: dict
     files: list = field(default_factory=list)
     phases: dict = field(default_factory=dict)
+    max_memory_gb: float | None = None
 
     @property
     def periods(self) -> float:
@@ -349,12 +355,12 @@ def _first_summary(sc: Scenario, t_learn: float, t_exp: float, steps) -> dict[st
 
 
 def _staged(scenario: Scenario, out: Path, duration, experience_duration, progress, figures,
-            steps, nets, log) -> RunOutput:
+            steps, nets, log, max_memory_gb=None) -> RunOutput:
     sc = scenario
     t_learn = float(duration if duration is not None else sc.phases.learning_s)
     t_exp = float(experience_duration if experience_duration is not None else sc.phases.experience_s)
     ctx = _Ctx(sc, out, t_learn, t_exp, progress, figures, tuple(steps), dict(nets), log,
-               _first_summary(sc, t_learn, t_exp, steps))
+               _first_summary(sc, t_learn, t_exp, steps), max_memory_gb=max_memory_gb)
     atomic_write_text(out / "scenario.json", json.dumps(scenario_to_dict(sc), indent=2))
     atomic_write_json(out / "summary.json", ctx.summary)
     try:
@@ -430,7 +436,8 @@ def _learning(ctx: _Ctx) -> tuple[SimulationResult, Knowledge]:
     t0 = time.perf_counter()
     if "learning" not in ctx.nets:  # built here so that the experience network shares its kernels
         ctx.nets["learning"] = build_network(sc, "learning")
-    run = learn(sc, ctx.t_learn, progress=ctx.progress, network=ctx.nets["learning"])
+    run = learn(sc, ctx.t_learn, progress=ctx.progress, network=ctx.nets["learning"],
+                max_memory_gb=ctx.max_memory_gb)
     lres = run.result
     _phase(ctx, "learning", lres, t0)
     if not lres.ok:
@@ -462,7 +469,8 @@ def _experience(ctx: _Ctx, know: Knowledge) -> tuple[SimulationResult, Simulatio
     if "experience" not in ctx.nets:  # one network for (27) and the W_bar = 0 baseline: its
         # integrators and output maps are built once; the SX kernels are the learning one's
         ctx.nets["experience"] = build_network(sc, "experience", kernels=ctx.nets["learning"].kernels)
-    eres = reuse(sc, know, ctx.t_exp, progress=ctx.progress, network=ctx.nets["experience"])
+    eres = reuse(sc, know, ctx.t_exp, progress=ctx.progress, network=ctx.nets["experience"],
+                 max_memory_gb=ctx.max_memory_gb)
     _phase(ctx, "experience", eres, t0)
     zres = None
     if "baseline" in ctx.steps and eres.ok:
@@ -470,7 +478,7 @@ def _experience(ctx: _Ctx, know: Knowledge) -> tuple[SimulationResult, Simulatio
         t0 = time.perf_counter()
         zres = reuse(sc, np.zeros_like(know.W_bar), ctx.t_exp,
                      progress=f"{sc.name}:baseline W_bar=0" if ctx.progress else False,
-                     network=ctx.nets["experience"])
+                     network=ctx.nets["experience"], max_memory_gb=ctx.max_memory_gb)
         _phase(ctx, "experience_zero", zres, t0)
     return eres, zres
 
