@@ -82,6 +82,7 @@ def test_resonator_with_leakage_settles_on_the_forced_response():
     f = wf.harmonic_rate_function(1)
     x = _integrate(lambda q, tt: f(ca.sin(w * tt) * ca.DM.ones(3), q, w, lam), np.zeros(6), t).ravel()
     c = (np.exp(1j * w * t) / lam - np.exp(-1j * w * t) / (lam - 2j * w)) / 2j
+    # CVODES at rtol 1e-12 over 70 s of |c| ≈ 1/λ = 2: a global error of ~1e-10
     assert_allclose(x[0:3], c.real, rtol=0, atol=1e-9)
     assert_allclose(x[3:6], c.imag, rtol=0, atol=1e-9)
 
@@ -91,6 +92,7 @@ def test_resonator_output_is_g_K2_times_the_sum_of_q():
     q = rng.normal(size=12)
     K2 = np.array([[50.0, 1.0, 0.0], [1.0, 40.0, 2.0], [0.0, 2.0, 30.0]])
     out = np.asarray(wf.harmonic_output_function(2)(q, K2, 0.3)).ravel()
+    # the same products and sums in CasADi's order: a few ulp
     assert_allclose(out, 0.3 * K2 @ (q[0:3] + q[6:9]), rtol=1e-15)
 
 
@@ -113,6 +115,8 @@ def test_resonator_in_a_loop_cancels_the_sinusoid(omega, phase):
     X = _integrate(rhs, np.zeros(7), T, n=400)
     tt = np.linspace(0.9 * T, T, 400)
     assert np.max(np.abs(X[0])) < 1e-8 * a / k
+    # the transients are e^-40 ≈ 4e-18 of a; what is left is CVODES' global error at rtol
+    # 1e-12 over ~40/rate s of the stiff loop, amplified by g k: measured below 1e-8 a
     assert_allclose(g * k * X[1], a * np.cos(omega * tt + phase), rtol=0, atol=1e-7 * a)
 
 
@@ -131,6 +135,7 @@ def test_resonator_step_is_exact_for_a_held_error(lam):
         for j, w in enumerate(om):
             qj, pj = q[6 * j: 6 * j + 3], q[6 * j + 3: 6 * j + 6]
             c, s = math.cos(w * h), math.sin(w * h)
+            # the same closed form in another order of operations: a few ulp of O(1) values
             assert_allclose(got[6 * j: 6 * j + 3], c * qj - s * pj + s / w * z2, rtol=1e-14, atol=1e-15)
             assert_allclose(got[6 * j + 3: 6 * j + 6], s * qj + c * pj + (1 - c) / w * z2, rtol=1e-14,
                             atol=1e-15)
@@ -183,6 +188,7 @@ def test_reference_frame_by_hand():
                                         wf.reference_frame_function()(r, rd, rdd, d))
     psi = r[2] + d[2]
     J = lambda p: np.array([[np.cos(p), -np.sin(p), 0], [np.sin(p), np.cos(p), 0], [0, 0, 1.0]])  # noqa: E731
+    # the same sums and the rotation's products: ulp-level
     assert_allclose(eta_d, r + d, rtol=1e-15)
     assert_allclose(eta_d_dot, rd, rtol=1e-15)
     assert_allclose(nu_d, J(psi).T @ rd, rtol=1e-14)
@@ -271,6 +277,9 @@ def test_each_variant_changes_the_lower_block_by_its_formula(nets):
     f0 = _given_ws(plain.scenario, plain)
     ref = {k: np.asarray(v) for k, v in f0(lower=L[0:6], refs=R, WS_in=WS, pn=pn0).items()}
     x, (zeta, depth, g, lam) = L[6:], (0.3, 0.05, 0.7, 0.02)
+    # each comparison is one formula evaluated by hand and by the graph in another order of
+    # its O(1–100) terms: rounding of a few ulp of the largest (1e-13..1e-10 as they grow
+    # with K2 and M^-1); a wrong term or sign is off by O(1)
     if variant == "harmonic":  # τ − g K2 Σq; q̇ = −λq − ωp + z2, ṗ = ωq − λp
         K2 = np.asarray(sc.gains.K2)
         for k, a in enumerate(sc.agents):
@@ -306,6 +315,7 @@ def test_each_variant_changes_the_lower_block_by_its_formula(nets):
             etas[:, k], nus[:, k] = eta_d + y[0:3], nu_d + y[3:6]
         # the plain controller at the filtered measurement, the same ŴᵀS
         alt = {k: np.asarray(v) for k, v in f0(lower=np.vstack([etas, nus]), refs=R, WS_in=WS, pn=pn0).items()}
+        # τ is K2-scaled (|τ| up to 250 N here): atol 1e-9 is 4e-12 of it
         assert_allclose(out["tau"], alt["tau"], rtol=1e-12, atol=1e-9)
         assert_allclose(out["z2_train"], alt["z2"], rtol=1e-12, atol=1e-12)
 
@@ -327,6 +337,8 @@ def test_training_variant_trains_the_weights_on_the_notched_error(scaled):
     W1 = x[lay.weights(1)].reshape(sc.lattice.size, 3, order="F")
     g = sc.gains
     expected = -g.Gamma * (np.outer(S1, v) + g.sigma * W1)
+    # law (17) by hand with the network's own S: the same products (measured equal to the
+    # bit); rtol 1e-10 of |Ŵ̇| ≈ 1e-5 would still catch a wrong term or sign
     assert_allclose(xd[lay.weights(1)], expected.ravel(order="F"), rtol=1e-10, atol=1e-12)
 
 
@@ -418,6 +430,8 @@ def test_check_eigenvalues_at_rest_are_the_hand_built_linear_loop(scaled):
             A[3:6, q:q + 3] = -g * Mi @ K2
             A[q:q + 3, 3:6], A[q:q + 3, pj:pj + 3], A[pj:pj + 3, q:q + 3] = np.eye(3), -w * np.eye(3), w * np.eye(3)
         got = np.sort_complex(np.linalg.eigvals(J[:, 24 * k: 24 * (k + 1)]))
+        # eigenvalues of two equal 24×24 matrices (|λ| ≲ 20 1/s) by LAPACK: measured 4e-14
+        # apart; sort_complex pairs them, a wrong entry moves one by O(0.1)
         assert_allclose(got, np.sort_complex(np.linalg.eigvals(A)), rtol=0, atol=1e-9)
 
 
