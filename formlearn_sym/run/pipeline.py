@@ -251,7 +251,8 @@ def _mark_failed(stage: Path, why: str, prefix: str = "could not write the outpu
         pass
 
 
-def _check_memory(sc: Scenario, duration, experience_duration, steps, max_memory_gb) -> None:
+def _check_memory(sc: Scenario, duration, experience_duration, steps,
+                  max_memory_gb: float | None = None) -> None:
     """Refuse (ScenarioError) before anything is written when a phase would exceed the memory
     limit (:mod:`formlearn_sym.solver.resources`) or the event limit (:mod:`formlearn_sym.solver.event_estimate`)."""
     from ..solver.engine import check_phase_limits
