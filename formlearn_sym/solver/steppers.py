@@ -78,19 +78,18 @@ class GridStepper:
 
     def integrate(self, x0: np.ndarray, P: np.ndarray, ends: np.ndarray, grid: np.ndarray,
                   continued: bool = False, out: np.ndarray | None = None) -> np.ndarray:
-        """One integrator call per segment (CVODES restarts at each one)."""
-        X = self._segments(x0, P, np.asarray(ends, float), np.asarray(grid, float))
-        if out is None:
-            return X
-        out[...] = X
-        return out
-
-    def _segments(self, x0, P, ends, grid) -> np.ndarray:
+        """One integrator call per segment (CVODES restarts at each one), each segment's
+        output columns written into ``out`` (or a new array) as it ends."""
+        ends, grid = np.asarray(ends, float), np.asarray(grid, float)
         self._stats = None  # a failed call reports its integrator's own statistics
         if ends.size == 1:
             self._stats = self._one(x0, P[:, 0], grid)
-            return self._X
-        cols, x, a, totals = [], x0, 0.0, {}
+            if out is None:
+                return self._X
+            out[...] = self._X
+            return out
+        X = np.empty((np.size(x0), grid.size), order="F") if out is None else out
+        j, x, a, totals = 0, x0, 0.0, {}
         for k, b in enumerate(ends):
             inside = grid[(grid > a + 1e-9) & (grid < b - 1e-9)]
             rel = np.concatenate([inside, [b]]) - a
@@ -99,12 +98,13 @@ class GridStepper:
                 if isinstance(v, (int, float)) and not isinstance(v, bool):
                     totals[key] = totals.get(key, 0) + v
             # the inside points are grid points; the segment's end is one if a grid point is there
-            ends_on_grid = np.abs(grid - (a + rel[-1])).min() <= 1e-9
+            m = rel.size if np.abs(grid - (a + rel[-1])).min() <= 1e-9 else rel.size - 1
+            Xs = np.asarray(self._X, float)
+            X[:, j: j + m] = Xs[:, :m]
             # a copy: an integrator may hand out the same output buffer at its next call
-            cols.append(np.array(self._X if ends_on_grid else self._X[:, :-1]))
-            x, a = np.asarray(self._X[:, -1]), float(b)
+            x, a, j = Xs[:, -1].copy(), float(b), j + m
         self._stats = totals
-        return np.asfortranarray(np.concatenate(cols, axis=1))
+        return X
 
     def _one(self, x0, p, grid) -> dict:
         self._last = self.integrator(grid)
