@@ -206,8 +206,7 @@ class LowRankIntegrator:
         else:
             x, P = self._inputs(x0, P)
             e = g[-1:].copy()
-        X = np.empty((self.n, g.size), order="F") if out is None else _checked_out(out, self.n, g.size)
-        return self._call(x, P, e, g, first_step, X)
+        return self._call(x, P, e, g, first_step, _out_block(out, self.n, g.size))
 
     def run_segments(self, x0: np.ndarray, P: np.ndarray, ends: np.ndarray, grid: np.ndarray,
                      first_step: float = 0.0, out: np.ndarray | None = None) -> np.ndarray:
@@ -230,7 +229,7 @@ class LowRankIntegrator:
                 and (grid[1:] > grid[:-1]).all() and (ends[1:] > ends[:-1]).all()):
             return self.run(x0, P if P.shape[1] > 1 else P[:, 0], grid, first_step,
                             ends if P.shape[1] > 1 else None, out)
-        X = np.empty((self.n, grid.size), order="F") if out is None else _checked_out(out, self.n, grid.size)
+        X = _out_block(out, self.n, grid.size)
         if P.shape[1] == 1:  # one segment: it ends where the grid does
             return self._call(x0, P[:, 0], grid[-1:], grid, first_step, X)
         return self._call(x0, P, ends, grid, first_step, X)
@@ -285,7 +284,10 @@ def _checked_grid(grid) -> np.ndarray:
     return g
 
 
-def _checked_out(out: np.ndarray, n: int, m: int) -> np.ndarray:
+def _out_block(out: np.ndarray | None, n: int, m: int) -> np.ndarray:
+    """A new (n, m) column-major block, or ``out`` once it is checked to be one."""
+    if out is None:
+        return np.empty((n, m), order="F")
     if not (isinstance(out, np.ndarray) and out.dtype == np.float64 and out.shape == (n, m)
             and out.flags.f_contiguous and out.flags.writeable):
         raise ValueError(f"out must be a writeable column-major float64 array of shape ({n}, {m})")
