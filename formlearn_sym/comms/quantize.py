@@ -40,6 +40,7 @@ __all__ = [
     "encode",
     "decode",
     "quantize",
+    "Quantizer",
     "error_bound",
     "BitRateRow",
     "BitRateTable",
@@ -142,22 +143,47 @@ def quantize(msg: np.ndarray, settings: QuantSettings = QuantSettings()) -> tupl
     (numpy.ndarray, int)
         Decoded float64 values (the shape of ``msg``) and the number of clipped entries.
     """
-    m = np.asarray(msg, float)
-    m = m.reshape(MESSAGE_SIZE) if m.ndim < 2 else m.reshape(MESSAGE_SIZE, -1)
-    if settings.format == "float64":
-        return m.copy(), 0
-    if settings.format == "float32":
-        return m.astype(np.float32).astype(float), 0
-    R = _range_vector(settings.ranges)  # built once per ranges: a send costs microseconds
-    R = R if m.ndim == 1 else R[:, None]
-    # the integers of _to_int16, kept as floats (exact: |q| <= 32767), in place: a send
-    # costs microseconds
-    q = m / R
-    q *= _QMAX
-    np.rint(q, out=q)
-    np.clip(q, -_QMAX, _QMAX, out=q)
-    q *= R / _QMAX
-    return q, int(np.count_nonzero(np.abs(m) > R))
+    return _quantizer(settings)(msg)
+
+
+class Quantizer:
+    """:func:`quantize` for one :class:`QuantSettings`, its ranges looked up once (the
+    engine's link events quantise every send instant's messages with one).
+
+    Parameters
+    ----------
+    settings : QuantSettings
+    """
+
+    def __init__(self, settings: QuantSettings = QuantSettings()):
+        self.format = settings.format
+        R = _range_vector(settings.ranges)
+        self._R = (R, R[:, None])
+        self._step = (R / _QMAX, (R / _QMAX)[:, None])  # a decoded integer's value
+
+    def __call__(self, msg: np.ndarray) -> tuple[np.ndarray, int]:
+        """(decoded messages, clipped entries) of a (48,) or (48, k) ``msg``."""
+        m = np.asarray(msg, float)
+        m = m.reshape(MESSAGE_SIZE) if m.ndim < 2 else m.reshape(MESSAGE_SIZE, -1)
+        if self.format == "float64":
+            return m.copy(), 0
+        if self.format == "float32":
+            return m.astype(np.float32).astype(float), 0
+        R, step = self._R[m.ndim - 1], self._step[m.ndim - 1]
+        # the integers of _to_int16, kept as floats (exact: |q| <= 32767), in place; the
+        # bounds one at a time (np.clip's wrapper costs more than the two ufuncs)
+        q = m / R
+        q *= _QMAX
+        np.rint(q, out=q)
+        np.maximum(q, -_QMAX, out=q)
+        np.minimum(q, _QMAX, out=q)
+        q *= step
+        return q, int(np.count_nonzero(np.abs(m) > R))
+
+
+@functools.lru_cache(maxsize=16)
+def _quantizer(settings: QuantSettings) -> Quantizer:
+    return Quantizer(settings)
 
 
 @functools.lru_cache(maxsize=16)

@@ -347,17 +347,29 @@ class ReceiverBuffers:
         multiplied by exp(Â (t − stamp)) with the message's own Â (A0 once converged).
         """
         stamp, m = self.held(receiver, sender)
-        if hold == "zoh":
-            return m.copy()
-        if hold != "propagate":
-            raise ValueError(f"hold must be 'zoh' or 'propagate', got {hold!r}")
-        A = m[_A_HAT]
-        key = (A.tobytes(), float(t - stamp))
+        return self.held_value(m, t - stamp, hold)
+
+    def propagator(self, A_hat: np.ndarray, age: float) -> np.ndarray:
+        """exp(Â·age) for a message's block ``A_hat`` (36 numbers, column-major), kept by
+        the exact bits of (Â, age): every message of an instant shares one once Â has
+        converged (and, quantised, Â is the same in every message from then on)."""
+        key = (A_hat.tobytes(), float(age))
         E = self._expm.get(key)
         if E is None:
             if len(self._expm) > 256:
                 self._expm.clear()
-            E = self._expm[key] = expm(A.reshape(6, 6, order="F") * (t - stamp))
+            E = self._expm[key] = expm(A_hat.reshape(6, 6, order="F") * age)
+        return E
+
+    def held_value(self, message: np.ndarray, age: float, hold: str = "zoh") -> np.ndarray:
+        """A (48,) ``message`` as used ``age`` s after its send time stamp (a new array):
+        :meth:`value` for a message the caller keeps itself (the engine's link events)."""
+        m = message
+        if hold == "zoh":
+            return m.copy()
+        if hold != "propagate":
+            raise ValueError(f"hold must be 'zoh' or 'propagate', got {hold!r}")
+        E = self.propagator(m[_A_HAT], age)
         out = m.copy()
         out[_CHI_HAT] = E @ m[_CHI_HAT]
         out[_CHI_HAT_DOT] = E @ m[_CHI_HAT_DOT]

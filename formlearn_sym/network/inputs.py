@@ -14,7 +14,7 @@ import numpy as np
 
 from ..scenario import Scenario
 from ..sea.current import current_signal
-from ..sea.navigation import hold_index, noise_table
+from ..sea.navigation import NoiseTable, hold_index, noise_table
 from .kernels import current_horizon
 from .layout import ParamLayout
 from .links import LinkStructure
@@ -48,14 +48,22 @@ class HeldInputs:
         per time (agent i's six channels [x, y, ψ, u, v, r] at 6(i−1)..6i−1)."""
         tt = np.atleast_1d(np.asarray(t, float))
         nav = self.scenario.navigation
-        need = float(tt.max()) if tt.size else 0.0
-        tab = self._noise
-        if tab is None or tab.time[-1] < need:
-            # the streams are prefix-consistent: a longer table repeats the shorter one
-            horizon = max(2.0 * need, 100.0)
-            tab = self._noise = noise_table(nav, [a.id for a in self.scenario.agents], horizon)
+        tab = self.reserve(float(tt.max()) if tt.size else 0.0)
         k = np.clip(hold_index(tt, nav.rate_hz), 0, tab.time.size - 1)
         return tab.values[k].reshape(tt.size, -1)
+
+    def reserve(self, until: float, grow: float = 2.0) -> NoiseTable:
+        """The navigation noise table, drawn anew up to ``grow`` × ``until`` (at least
+        100 s) if it does not reach ``until`` (s). :meth:`noise_at` grows it by doubling;
+        a run of known length draws it once (``grow`` = 1: :func:`~formlearn_sym.solver.
+        engine.simulate` does). The streams are prefix-consistent, so the values are the
+        same either way."""
+        tab = self._noise
+        if tab is None or tab.time[-1] < until:
+            horizon = max(grow * until, 100.0)
+            tab = self._noise = noise_table(self.scenario.navigation,
+                                            [a.id for a in self.scenario.agents], horizon)
+        return tab
 
     def current_pieces(self) -> tuple[np.ndarray, np.ndarray]:
         """The Gauss–Markov current's knots and cubic coefficients (drawn once, kept)."""

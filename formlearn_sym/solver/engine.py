@@ -34,7 +34,7 @@ from .backend import rhs_backend
 from .choice import AUTO, resolve_settings
 from .envelope import EnvelopeCheck, diagnose_failure
 from .event_estimate import check_events, estimate_events
-from .events import TOL, LinkEvents, merge_times, times_within
+from .events import TOL, BatchGrids, LinkEvents, merge_times
 from .recorder import Recorder, one_blas_thread
 from .resources import ChunkPlan, check_resources, estimate_resources
 from .result import SimulationResult
@@ -130,10 +130,7 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
         backend = rhs_backend(network, dataclasses.replace(so, compile=False)
                               if so.method == "lowrank" else so, rhs)
         stepper = make_stepper(network, backend, so)
-        links = LinkEvents(network, duration, x) if network.links is not None else None
-        if links is not None:
-            p, x = links.initial(p, x)
-            links.record_sends(np.array([0.0]), x[:, None], p)
+        links, p, x = _events(network, duration, p, x)
         backend.outputs(network, plan.max_samples_per_chunk, compiled=_compiled_outputs(so))
         create_s = time.perf_counter() - t_create
         run = _Run(network, backend, stepper, so, plan, Recorder(network, duration, window),
@@ -145,6 +142,19 @@ def simulate(network: Network, duration: float, x0: np.ndarray | None = None,
             _integrate(run, stop, progress)
         wall = time.perf_counter() - t_wall
     return _result(run, window, _totals(run, backend, so, requested, create_s, wall))
+
+
+def _events(network: Network, duration: float, p: np.ndarray, x: np.ndarray):
+    """The run's held inputs drawn for its length, and its link events (None with ideal
+    links) with the boot exchange in (p, x) and the sends of t = 0 formed."""
+    if network.param_layout.has("nav"):
+        network.inputs.reserve(duration, grow=1.0)
+    if network.links is None:
+        return None, p, x
+    links = LinkEvents(network, duration, x)
+    p, x = links.initial(p, x)
+    links.record_sends(np.array([0.0]), x[:, None], p)
+    return links, p, x
 
 
 def _checked_settings(network: Network, duration: float, settings, rhs, max_memory_gb):
@@ -289,7 +299,8 @@ class _Batch:
     P : (n_params, k) array
         Each segment's parameters.
     p_after : (n_params,) array
-        The parameters from ``b`` on (before the deliveries at ``b``).
+        The parameters from ``b`` on, before the deliveries at ``b`` (the link events
+        write those into this array: it becomes the run's p).
     pts : (m,) array
         The grid: output and send times in (a, b], and b.
     is_out, is_send : (m,) bool arrays
@@ -315,27 +326,6 @@ class _Batch:
         return np.searchsorted(self.ends, ts + (TOL if right else -TOL), side=side)
 
 
-def _grid(a: float, b: float, outs: np.ndarray, sends: np.ndarray):
-    """(points, output mask, send mask) of the interval (a, b]: its outputs, sends and b."""
-    o, s = times_within(outs, a, b), times_within(sends, a, b)
-    if o.size and abs(o[-1] - b) <= TOL:  # the common cases: outputs only, or sends on them
-        is_send = np.zeros(o.size, bool)
-        if not s.size:
-            return o, np.ones(o.size, bool), is_send
-        k = np.minimum(np.searchsorted(o, s - TOL), o.size - 1)
-        if np.all(np.abs(o[k] - s) <= TOL):
-            is_send[k] = True
-            return o, np.ones(o.size, bool), is_send
-    pts = merge_times(o, s, [b])
-    if o.size:  # a grid time within TOL of an output time is that output time
-        idx = np.clip(np.searchsorted(o, pts - TOL), 0, o.size - 1)
-        pts = np.where(np.abs(o[idx] - pts) <= TOL, o[idx], pts)
-    is_out = np.isin(pts, o)
-    is_send = np.abs(pts[:, None] - s[None, :]).min(axis=1) <= TOL if s.size else \
-        np.zeros(pts.size, bool)
-    return pts, is_out, is_send
-
-
 def _batches(run: _Run, t_start: float, t_end: float, outs: np.ndarray):
     """The batches of a chunk (:class:`_Batch`): split at the deliveries, whose content the
     run only knows when it reaches them; the other restarts are segments inside a batch."""
@@ -355,7 +345,8 @@ def _batches(run: _Run, t_start: float, t_end: float, outs: np.ndarray):
     ends = [np.append(cuts[i:j], b) for i, j, b in zip(lo, hi, bounds)]
     offsets = np.cumsum([0] + [e.size for e in ends])
     held = net.inputs.values(np.concatenate(ends))
-    for n, (a, b) in enumerate(zip(starts, bounds)):
+    grids = BatchGrids(starts, bounds, outs, sends)
+    for n, (a, b) in enumerate(zip(starts.tolist(), bounds.tolist())):
         e, k0, k1 = ends[n], offsets[n], offsets[n + 1]
         # column 0 the parameters at a (after its deliveries), column k + 1 those from the
         # k-th end on: every held block is set at every end
@@ -363,9 +354,8 @@ def _batches(run: _Run, t_start: float, t_end: float, outs: np.ndarray):
         P[:] = run.p[:, None]
         for where, v in held:
             P[where, 1:] = v[k0:k1].T
-        pts, is_out, is_send = _grid(float(a), float(b), outs, sends)
-        yield _Batch(float(a), float(b), e - a, P[:, :-1], P[:, -1].copy(), pts, is_out, is_send,
-                     n > 0)
+        pts, is_out, is_send = grids(n)
+        yield _Batch(a, b, e - a, P[:, :-1], P[:, -1].copy(), pts, is_out, is_send, n > 0)
 
 
 def _chunk(run: _Run, stop: StopSignals, t_start: float, length: float, grid: np.ndarray) -> None:
@@ -443,10 +433,10 @@ class _ChunkSamples:
             self.X[:, j: j + k] = X[:, bt.is_out]
         if self.P is not None:
             # right-continuous held inputs: an output at a segment's end sees the new ones
-            seg = bt.segment_of(ts - bt.a, right=True)
-            self.P[:, j: j + k] = np.where(seg[None, :] < bt.ends.size,
-                                           bt.P[:, np.minimum(seg, bt.ends.size - 1)],
-                                           p_after[:, None])
+            seg = bt.segment_of(ts - bt.a, right=True)  # ascending: the batch's last
+            cut = int(np.searchsorted(seg, bt.ends.size))  # samples may be past its end
+            self.P[:, j: j + cut] = bt.P[:, seg[:cut]]
+            self.P[:, j + cut: j + k] = p_after[:, None]
         self.times.append(ts)
         self.j = j + k
 
