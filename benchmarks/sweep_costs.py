@@ -22,6 +22,8 @@ the constants and print them as the module's Python::
 
     python benchmarks/sweep_costs.py                 # every case (about 10 min CPU)
     python benchmarks/sweep_costs.py --only ideal_8 comms_zoh_2 --json
+    python benchmarks/sweep_costs.py --save a.json; ... --save b.json; ... --save c.json
+    python benchmarks/sweep_costs.py --merge a.json b.json c.json   # fit the medians
 
 The full pipeline's own work (metrics, files) is measured too: one ``formlearn``-style
 point (:func:`formlearn_sym.sweep.runner.run_point`) warm, less its phases.
@@ -226,6 +228,28 @@ def fit(res: dict) -> dict:
     return out
 
 
+def median_of(runs: list[dict]) -> dict:
+    """Case by case, the medians of several saved runs (``--save`` files of the same
+    ``--learn`` and ``--reuse``): every number of a case's cold and warm results, and the
+    pipeline's own work. On a shared host one run's cases move by a fifth; the medians of
+    three hold the factors to a few per cent."""
+    if len({(r.get("learn_s"), r.get("reuse_s")) for r in runs}) != 1:
+        raise SystemExit("--merge: the files were measured with different --learn or --reuse")
+    out: dict = {k: runs[0][k] for k in ("learn_s", "reuse_s")}
+    for name in CASES:
+        have = [r[name] for r in runs if name in r]
+        if not have:
+            continue
+        out[name] = {kind: {f: (float(np.median([h[kind][f] for h in have]))
+                                if isinstance(v, (int, float)) else v)
+                            for f, v in have[0][kind].items()} for kind in ("cold", "warm")}
+        out[name]["runs"] = len(have)
+    own = [r["pipeline_overhead_s"] for r in runs if "pipeline_overhead_s" in r]
+    if own:
+        out["pipeline_overhead_s"] = float(np.median(own))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--learn", type=float, default=300.0, help="learning phase (s)")
@@ -235,7 +259,14 @@ def main(argv=None) -> int:
     ap.add_argument("--save", type=Path, default=None,
                     help="keep every case's result in this JSON file as it is measured; the "
                          "cases it holds (same --learn and --reuse) are not measured again")
+    ap.add_argument("--merge", nargs="+", type=Path, default=None, metavar="FILE",
+                    help="measure nothing: fit the case-by-case medians of these --save files")
     a = ap.parse_args(argv)
+    if a.merge:
+        res = median_of([json.loads(f.read_text()) for f in a.merge])
+        res["fit"] = fit(res)
+        print(json.dumps(res if a.json else res["fit"], indent=1))
+        return 0
     names = a.only or list(CASES)
     res: dict = {"load_start": os.getloadavg(), "learn_s": a.learn, "reuse_s": a.reuse}
     if a.save is not None and a.save.exists():

@@ -427,9 +427,14 @@ class TestDryRun:
         sea = dict(still, navigation={"rate_hz": 5.0, "sigma_eta": [0.01, 0.01, 0.001]},
                    waves={"frequency": [0.5], "amplitude": [[10.0, 10.0, 1.0]]})
         f = est.OPTION_FACTOR
-        # the options' extra costs add up
-        want = base * (f["waves"][0] + f["navigation"][0] + 5.0 * f["navigation_per_hz"][0] - 1.0)
+        # the options' extra costs add up; one that measured cheaper alone adds nothing
+        extra = [f["waves"][0], f["navigation"][0] + 5.0 * f["navigation_per_hz"][0]]
+        want = base * (1.0 + sum(max(0.0, x - 1.0) for x in extra))
         assert est.point_seconds(sea, spec.run)[0] - est.SETUP_S == pytest.approx(want, rel=1e-12)
+        limited = dict(still, actuators={"tau_max": [40.0, 250.0, 40.0],
+                                         "rate_max": [200.0, 800.0, 200.0], "anti_windup": True})
+        assert est.point_seconds(limited, spec.run)[0] - est.SETUP_S == pytest.approx(
+            base * max(1.0, f["rate"][0]), rel=1e-12)
         bdf = dict(still, solver=dict(still["solver"], method="bdf"))
         assert (est.point_seconds(bdf, spec.run)[0] - est.SETUP_S
                 == pytest.approx(base * est.METHOD_FACTOR["bdf"][0], rel=1e-12))

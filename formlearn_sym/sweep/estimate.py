@@ -13,8 +13,8 @@ gives the measured values and the machine):
   limits, rate limits, and
   sampled links by hold (per restart per second, :func:`restart_rate`): the factors of
   :data:`OPTION_FACTOR`, measured one option at a time on ``scaled``; their extra costs add
-  up: for ``examples/at_sea_acoustic.toml`` (every option at once) their sum gives 3.5× still
-  water's cost on learning and 10.6× on (27), where 2.9× and 10.0× were measured;
+  up: for ``examples/at_sea_acoustic.toml`` (every option at once) their sum gives 1.44×
+  still water's cost on learning and 6.6× on (27), where 1.44× and 4.7× were measured;
 - **setup**: :data:`SETUP_S` per point (building the networks, loading their libraries from
   the compile cache, the pipeline's own work: metrics and files);
 - **compiling**: a library is keyed by the structure of a scenario, not by its numbers
@@ -41,38 +41,38 @@ __all__ = ["SIM_COST", "METHOD_FACTOR", "OPTION_FACTOR", "SETUP_S", "COMPILE_S",
 #: (a s, b s per agent·neuron) of CPU per simulated second on lowrank, by network: learning
 #: (16)(17), experience (27) with the learned W̄, and (27) with W̄ = 0 (the baseline).
 SIM_COST: dict[str, tuple[float, float]] = {
-    "learning": (4.4e-4, 7.39e-7), "experience": (4.1e-4, 1.90e-7), "baseline": (2.4e-4, 1.37e-7)}
+    "learning": (6.25e-4, 5.53e-7), "experience": (3.30e-4, 1.19e-7), "baseline": (1.82e-4, 7.58e-8)}
 
 #: (learning, experience) CPU per simulated second of the other integrators relative to
 #: lowrank, in still water (compiled, or ``_vm``: on CasADi's virtual machine).
 METHOD_FACTOR: dict[str, tuple[float, float]] = {
-    "lowrank": (1.0, 1.0), "bdf": (17.3, 7.4), "adams": (14.8, 5.2), "bdf_vm": (114.0, 12.2),
-    "adams_vm": (24.4, 25.9)}
+    "lowrank": (1.0, 1.0), "bdf": (13.6, 6.8), "adams": (16.9, 7.2), "bdf_vm": (127.5, 16.4),
+    "adams_vm": (26.6, 24.0)}
 
 #: (learning, experience) factors on the cost per simulated second (:func:`option_factor`).
 OPTION_FACTOR: dict[str, tuple[float, float]] = {
-    "current": (1.06, 2.58),            # a current, constant or tidal
-    "current_gm": (1.62, 2.08),         # a current with a Gauss–Markov part (held samples)
-    "waves": (1.41, 2.53),              # waves (3 and 16 components cost alike)
-    "navigation": (1.13, 2.75),         # navigation noise at f_s updates per second: c + k f_s
-    "navigation_per_hz": (0.051, 0.146),
-    "thrust": (1.04, 0.91),             # thrust limits
-    "rate": (1.03, 1.53),               # rate limits (with or without anti-windup)
-    "zoh": (2.39, 4.02),                # sampled links, zero-order hold: c + k r, r restarts/s
-    "zoh_per_hz": (0.25, 1.64),
-    "propagate": (1.24, 2.42),          # ... propagating hold
-    "propagate_per_hz": (0.58, 1.80),
+    "current": (0.975, 1.49),           # a current, constant or tidal
+    "current_gm": (0.803, 1.59),        # a current with a Gauss–Markov part (held samples)
+    "waves": (1.04, 1.92),              # waves (3 and 16 components cost alike)
+    "navigation": (0.953, 1.81),        # navigation noise at f_s updates per second: c + k f_s
+    "navigation_per_hz": (0.043, 0.160),
+    "thrust": (0.984, 1.02),            # thrust limits
+    "rate": (0.829, 1.14),              # rate limits (with or without anti-windup)
+    "zoh": (1.64, 4.07),                # sampled links, zero-order hold: c + k r, r restarts/s
+    "zoh_per_hz": (0.424, -0.156),      # (27): 4.0 at 1 and 0.5 restarts/s, a flat line
+    "propagate": (0.882, 2.07),         # ... propagating hold
+    "propagate_per_hz": (0.131, 0.442),
 }
 
 #: CPU per point outside the simulation (s): building its networks and loading their
 #: libraries from the cache, the pipeline's metrics and files.
-SETUP_S = 2.5
+SETUP_S = 1.3
 
 #: CPU of compiling the libraries of a new structure (s), by integrator and network.
 COMPILE_S: dict[str, dict[str, float]] = {
-    "lowrank": {"learning": 4.3, "experience": 2.9},
-    "bdf": {"learning": 16.9, "experience": 16.3},
-    "adams": {"learning": 19.8, "experience": 17.1},
+    "lowrank": {"learning": 2.9, "experience": 2.0},
+    "bdf": {"learning": 11.7, "experience": 11.4},
+    "adams": {"learning": 12.5, "experience": 12.5},
     "bdf_vm": {"learning": 0.0, "experience": 0.0},  # nothing is compiled
     "adams_vm": {"learning": 0.0, "experience": 0.0},
 }
@@ -128,9 +128,13 @@ def _link_factor(sc, net: int) -> float:
 
 
 def option_factor(sc) -> tuple[float, float]:
-    """(learning, experience): 1 plus the extra cost (factor − 1) of every option ``sc`` has
-    on. The extras add up rather than multiply: their restarts and short steps overlap (the
-    product overcharges every option at once 2.4× on learning)."""
+    """(learning, experience): 1 plus the extra cost (factor − 1, at least 0) of every
+    option ``sc`` has on. The extras add up rather than multiply: their restarts and short
+    steps overlap (the product of the factors overcharges every option at once on (27)
+    6.4×). An option
+    that measures cheaper than still water alone (a current with its Gauss–Markov part,
+    rate limits: they shorten the learning transient) is charged nothing, not credited:
+    credited, every option at once would be charged 1.06× on learning, 1.44× measured."""
     f = OPTION_FACTOR
     out = []
     for net in (0, 1):
@@ -146,7 +150,7 @@ def option_factor(sc) -> tuple[float, float]:
         elif sc.thrust_limited:
             extra.append(f["thrust"][net])
         extra.append(_link_factor(sc, net))
-        out.append(1.0 + sum(x - 1.0 for x in extra))
+        out.append(1.0 + sum(max(0.0, x - 1.0) for x in extra))
     return out[0], out[1]
 
 
