@@ -233,7 +233,10 @@ def median_of(runs: list[dict]) -> dict:
     ``--learn`` and ``--reuse``): every number of a case's cold and warm results, and the
     pipeline's own work. On a shared host one run's cases move by a fifth; the medians of
     three hold the factors to a few per cent."""
-    if len({(r.get("learn_s"), r.get("reuse_s")) for r in runs}) != 1:
+    spans = {(r.get("learn_s"), r.get("reuse_s")) if isinstance(r, dict) else None for r in runs}
+    if None in spans or (None, None) in spans:
+        raise SystemExit("--merge: a file is not a --save file (no learn_s, reuse_s)")
+    if len(spans) != 1:
         raise SystemExit("--merge: the files were measured with different --learn or --reuse")
     out: dict = {k: runs[0][k] for k in ("learn_s", "reuse_s")}
     for name in CASES:
@@ -263,7 +266,15 @@ def main(argv=None) -> int:
                     help="measure nothing: fit the case-by-case medians of these --save files")
     a = ap.parse_args(argv)
     if a.merge:
-        res = median_of([json.loads(f.read_text()) for f in a.merge])
+        runs = []
+        for f in a.merge:
+            try:
+                runs.append(json.loads(f.read_text()))
+            except (OSError, ValueError) as exc:
+                raise SystemExit(f"--merge: {f}: not a --save file ({exc})") from None
+        res = median_of(runs)
+        if "ideal_8" not in res:
+            raise SystemExit("--merge: no file holds case ideal_8 (every factor is relative to it)")
         res["fit"] = fit(res)
         print(json.dumps(res if a.json else res["fit"], indent=1))
         return 0
@@ -298,6 +309,8 @@ def main(argv=None) -> int:
     res["load_end"] = os.getloadavg()
     if "ideal_8" in res:
         res["fit"] = fit(res)
+    if a.save is not None:  # with the pipeline's own work, which --merge takes too
+        a.save.write_text(json.dumps(res, indent=1))
     if a.json:
         print(json.dumps(res, indent=1))
     else:
