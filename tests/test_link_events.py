@@ -1,4 +1,4 @@
-"""The engine's link events (:class:`~formlearn_sym.solver.events.LinkEvents`) and the
+"""The engine's link events (:class:`~formlearn_sym.solver.link_events.LinkEvents`) and the
 per-chunk bookkeeping around them.
 
 The link events play the receivers' buffers through the delivery table once, when a run
@@ -24,7 +24,8 @@ from formlearn_sym.comms.schedule import ReceiverBuffers
 from formlearn_sym.network.assembly import build_network
 from formlearn_sym.scenario import load_preset
 from formlearn_sym.solver import engine
-from formlearn_sym.solver.events import TOL, BatchGrids, LinkEvents, batch_grid
+from formlearn_sym.solver.events import TOL, BatchGrids, batch_grid
+from formlearn_sym.solver.link_events import LinkEvents
 
 CONVERGED = {"leader.estimates0": "converged"}
 LINKS = {

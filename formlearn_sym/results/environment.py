@@ -6,7 +6,7 @@ Nothing here is simulated again: the sea's signals are the network's own seeded 
 :class:`~formlearn_sym.sea.waves.WaveTrain`; the navigation noise the run held), evaluated at
 the run's sample times. The link's events are the seeded schedule the run applied
 (:class:`~formlearn_sym.comms.schedule.EventSchedule`, delivery times rounded up to
-``comms.tick`` as :class:`~formlearn_sym.solver.events.LinkEvents` does), and the error of the
+``comms.tick`` as :class:`~formlearn_sym.solver.link_events.LinkEvents` does), and the error of the
 held estimates comes from what the run recorded (``SimulationResult.held``).
 
 :func:`sea_signals` and :func:`link_signals` give the signals (for the figures);

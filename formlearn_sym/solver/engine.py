@@ -10,7 +10,7 @@ samples are checked against the divergence envelope, recorded, the progress show
 stop signal honoured), and each chunk a sequence of **segments** between the restarts its
 event sources merge (:mod:`~formlearn_sym.solver.events`): navigation updates, current
 samples and topology switches (:class:`~formlearn_sym.network.inputs.HeldInputs`), message
-deliveries (:class:`~formlearn_sym.solver.events.LinkEvents`). Every segment integrates the
+deliveries (:class:`~formlearn_sym.solver.link_events.LinkEvents`). Every segment integrates the
 one network right-hand side with the segment's held inputs in p and time from its start; its
 grid holds the output times, the send times and its end. A run that goes wrong stops
 cleanly and keeps everything computed before (:mod:`~formlearn_sym.solver.envelope`), and so
@@ -34,7 +34,8 @@ from .backend import rhs_backend
 from .choice import AUTO, resolve_settings
 from .envelope import EnvelopeCheck, diagnose_failure
 from .event_estimate import check_events, estimate_events
-from .events import TOL, BatchGrids, LinkEvents, merge_times
+from .events import TOL, BatchGrids, merge_times
+from .link_events import LinkEvents
 from .recorder import Recorder, one_blas_thread
 from .resources import ChunkPlan, check_resources, estimate_resources
 from .result import SimulationResult

@@ -2,7 +2,7 @@
 
 :class:`LinkBus` replaces the synchronous bus of the sample loop by the events of
 :class:`~formlearn_sym.comms.schedule.EventSchedule`: the same link model, topology,
-outages, duration and seed as the engine's run (:class:`~formlearn_sym.solver.events.
+outages, duration and seed as the engine's run (:class:`~formlearn_sym.solver.link_events.
 LinkEvents`), hence the same sends, losses and deliveries. Every sampled sender goes through
 it, the virtual leader too when ``comms.leader_period > 0``. The packets are bytes in
 ``comms.format`` (:class:`PacketCodec`: :mod:`formlearn_sym.comms.quantize`, or the generated
