@@ -228,6 +228,14 @@ def fit(res: dict) -> dict:
     return out
 
 
+def _saved(path: Path) -> dict:
+    """A ``--save`` file's results (ValueError naming the file if it is not one)."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a readable --save file ({exc})") from None
+
+
 def median_of(runs: list[dict]) -> dict:
     """Case by case, the medians of several saved runs (``--save`` files of the same
     ``--learn`` and ``--reuse``): every number of a case's cold and warm results, and the
@@ -235,9 +243,9 @@ def median_of(runs: list[dict]) -> dict:
     three hold the factors to a few per cent."""
     spans = {(r.get("learn_s"), r.get("reuse_s")) if isinstance(r, dict) else None for r in runs}
     if None in spans or (None, None) in spans:
-        raise SystemExit("--merge: a file is not a --save file (no learn_s, reuse_s)")
+        raise ValueError("a file is not a --save file (no learn_s, reuse_s)")
     if len(spans) != 1:
-        raise SystemExit("--merge: the files were measured with different --learn or --reuse")
+        raise ValueError("the files were measured with different --learn or --reuse")
     out: dict = {k: runs[0][k] for k in ("learn_s", "reuse_s")}
     for name in CASES:
         have = [r[name] for r in runs if name in r]
@@ -266,15 +274,15 @@ def main(argv=None) -> int:
                     help="measure nothing: fit the case-by-case medians of these --save files")
     a = ap.parse_args(argv)
     if a.merge:
-        runs = []
-        for f in a.merge:
-            try:
-                runs.append(json.loads(f.read_text()))
-            except (OSError, ValueError) as exc:
-                raise SystemExit(f"--merge: {f}: not a --save file ({exc})") from None
-        res = median_of(runs)
+        try:
+            res = median_of([_saved(f) for f in a.merge])
+        except ValueError as exc:
+            print(f"sweep_costs.py --merge: {exc}", file=sys.stderr)
+            return 2
         if "ideal_8" not in res:
-            raise SystemExit("--merge: no file holds case ideal_8 (every factor is relative to it)")
+            print("sweep_costs.py --merge: no file holds case ideal_8 (every factor is relative "
+                  "to it)", file=sys.stderr)
+            return 2
         res["fit"] = fit(res)
         print(json.dumps(res if a.json else res["fit"], indent=1))
         return 0
